@@ -1,0 +1,53 @@
+"""Small dense linear algebra that vectorizes well under vmap on CPU and GPU.
+
+Batched LAPACK calls (``jnp.linalg.solve`` under ``vmap``) dispatch one tiny
+factorization per matrix on CPU.  For the few-DOF robots simulated here an
+unrolled Cholesky made of elementwise ops fuses into the step and runs as wide
+SIMD over the batch instead.  The unrolled loops are over the (static, small)
+number of joints, never over robots or time.
+"""
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+_UNROLL_MAX = 8
+
+
+def spd_solve(M, b):
+    """Solve ``M x = b`` for one symmetric positive-definite ``M`` (n, n), ``b`` (n,)."""
+    n = M.shape[-1]
+    if n > _UNROLL_MAX:
+        return jnp.linalg.solve(M, b)
+    if n == 1:
+        return b / M[0, 0]
+    if n == 2:
+        a, c, d = M[0, 0], M[0, 1], M[1, 1]
+        inv_det = 1.0 / (a * d - c * c)
+        return jnp.stack([(d * b[0] - c * b[1]) * inv_det, (a * b[1] - c * b[0]) * inv_det])
+    # Unrolled Cholesky M = L L^T (lower), then two triangular solves.
+    Lm = [[None] * n for _ in range(n)]
+    for j in range(n):
+        acc = M[j, j]
+        for k in range(j):
+            acc = acc - Lm[j][k] * Lm[j][k]
+        Ljj = jnp.sqrt(acc)
+        Lm[j][j] = Ljj
+        inv = 1.0 / Ljj
+        for i in range(j + 1, n):
+            acc = M[i, j]
+            for k in range(j):
+                acc = acc - Lm[i][k] * Lm[j][k]
+            Lm[i][j] = acc * inv
+    y = [None] * n
+    for i in range(n):
+        acc = b[i]
+        for k in range(i):
+            acc = acc - Lm[i][k] * y[k]
+        y[i] = acc / Lm[i][i]
+    x = [None] * n
+    for i in reversed(range(n)):
+        acc = y[i]
+        for k in range(i + 1, n):
+            acc = acc - Lm[k][i] * x[k]
+        x[i] = acc / Lm[i][i]
+    return jnp.stack(x)

@@ -1,0 +1,107 @@
+"""Errors, fitted exponential rates, and the rates the theory predicts."""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsync.graphs import split_spectrum
+from jaxsync.robots.point_mass import PointMass
+
+
+def fit_rate(t, e, hi=0.3, lo=1e-7, floor=None, min_points=5):
+    """Exponential rate λ (1/s) of e(t) ≈ c e^{−λ t}, by least squares on log e.
+
+    The fit uses the samples after e has fallen below ``hi`` × its peak and before it
+    reaches ``lo`` × peak or an absolute ``floor`` (round-off: 1e-5 in float32, 1e-11
+    in float64 by default, relative to the peak).  Returns NaN when fewer than
+    ``min_points`` samples remain.  t (T,), e (..., T) → (...,).
+    """
+    if floor is None:
+        floor = 1e-5 if np.asarray(e).dtype == np.float32 else 1e-11
+    t = np.asarray(t, np.float64)
+    e = np.asarray(e, np.float64)
+    flat = e.reshape(-1, e.shape[-1])
+    out = np.full(flat.shape[0], np.nan)
+    for b, row in enumerate(flat):
+        if not np.all(np.isfinite(row)):
+            continue
+        k0 = int(np.argmax(row))
+        peak = row[k0]
+        if peak <= 0:
+            continue
+        below = np.nonzero(row[k0:] <= hi * peak)[0]
+        if below.size == 0:
+            continue
+        start = k0 + below[0]
+        stop_candidates = np.nonzero(row[start:] <= max(lo, floor) * peak)[0]
+        stop = start + stop_candidates[0] if stop_candidates.size else row.size
+        if stop - start < min_points:
+            continue
+        tt, yy = t[start:stop], np.log(np.maximum(row[start:stop], 1e-300))
+        slope = np.polyfit(tt, yy, 1)[0]
+        out[b] = -slope
+    return out.reshape(e.shape[:-1])
+
+
+def inertia_bounds(network, traj, max_seeds=16, stride=None):
+    """(λ_min, λ_max) of M(q) over the states visited by up to ``max_seeds`` seeds (every group)."""
+    lo, hi = np.inf, 0.0
+    for g, group in enumerate(network.groups):
+        q = np.asarray(traj.q[g])[:max_seeds]  # (B, T, p, n)
+        if stride is None:
+            stride_g = max(1, q.shape[1] // 200)
+        else:
+            stride_g = stride
+        q = q[:, ::stride_g]
+        B, T, p, n = q.shape
+        qf = jnp.asarray(np.moveaxis(q, 2, 0).reshape(p, B * T, n))
+        Ms = jax.vmap(lambda r, qs: jax.vmap(r.mass)(qs))(group.robots, qf)
+        ev = np.linalg.eigvalsh(np.asarray(Ms, np.float64))
+        ev = ev[np.isfinite(ev).all(axis=-1)]
+        if ev.size:
+            lo, hi = min(lo, ev.min()), max(hi, ev.max())
+    return float(lo), float(hi)
+
+
+def theory_rates(network, m_bounds=None):
+    """Rates the theory gives for the tracking and sync errors of q (1/s), as a dict.
+
+    s obeys [M]ṡ + [C]s + L s = 0 and q̃̇ + Λ q̃ = s, so with λ_min(M) ≤ M ≤ λ_max(M) the
+    s-modes decay at least as fast as D/λ_max(M) (contraction in the metric M) and at most
+    as D/λ_min(M); q errors add the filter rate Λ: rate = min(Λ, D/m).  For a constant
+    diagonal inertia the per-joint rates are exact: min_k min(Λ_k, D_k / m_k).
+    """
+    track_lo, sync_lo, track_hi, sync_hi = [], [], [], []
+    exact = True
+    for group in network.groups:
+        W = np.asarray(group.graph.W[0], np.float64)
+        k1 = group.gains.k1
+        D1, D2 = (np.asarray(x, np.float64) for x in split_spectrum(jnp.asarray(W, k1.dtype), k1, group.gains.k2))
+        lam = np.asarray(group.gains.lam, np.float64)
+        if isinstance(group.robots, PointMass):
+            m = np.asarray(group.robots.m, np.float64)  # (p, n)
+            m_max = m.max(axis=0)
+            m_min = m.min(axis=0)
+            track_lo.append(np.min(np.minimum(lam, D1 / m_max)))
+            track_hi.append(np.min(np.minimum(lam, D1 / m_min)))
+            if D2.size:
+                sync_lo.append(np.min(np.minimum(lam, D2.min(axis=1) / m_max)))
+                sync_hi.append(np.min(np.minimum(lam, D2.min(axis=1) / m_min)))
+            exact = exact and bool(np.allclose(m_max, m_min))
+        else:
+            exact = False
+            mlo, mhi = m_bounds if m_bounds is not None else (np.nan, np.nan)
+            track_lo.append(min(lam.min(), D1.min() / mhi))
+            track_hi.append(min(lam.min(), D1.min() / mlo))
+            if D2.size:
+                sync_lo.append(min(lam.min(), D2.min() / mhi))
+                sync_hi.append(min(lam.min(), D2.min() / mlo))
+    nan = float("nan")
+    return {
+        "tracking_rate_theory": float(min(track_lo)) if track_lo else nan,
+        "tracking_rate_theory_upper": float(min(track_hi)) if track_hi else nan,
+        "sync_rate_theory": float(min(sync_lo)) if sync_lo else nan,
+        "sync_rate_theory_upper": float(min(sync_hi)) if sync_hi else nan,
+        "theory_exact": exact,
+    }

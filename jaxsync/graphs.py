@@ -1,0 +1,280 @@
+"""Coupling graphs, the modified Laplacian L^p_{K1,−K2}, and its spectral split into D1 and D2.
+
+A graph is a coupling matrix W (p, p): robot i adds K2 Σ_j W_ij s_j to its torque, so the
+closed loop of eq. (tracking_controllerCH5_general) is [M]ẋ + [C]x + L x = 0 with the
+modified Laplacian L = I ⊗ K1 − W ⊗ K2 (robot-major ordering of x = (s_1, …, s_p)).
+The paper's weight 2/m for m in-neighbours makes W = ring adjacency for the two-way ring,
+W_{i,i−1} = 2 for the one-way ring, and the inline ends of Corollary (CorollaryInline)
+are self-loops W_ii = 1 ("connecting K2 back to itself").
+A time-varying topology N_i(t) is a schedule: W of shape (S, p, p) and switch times (S,).
+"""
+from __future__ import annotations
+
+import math
+
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsync._tree import pytree_dataclass, static_field
+from jaxsync.errors import JaxsyncError
+
+
+@pytree_dataclass
+class Graph:
+    W: jnp.ndarray  # (S, p, p) coupling matrices of the schedule (S = 1: fixed topology)
+    t_switch: jnp.ndarray  # (S,) time at which each W takes effect; t_switch[0] = 0
+    name: str = static_field(default="custom")
+
+    @property
+    def p(self) -> int:
+        return self.W.shape[-1]
+
+    def at(self, t):
+        """W(t), the coupling matrix in force at time t, shape (p, p)."""
+        if self.W.shape[0] == 1:
+            return self.W[0]
+        idx = jnp.clip(jnp.searchsorted(self.t_switch, t, side="right") - 1, 0, self.W.shape[0] - 1)
+        return self.W[idx]
+
+
+def _graph(W, name, dtype=np.float64):
+    W = np.asarray(W, dtype=np.float64)
+    return Graph(W=jnp.asarray(W[None], dtype), t_switch=jnp.zeros((1,), dtype), name=name)
+
+
+def _check_p(p, minimum, kind):
+    if not isinstance(p, (int, np.integer)) or p < minimum:
+        raise JaxsyncError(f"a {kind} needs an integer number of robots p >= {minimum}; got p = {p!r}")
+
+
+def ring_matrix(p):
+    """Two-way ring: each robot hears both neighbours with weight 2/m = 1 (p = 2: one edge, weight 1)."""
+    _check_p(p, 2, "ring")
+    W = np.zeros((p, p))
+    for i in range(p):
+        W[i, (i + 1) % p] = 1.0
+        W[i, (i - 1) % p] = 1.0
+    if p == 2:  # the paper's two-robot law (Sec. "Examples"): τ_1 = … − K1 s_1 + K2 s_2
+        W = np.array([[0.0, 1.0], [1.0, 0.0]])
+    return W
+
+
+def chain_matrix(p):
+    """Inline chain with the end-robot law of Corollary (CorollaryInline): self-loops at both ends."""
+    _check_p(p, 2, "chain")
+    W = np.zeros((p, p))
+    for i in range(p - 1):
+        W[i, i + 1] = W[i + 1, i] = 1.0
+    W[0, 0] += 1.0
+    W[p - 1, p - 1] += 1.0
+    return W
+
+
+def directed_ring_matrix(p):
+    """One-way ring: robot i hears only robot i−1, with weight 2/m = 2."""
+    _check_p(p, 2, "directed ring")
+    W = np.zeros((p, p))
+    for i in range(p):
+        W[i, (i - 1) % p] = 2.0
+    return W
+
+
+def complete_matrix(p):
+    """All-to-all coupling, weight 2/(p − 1) so that D1 = K1 − 2 K2 as on the ring."""
+    _check_p(p, 2, "complete graph")
+    return (np.ones((p, p)) - np.eye(p)) * (2.0 / (p - 1))
+
+
+def edges_matrix(p, edges, weights=None, directed=True):
+    """W from an edge list: edge (i, j) means robot i receives s_j.
+
+    Weights default to the paper's 2/m_i, m_i the number of robots i hears.
+    With ``directed=False`` every edge is added both ways.
+    """
+    _check_p(p, 1, "graph")
+    edges = [tuple(int(v) for v in e) for e in edges]
+    for e in edges:
+        if len(e) != 2 or not all(0 <= v < p for v in e):
+            raise JaxsyncError(f"graph edge {list(e)} is not a pair of robot indices in 0..{p - 1}")
+    if weights is not None and len(weights) != len(edges):
+        raise JaxsyncError(f"graph has {len(edges)} edges but {len(weights)} weights")
+    W = np.zeros((p, p))
+    pairs = []
+    for k, (i, j) in enumerate(edges):
+        w = None if weights is None else float(weights[k])
+        pairs.append((i, j, w))
+        if not directed and i != j:
+            pairs.append((j, i, w))
+    indeg = np.zeros(p)
+    for i, j, _ in pairs:
+        indeg[i] += 1
+    for i, j, w in pairs:
+        W[i, j] += (2.0 / indeg[i]) if w is None else w
+    return W
+
+
+_BUILDERS = {
+    "ring": ring_matrix,
+    "chain": chain_matrix,
+    "inline": chain_matrix,
+    "directed-ring": directed_ring_matrix,
+    "complete": complete_matrix,
+}
+GRAPH_KINDS = tuple(_BUILDERS) + ("edges",)
+
+
+def make_graph(kind, p, edges=None, weights=None, directed=True, dtype=jnp.float32):
+    """A fixed-topology Graph by name (one of GRAPH_KINDS)."""
+    if kind == "edges":
+        if edges is None:
+            raise JaxsyncError("graph = 'edges' needs an 'edges' list of [i, j] pairs")
+        return _graph(edges_matrix(p, edges, weights, directed), "edges", dtype)
+    if kind not in _BUILDERS:
+        raise JaxsyncError(f"unknown graph kind {kind!r}; expected one of {', '.join(GRAPH_KINDS)}")
+    return _graph(_BUILDERS[kind](p), kind, dtype)
+
+
+def schedule(graphs, t_switch, dtype=jnp.float32):
+    """A switching topology: ``graphs[k]`` is in force from ``t_switch[k]`` on (t_switch[0] = 0)."""
+    Ws = [np.asarray(g.W[0] if isinstance(g, Graph) else g, np.float64) for g in graphs]
+    p = Ws[0].shape[0]
+    for k, W in enumerate(Ws):
+        if W.shape != (p, p):
+            raise JaxsyncError(f"switching schedule: graph {k} has shape {W.shape}, expected ({p}, {p})")
+    t = np.asarray(t_switch, np.float64)
+    if t.shape != (len(Ws),) or t[0] != 0.0 or np.any(np.diff(t) <= 0):
+        raise JaxsyncError(f"switching times must start at 0 and increase, one per graph; got {t.tolist()}")
+    return Graph(W=jnp.asarray(np.stack(Ws), dtype), t_switch=jnp.asarray(t, dtype), name="schedule")
+
+
+# ----------------------------------------------------------------------------- spectra
+
+
+def modified_laplacian(W, k1, k2):
+    """The block matrix L^p_{K1,−K2} = I ⊗ diag(k1) − W ⊗ diag(k2), shape (p n, p n)."""
+    W = jnp.asarray(W)
+    p = W.shape[-1]
+    return jnp.kron(jnp.eye(p, dtype=W.dtype), jnp.diag(k1)) - jnp.kron(W, jnp.diag(k2))
+
+
+def u_matrix(p, k2):
+    """U^p_{K2}: every block equal to diag(k2), shape (p n, p n)."""
+    return jnp.kron(jnp.ones((p, p)), jnp.diag(k2))
+
+
+def sync_basis(p, dtype=jnp.float64):
+    """V_sync: an orthonormal basis (p, p − 1) of the complement of 1/√p (Helmert construction)."""
+    V = np.zeros((p, p - 1))
+    for k in range(1, p):
+        V[:k, k - 1] = 1.0
+        V[k, k - 1] = -k
+        V[:, k - 1] /= math.sqrt(k * (k + 1))
+    return jnp.asarray(V, dtype)
+
+
+def per_joint_laplacian(W, k1, k2):
+    """L_k = k1_k I − k2_k W for each joint k; shape (n, p, p).  Diagonal gains decouple joints."""
+    W = jnp.asarray(W)
+    p = W.shape[-1]
+    return k1[:, None, None] * jnp.eye(p, dtype=W.dtype) - k2[:, None, None] * W
+
+
+def split_spectrum(W, k1, k2):
+    """Tracking gain D1 (n,) and synchronization gains D2 (n, p − 1) of the symmetric part of L.
+
+    D1 = [1]ᵀ L_sym [1] and D2 = eig(V_syncᵀ L_sym V_sync) per joint (Sec. "Contraction with
+    Multiple Time Scales"); for digraphs L_sym = (L + Lᵀ)/2 (the corollary on digraphs).
+    The split is exact when [1] is an eigenvector of L_sym (a regular graph).
+    """
+    Lk = per_joint_laplacian(W, k1, k2)
+    Ls = 0.5 * (Lk + jnp.swapaxes(Lk, -1, -2))
+    p = Ls.shape[-1]
+    one = jnp.ones((p,), Ls.dtype) / jnp.sqrt(jnp.asarray(p, Ls.dtype))
+    D1 = jnp.einsum("i,kij,j->k", one, Ls, one)
+    V = sync_basis(p, Ls.dtype)
+    D2 = jnp.linalg.eigvalsh(jnp.einsum("ia,kij,jb->kab", V, Ls, V))
+    return D1, D2
+
+
+def is_regular(W, tol=1e-9):
+    """True when [1] is an eigenvector of the symmetric part of W (equal row sums)."""
+    Ws = 0.5 * (np.asarray(W) + np.asarray(W).T)
+    rs = Ws.sum(axis=1)
+    return bool(np.ptp(rs) <= tol * max(1.0, np.abs(rs).max()))
+
+
+def is_balanced(W, tol=1e-9):
+    """In-degree equals out-degree at every node (row sums equal column sums)."""
+    W = np.asarray(W)
+    return bool(np.allclose(W.sum(axis=0), W.sum(axis=1), atol=tol))
+
+
+def analyze(W, k1, k2, tol=1e-9):
+    """Spectra of the network and which of the paper's conditions hold (a JSON-able dict).
+
+    W (p, p) is one coupling matrix (for a schedule, call once per graph); k1, k2 (n,).
+    """
+    W = np.asarray(W, np.float64)
+    k1 = np.asarray(k1, np.float64)
+    k2 = np.asarray(k2, np.float64)
+    p = W.shape[0]
+    Lk = np.asarray(per_joint_laplacian(jnp.asarray(W), jnp.asarray(k1), jnp.asarray(k2)))
+    Ls = 0.5 * (Lk + np.swapaxes(Lk, -1, -2))
+    eig_L = np.linalg.eigvalsh(Ls)
+    eig_LU = np.linalg.eigvalsh(Ls + k2[:, None, None] * np.ones((p, p)))
+    D1, D2 = (np.asarray(x) for x in split_spectrum(jnp.asarray(W), jnp.asarray(k1), jnp.asarray(k2)))
+    regular = is_regular(W)
+    balanced = is_balanced(W)
+    scale = max(1.0, float(np.abs(Ls).max()))
+    L_pos = bool(eig_L.min() > tol * scale)
+    D1_pos = bool(D1.min() > tol * scale)
+    D1_zero = bool(np.abs(D1).max() <= tol * scale)
+    D2_pos = bool(D2.min() > tol * scale)
+    LU_pos = bool(eig_LU.min() > tol * scale)
+    conditions = {
+        # Theorem (tracking_sync_conv): L > 0 ⇒ every robot tracks q_d exponentially.
+        "tracking_sync_conv": L_pos,
+        # Theorem (tracking_sync): L > 0 and D2 > 0 on a regular graph ⇒ exponential synchronization.
+        "tracking_sync": bool(L_pos and D2_pos and regular),
+        # Corollary (Corollary1): L + U_{K2} > 0 verifies Theorem (tracking_sync) without V_sync.
+        "corollary1": bool(L_pos and LU_pos and regular),
+        # Theorem (tracking_sync_unstable): indifferent tracking D1 = 0, L + U > 0, identical robots.
+        "tracking_sync_unstable": bool(D1_zero and LU_pos and regular),
+        "sync_faster_than_tracking": bool(D2.min() > D1.max()),
+    }
+    if L_pos and D2_pos and regular:
+        theorem = "tracking_sync"
+    elif D1_zero and LU_pos and regular:
+        theorem = "tracking_sync_unstable"
+    elif L_pos:
+        theorem = "tracking_sync_conv"
+    else:
+        theorem = None
+    return {
+        "p": p,
+        "dof": int(k1.shape[0]),
+        "regular": regular,
+        "balanced": balanced,
+        "symmetric": bool(np.allclose(W, W.T)),
+        "D1": D1.tolist(),
+        "D2": D2.tolist(),
+        "eig_L_sym": eig_L.tolist(),
+        "eig_L_plus_U": eig_LU.tolist(),
+        "conditions": conditions,
+        "theorem": theorem,
+        "split_exact": regular,
+    }
+
+
+def ring_spectrum(p, k1, k2):
+    """Closed form for the two-way ring: eig = k1 − 2 k2 cos(2πj/p), j = 0 … p − 1 (j = 0 is D1)."""
+    if p == 2:
+        return np.array([k1 - k2, k1 + k2])
+    j = np.arange(p)
+    return k1 - 2.0 * k2 * np.cos(2.0 * np.pi * j / p)
+
+
+def chain_spectrum(p, k1, k2):
+    """Closed form for the inline chain with end self-loops: eig = k1 − 2 k2 cos(πj/p) (j = 0 is D1)."""
+    j = np.arange(p)
+    return k1 - 2.0 * k2 * np.cos(np.pi * j / p)

@@ -1,0 +1,81 @@
+"""Desired trajectories q_d(t) written as closed-form expressions of t, with q̇_d, q̈_d by autodiff."""
+from __future__ import annotations
+
+import ast
+import math
+
+import jax
+import jax.numpy as jnp
+
+from jaxsync._tree import pytree_dataclass, static_field
+from jaxsync.errors import JaxsyncError
+
+_FUNCS = {
+    "sin": jnp.sin, "cos": jnp.cos, "tan": jnp.tan, "exp": jnp.exp, "log": jnp.log,
+    "sqrt": jnp.sqrt, "tanh": jnp.tanh, "sinh": jnp.sinh, "cosh": jnp.cosh,
+    "arctan": jnp.arctan, "abs": jnp.abs,
+}
+_CONSTS = {"pi": math.pi, "e": math.e}
+_BINOPS = {ast.Add: jnp.add, ast.Sub: jnp.subtract, ast.Mult: jnp.multiply, ast.Div: jnp.divide, ast.Pow: jnp.power}
+
+
+def _compile(expr: str, key: str):
+    """Parse an arithmetic expression of ``t`` into a function t -> value; refuses anything else."""
+    try:
+        tree = ast.parse(str(expr), mode="eval")
+    except SyntaxError as err:
+        raise JaxsyncError(f"{key}: reference expression {expr!r} does not parse ({err.msg})") from None
+
+    def build(node):
+        if isinstance(node, ast.Expression):
+            return build(node.body)
+        if isinstance(node, ast.Constant) and isinstance(node.value, (int, float)):
+            v = float(node.value)
+            return lambda t: jnp.asarray(v, t.dtype)
+        if isinstance(node, ast.Name):
+            if node.id == "t":
+                return lambda t: t
+            if node.id in _CONSTS:
+                v = _CONSTS[node.id]
+                return lambda t: jnp.asarray(v, t.dtype)
+            raise JaxsyncError(f"{key}: unknown name {node.id!r} in reference {expr!r}; use t, pi, e")
+        if isinstance(node, ast.BinOp) and type(node.op) in _BINOPS:
+            f, a, b = _BINOPS[type(node.op)], build(node.left), build(node.right)
+            return lambda t: f(a(t), b(t))
+        if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
+            a = build(node.operand)
+            return (lambda t: -a(t)) if isinstance(node.op, ast.USub) else a
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id in _FUNCS and len(node.args) == 1 and not node.keywords:
+            f, a = _FUNCS[node.func.id], build(node.args[0])
+            return lambda t: f(a(t))
+        raise JaxsyncError(f"{key}: reference {expr!r} may use only numbers, t, pi, e, + - * / ** and {', '.join(sorted(_FUNCS))}")
+
+    return build(tree)
+
+
+@pytree_dataclass
+class Reference:
+    """q_d(t) per joint from expression strings (static: the expressions are program structure)."""
+
+    exprs: tuple = static_field()
+
+    @classmethod
+    def create(cls, exprs, key="reference.q"):
+        exprs = tuple(str(e) for e in exprs)
+        for k, e in enumerate(exprs):
+            _compile(e, f"{key}[{k}]")  # validate now, with the key in the message
+        return cls(exprs=exprs)
+
+    @property
+    def dof(self):
+        return len(self.exprs)
+
+    def position(self, t):
+        fs = [_compile(e, "reference") for e in self.exprs]
+        return jnp.stack([f(t) for f in fs])
+
+    def __call__(self, t):
+        """(q_d, q̇_d, q̈_d) at time t (scalar array), each of shape (dof,)."""
+        vel = lambda tt: jax.jvp(self.position, (tt,), (jnp.ones_like(tt),))
+        (q, qd), (_, qdd) = jax.jvp(vel, (t,), (jnp.ones_like(t),))
+        return q, qd, qdd

@@ -1,0 +1,79 @@
+"""The one contract every robot model answers, whatever its backend."""
+from __future__ import annotations
+
+import abc
+
+import jax
+import jax.numpy as jnp
+
+from jaxsync._linalg import spd_solve
+
+
+class AbstractRobot(abc.ABC):
+    """A fully actuated Lagrangian robot  M(q) q̈ + C(q, q̇) q̇ + g(q) = τ  (eq. NL_single_compactCH5).
+
+    Methods take *one* robot's unbatched state, ``q`` and ``qd`` of shape (dof,);
+    networks batch them with ``jax.vmap`` over a stacked model (every parameter
+    array gains a leading robot axis).  ``coriolis`` returns C(q, q̇) v in the
+    Christoffel form, so that Ṁ − 2C is skew-symmetric.
+    """
+
+    dof: int  # static, set by each model
+
+    @abc.abstractmethod
+    def mass(self, q):
+        """Inertia matrix M(q), shape (dof, dof)."""
+
+    @abc.abstractmethod
+    def coriolis(self, q, qd, v):
+        """C(q, q̇) v with Christoffel-symbol C, shape (dof,)."""
+
+    @abc.abstractmethod
+    def gravity(self, q):
+        """g(q) = ∂V/∂q, shape (dof,)."""
+
+    def potential(self, q):
+        """Potential energy V(q) (scalar); zero for robots without gravity."""
+        return jnp.zeros((), q.dtype)
+
+    def forward_dynamics(self, q, qd, tau):
+        """q̈ = M(q)^{-1} (τ − C(q, q̇) q̇ − g(q))."""
+        return spd_solve(self.mass(q), tau - self.coriolis(q, qd, qd) - self.gravity(q))
+
+    def energy(self, q, qd):
+        """Total mechanical energy ½ q̇ᵀ M q̇ + V(q)."""
+        return 0.5 * qd @ (self.mass(q) @ qd) + self.potential(q)
+
+    # Models that are linear in a parameter vector (for adaptive control) override these.
+    def regressor(self, q, qd, v, a):
+        """Y(q, q̇, v, a) with M(q) a + C(q, q̇) v + g(q) = Y θ, shape (dof, n_params)."""
+        raise NotImplementedError(f"{type(self).__name__} has no parameter regressor")
+
+    def parameters(self):
+        """The true parameter vector θ of the regressor, shape (n_params,)."""
+        raise NotImplementedError(f"{type(self).__name__} has no parameter regressor")
+
+    def scaled(self, factor):
+        """A heterogeneous variant with every physical parameter multiplied by ``factor``."""
+        raise NotImplementedError(f"{type(self).__name__} cannot be scaled")
+
+
+def christoffel_coriolis(mass_fn, q, qd, v):
+    """Reference C(q, q̇) v from autodiff of M alone (Christoffel symbols of the first kind).
+
+    (C v)_i = ½ [ (∂M/∂q · q̇) v + (∂M/∂q · v) q̇ − ∇_q (vᵀ M(q) q̇) ]_i.
+    Independent of any hand-written model, so tests use it as a reference.
+    """
+    _, dM_qd = jax.jvp(mass_fn, (q,), (qd,))
+    _, dM_v = jax.jvp(mass_fn, (q,), (v,))
+    grad_term = jax.grad(lambda x: v @ (mass_fn(x) @ qd))(q)
+    return 0.5 * (dM_qd @ v + dM_v @ qd - grad_term)
+
+
+def stack(robots):
+    """Stack same-class robots into one model whose arrays have a leading robot axis."""
+    robots = list(robots)
+    kinds = {type(r) for r in robots}
+    if len(kinds) != 1:
+        raise ValueError(f"robots of one group must share one model class; got {sorted(k.__name__ for k in kinds)}")
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *robots)

@@ -1,0 +1,96 @@
+"""A fully actuated cart carrying a double inverted pendulum (3 DOF).
+
+The paper's four-robot simulation (Sec. "Tracking Synchronization of Four Robots")
+uses this robot but defers its physical parameters to Chung's thesis; the values
+below are our choice, stated here and in the scenario file.  Coordinates
+q = (x, θ1, θ2): cart position [m], link-1 angle from the upward vertical [rad],
+link-2 angle relative to link 1 [rad] (a hinge, as in the MJCF twin).  Links are
+uniform rods (centre of mass at mid-length, I = m l² / 12 about it).  Frictionless.
+
+With b1 = m1 lc1 + m2 l1, b2 = m2 lc2, b3 = m2 l1 lc2:
+    M11 = m0 + m1 + m2, M12 = b1 cos θ1 + b2 cos(θ1+θ2), M13 = b2 cos(θ1+θ2),
+    M22 = I1 + m1 lc1² + I2 + m2 (l1² + lc2²) + 2 b3 cos θ2,
+    M23 = I2 + m2 lc2² + b3 cos θ2, M33 = I2 + m2 lc2²,
+    V = g (b1 cos θ1 + b2 cos(θ1+θ2)).
+"""
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from jaxsync._tree import pytree_dataclass, replace
+from jaxsync.robots.base import AbstractRobot
+
+# Chosen parameters (SI): a 2 kg cart carrying 1.0 kg / 0.6 m and 0.8 kg / 0.5 m rods.
+DEFAULT = dict(m0=2.0, m1=1.0, m2=0.8, l1=0.6, l2=0.5, grav=9.81)
+_SCALED = ("m0", "m1", "m2", "l1", "l2")
+
+
+@pytree_dataclass
+class CartDoublePendulum(AbstractRobot):
+    m0: jnp.ndarray
+    m1: jnp.ndarray
+    m2: jnp.ndarray
+    l1: jnp.ndarray
+    l2: jnp.ndarray
+    grav: jnp.ndarray
+
+    dof = 3
+
+    @classmethod
+    def create(cls, dtype=jnp.float32, **overrides):
+        unknown = set(overrides) - set(DEFAULT)
+        if unknown:
+            raise ValueError(f"unknown cart-pendulum parameter(s) {sorted(unknown)}; expected some of {sorted(DEFAULT)}")
+        vals = {**DEFAULT, **overrides}
+        return cls(**{k: jnp.asarray(v, dtype) for k, v in vals.items()})
+
+    def _consts(self):
+        lc1, lc2 = 0.5 * self.l1, 0.5 * self.l2
+        I1, I2 = self.m1 * self.l1**2 / 12, self.m2 * self.l2**2 / 12
+        b1 = self.m1 * lc1 + self.m2 * self.l1
+        b2 = self.m2 * lc2
+        b3 = self.m2 * self.l1 * lc2
+        j33 = I2 + self.m2 * lc2**2
+        j22 = I1 + self.m1 * lc1**2 + j33 + self.m2 * self.l1**2
+        return b1, b2, b3, j22, j33
+
+    def mass(self, q):
+        b1, b2, b3, j22, j33 = self._consts()
+        c1, c2, c12 = jnp.cos(q[1]), jnp.cos(q[2]), jnp.cos(q[1] + q[2])
+        m11 = self.m0 + self.m1 + self.m2
+        m12 = b1 * c1 + b2 * c12
+        m13 = b2 * c12
+        m22 = j22 + 2 * b3 * c2
+        m23 = j33 + b3 * c2
+        return jnp.stack([
+            jnp.stack([m11, m12, m13]),
+            jnp.stack([m12, m22, m23]),
+            jnp.stack([m13, m23, j33]),
+        ])
+
+    def coriolis(self, q, qd, v):
+        b1, b2, b3, _, _ = self._consts()
+        A = b1 * jnp.sin(q[1])
+        B = b2 * jnp.sin(q[1] + q[2])
+        Cc = b3 * jnp.sin(q[2])
+        w = qd[1] + qd[2]
+        z = v[1] + v[2]
+        return jnp.stack([
+            -A * qd[1] * v[1] - B * w * z,
+            -Cc * (qd[2] * v[1] + qd[1] * v[2] + qd[2] * v[2]),
+            Cc * qd[1] * v[1],
+        ])
+
+    def gravity(self, q):
+        b1, b2, _, _, _ = self._consts()
+        s12 = b2 * jnp.sin(q[1] + q[2])
+        return -self.grav * jnp.stack([jnp.zeros_like(s12), b1 * jnp.sin(q[1]) + s12, s12])
+
+    def potential(self, q):
+        b1, b2, _, _, _ = self._consts()
+        return self.grav * (b1 * jnp.cos(q[1]) + b2 * jnp.cos(q[1] + q[2]))
+
+    def scaled(self, factor):
+        # The paper's ten-robot groups: "all the physical parameters ... twice larger";
+        # masses and lengths are multiplied, gravity is not a robot parameter.
+        return replace(self, **{k: getattr(self, k) * factor for k in _SCALED})

@@ -1,0 +1,44 @@
+"""A constant-inertia robot: M = diag(m), C = 0, g = 0.
+
+The closed loop of the synchronization law is then linear, m ṡ + L s = 0 per
+joint, so the convergence rates are exactly eig(L)/m — a sharp test of the
+whole pipeline.
+"""
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from jaxsync._tree import pytree_dataclass, replace, static_field
+from jaxsync.robots.base import AbstractRobot
+
+
+@pytree_dataclass
+class PointMass(AbstractRobot):
+    m: jnp.ndarray  # (dof,) positive masses / inertias
+    dof: int = static_field(default=1)
+
+    @classmethod
+    def create(cls, dof=2, m=1.0, dtype=jnp.float32):
+        m = jnp.broadcast_to(jnp.asarray(m, dtype), (dof,))
+        return cls(m=m, dof=dof)
+
+    def mass(self, q):
+        return jnp.diag(self.m)
+
+    def coriolis(self, q, qd, v):
+        return jnp.zeros_like(v)
+
+    def gravity(self, q):
+        return jnp.zeros_like(q)
+
+    def forward_dynamics(self, q, qd, tau):
+        return tau / self.m
+
+    def regressor(self, q, qd, v, a):
+        return jnp.diag(a)
+
+    def parameters(self):
+        return self.m
+
+    def scaled(self, factor):
+        return replace(self, m=self.m * factor)

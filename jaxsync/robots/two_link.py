@@ -1,0 +1,79 @@
+"""The two-link planar manipulator of Slotine & Li, Applied Nonlinear Control (1991), Sec. 9.2.
+
+Horizontal plane (no gravity).  The textbook parameterization (p. 396):
+    a1 = I1 + m1 lc1² + Ie + me lce² + me l1²,   a2 = Ie + me lce²,
+    a3 = me l1 lce cos δe,                          a4 = me l1 lce sin δe,
+    M11 = a1 + 2 a3 cos q2 + 2 a4 sin q2,  M12 = a2 + a3 cos q2 + a4 sin q2,  M22 = a2,
+    h = a3 sin q2 − a4 cos q2,  C = [[−h q̇2, −h (q̇1 + q̇2)], [h q̇1, 0]].
+Default values are the book's: m1 = 1, l1 = 1, me = 2, δe = 30°, I1 = 0.12,
+lc1 = 0.5, Ie = 0.25, lce = 0.6 (SI units).
+"""
+from __future__ import annotations
+
+import math
+
+import jax.numpy as jnp
+
+from jaxsync._tree import pytree_dataclass, replace
+from jaxsync.robots.base import AbstractRobot
+
+SLOTINE_LI = dict(m1=1.0, l1=1.0, me=2.0, delta_e=math.radians(30.0), I1=0.12, lc1=0.5, Ie=0.25, lce=0.6)
+
+
+@pytree_dataclass
+class TwoLinkArm(AbstractRobot):
+    m1: jnp.ndarray
+    l1: jnp.ndarray
+    me: jnp.ndarray
+    delta_e: jnp.ndarray
+    I1: jnp.ndarray
+    lc1: jnp.ndarray
+    Ie: jnp.ndarray
+    lce: jnp.ndarray
+
+    dof = 2
+
+    @classmethod
+    def create(cls, dtype=jnp.float32, **overrides):
+        """The textbook arm, with any parameter overridden by keyword."""
+        unknown = set(overrides) - set(SLOTINE_LI)
+        if unknown:
+            raise ValueError(f"unknown two-link parameter(s) {sorted(unknown)}; expected some of {sorted(SLOTINE_LI)}")
+        vals = {**SLOTINE_LI, **overrides}
+        return cls(**{k: jnp.asarray(v, dtype) for k, v in vals.items()})
+
+    def parameters(self):
+        """(a1, a2, a3, a4) of the textbook."""
+        a2 = self.Ie + self.me * self.lce**2
+        a1 = self.I1 + self.m1 * self.lc1**2 + a2 + self.me * self.l1**2
+        a3 = self.me * self.l1 * self.lce * jnp.cos(self.delta_e)
+        a4 = self.me * self.l1 * self.lce * jnp.sin(self.delta_e)
+        return jnp.stack([a1, a2, a3, a4])
+
+    def mass(self, q):
+        a1, a2, a3, a4 = self.parameters()
+        c2, s2 = jnp.cos(q[1]), jnp.sin(q[1])
+        m12 = a2 + a3 * c2 + a4 * s2
+        return jnp.stack([jnp.stack([a1 + 2 * a3 * c2 + 2 * a4 * s2, m12]), jnp.stack([m12, a2])])
+
+    def coriolis(self, q, qd, v):
+        _, _, a3, a4 = self.parameters()
+        h = a3 * jnp.sin(q[1]) - a4 * jnp.cos(q[1])
+        return jnp.stack([-h * (qd[1] * v[0] + (qd[0] + qd[1]) * v[1]), h * qd[0] * v[0]])
+
+    def gravity(self, q):
+        return jnp.zeros_like(q)
+
+    def regressor(self, q, qd, v, a):
+        """Y with M(q) a + C(q, q̇) v = Y (a1, a2, a3, a4)ᵀ (Slotine & Li, eq. 9.23 form)."""
+        c2, s2 = jnp.cos(q[1]), jnp.sin(q[1])
+        w1 = qd[1] * v[0] + (qd[0] + qd[1]) * v[1]
+        z = jnp.zeros_like(a[0])
+        row1 = jnp.stack([a[0], a[1], (2 * a[0] + a[1]) * c2 - w1 * s2, (2 * a[0] + a[1]) * s2 + w1 * c2])
+        row2 = jnp.stack([z, a[0] + a[1], a[0] * c2 + qd[0] * v[0] * s2, a[0] * s2 - qd[0] * v[0] * c2])
+        return jnp.stack([row1, row2])
+
+    def scaled(self, factor):
+        # Masses, lengths and inertias all multiplied (the paper's "all physical parameters");
+        # the offset angle δe is not a physical size and is kept.
+        return replace(self, **{k: getattr(self, k) * factor for k in SLOTINE_LI if k != "delta_e"})

@@ -1,0 +1,351 @@
+"""Scenario files: one TOML file describes a simulation completely (README documents each key).
+
+``load`` reads a shipped name or a path and applies ``--set`` overrides; ``build`` validates
+every key and turns the dict into arrays: a Network, a SimConfig, the sampled initial
+states and disturbances of every seed.
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+import importlib.resources
+import math
+import pathlib
+import tomllib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsync.control import Gains
+from jaxsync.errors import JaxsyncError
+from jaxsync.graphs import GRAPH_KINDS, make_graph, schedule
+from jaxsync.reference import Reference
+from jaxsync.robots import MODELS, stack
+from jaxsync.sim import INTEGRATORS, Disturbance, Group, Network, SimConfig, State
+
+# Every key a scenario may hold; a dict value is a sub-table, None a leaf.
+_GROUP_KEYS = {
+    "name": None,
+    "robot": {"model": None, "count": None, "params": "any", "scale": None, "file": None},
+    "graph": {"kind": None, "edges": None, "weights": None, "directed": None, "schedule": None},
+    "gains": {"k1": None, "k2": None, "lam": None, "mask": None},
+    "initial": {"q": None, "qd": None, "q_spread": None, "qd_spread": None},
+    "disturbance": {"amplitude": None, "omega_min": None, "omega_max": None},
+}
+SCHEMA = {
+    "name": None,
+    "description": None,
+    "sim": {"dt": None, "duration": None, "integrator": None, "dtype": None, "seeds": None, "seed": None, "log_every": None},
+    "reference": {"q": None},
+    "groups": "groups",
+    **{k: v for k, v in _GROUP_KEYS.items() if k != "name"},
+}
+SHIPPED = ("four-robot",)  # extended as scenarios ship; see list_scenarios()
+
+
+def list_scenarios():
+    """Names of the scenarios shipped with the package."""
+    root = importlib.resources.files("jaxsync") / "scenarios"
+    return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
+
+
+def _check_keys(d, schema, where):
+    if not isinstance(d, dict):
+        raise JaxsyncError(f"scenario key '{where}' must be a table; got {d!r}")
+    for k, v in d.items():
+        path = f"{where}.{k}" if where else k
+        if k not in schema:
+            known = ", ".join(sorted(schema))
+            raise JaxsyncError(f"unknown scenario key '{path}' (known here: {known})")
+        sub = schema[k]
+        if isinstance(sub, dict):
+            _check_keys(v, sub, path)
+        elif sub == "groups":
+            if not isinstance(v, list) or not v:
+                raise JaxsyncError(f"scenario key '{path}' must be a non-empty array of tables [[groups]]")
+            for i, g in enumerate(v):
+                _check_keys(g, _GROUP_KEYS, f"{path}.{i}")
+
+
+def parse_value(text):
+    """A --set VALUE: a TOML value (numbers, arrays, quoted strings, booleans); a bare word is a string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def set_key(d, dotted, value):
+    """Set a dotted path (numeric parts index arrays) in a nested dict, creating tables as needed."""
+    parts = dotted.split(".")
+    node = d
+    for i, part in enumerate(parts[:-1]):
+        nxt = parts[i + 1]
+        if isinstance(node, list):
+            try:
+                node = node[int(part)]
+            except (ValueError, IndexError):
+                raise JaxsyncError(f"--set {dotted}: '{part}' is not an index into the {len(node)} entries there") from None
+            continue
+        if part not in node:
+            node[part] = [] if nxt.isdigit() else {}
+        node = node[part]
+    last = parts[-1]
+    if isinstance(node, list):
+        try:
+            node[int(last)] = value
+        except (ValueError, IndexError):
+            raise JaxsyncError(f"--set {dotted}: '{last}' is not an index into the {len(node)} entries there") from None
+    else:
+        node[last] = value
+
+
+def load(name_or_path, overrides=()):
+    """The scenario dict for a shipped name or a TOML path, with ``KEY=VALUE`` overrides applied."""
+    path = pathlib.Path(str(name_or_path))
+    if path.suffix == ".toml" or path.exists():
+        if not path.exists():
+            raise JaxsyncError(f"scenario file {str(path)!r} does not exist")
+        text = path.read_text()
+        source = str(path)
+    else:
+        res = importlib.resources.files("jaxsync") / "scenarios" / f"{name_or_path}.toml"
+        if not res.is_file():
+            raise JaxsyncError(f"unknown scenario {name_or_path!r}; shipped: {', '.join(list_scenarios())}, or give a .toml path")
+        text = res.read_text()
+        source = f"jaxsync/scenarios/{name_or_path}.toml"
+    try:
+        d = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise JaxsyncError(f"scenario {source}: not valid TOML ({err})") from None
+    for item in overrides:
+        if "=" not in item:
+            raise JaxsyncError(f"--set expects KEY=VALUE; got {item!r}")
+        key, text_value = item.split("=", 1)
+        set_key(d, key.strip(), parse_value(text_value.strip()))
+    _check_keys(d, SCHEMA, "")
+    return d
+
+
+# ----------------------------------------------------------------------------- build
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+    """Everything a rollout needs, plus the dict it came from."""
+
+    spec: dict
+    network: Network
+    cfg: SimConfig
+    x0: State  # leading seed axis (B,)
+    dist: tuple  # per group Disturbance with leading seed axis, or None
+    dtype: object
+    seeds: int
+
+
+def _get(d, key, default, where):
+    v = d.get(key, default)
+    if v is None:
+        raise JaxsyncError(f"scenario key '{where}.{key}' is required")
+    return v
+
+
+def _number(v, where, positive=False, integer=False):
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise JaxsyncError(f"scenario key '{where}' must be a number; got {v!r}")
+    if integer and int(v) != v:
+        raise JaxsyncError(f"scenario key '{where}' must be an integer; got {v!r}")
+    if not math.isfinite(v) or (positive and v <= 0):
+        raise JaxsyncError(f"scenario key '{where}' must be {'a positive' if positive else 'a finite'} number; got {v!r}")
+    return int(v) if integer else float(v)
+
+
+def _per_joint(v, n, where, p=None):
+    """A number, an (n,) list, or (when p is given) a (p, n) list → float64 array (p, n) or (n,)."""
+    a = np.asarray(v, np.float64) if not isinstance(v, str) else None
+    if a is None or a.dtype == object:
+        raise JaxsyncError(f"scenario key '{where}' must be numbers; got {v!r}")
+    if not np.all(np.isfinite(a)):
+        raise JaxsyncError(f"scenario key '{where}' holds NaN or infinite values: {a.tolist()}")
+    if a.ndim == 0:
+        a = np.full((n,), float(a))
+    if p is None:
+        if a.shape != (n,):
+            raise JaxsyncError(f"scenario key '{where}' must be a number or {n} per-joint values; got shape {list(a.shape)}")
+        return a
+    if a.shape == (n,):
+        return np.broadcast_to(a, (p, n)).copy()
+    if a.shape != (p, n):
+        raise JaxsyncError(f"scenario key '{where}' must be a number, {n} per-joint values or a {p}×{n} array; got shape {list(a.shape)}")
+    return a
+
+
+ROBOT_BUILDERS = {}  # model name -> callable(spec: dict, dtype, where) -> one robot (backends register here)
+
+
+def _build_robot(spec, dtype, where):
+    model = spec.get("model")
+    if model in ROBOT_BUILDERS:
+        return ROBOT_BUILDERS[model](spec, dtype, where)
+    if model not in MODELS:
+        known = sorted(set(MODELS) | set(ROBOT_BUILDERS))
+        raise JaxsyncError(f"scenario key '{where}.model' = {model!r} is not a known robot; expected one of {', '.join(known)}")
+    params = dict(spec.get("params", {}))
+    cls = MODELS[model]
+    try:
+        if model == "point-mass":
+            dof = _number(params.pop("dof", 2), f"{where}.params.dof", positive=True, integer=True)
+            m = params.pop("m", 1.0)
+            if params:
+                raise JaxsyncError(f"unknown point-mass parameter(s) {sorted(params)}; expected dof, m")
+            m_arr = _per_joint(m, dof, f"{where}.params.m")
+            if np.any(m_arr <= 0):
+                raise JaxsyncError(f"scenario key '{where}.params.m' must be positive; got {m_arr.tolist()}")
+            return cls.create(dof=dof, m=m_arr, dtype=dtype)
+        for k, v in params.items():
+            _number(v, f"{where}.params.{k}", positive=(k != "delta_e"))
+        return cls.create(dtype=dtype, **params)
+    except ValueError as err:
+        raise JaxsyncError(f"{where}.params: {err}") from None
+
+
+def _build_graph(spec, p, dtype, where):
+    if "schedule" in spec:
+        sched = spec["schedule"]
+        if not isinstance(sched, list) or not sched:
+            raise JaxsyncError(f"scenario key '{where}.schedule' must be a list of {{t = …, kind = …}} tables")
+        graphs, times = [], []
+        for k, item in enumerate(sched):
+            if not isinstance(item, dict) or "t" not in item:
+                raise JaxsyncError(f"scenario key '{where}.schedule.{k}' must be a table with a switch time 't'")
+            sub = {kk: vv for kk, vv in item.items() if kk != "t"}
+            graphs.append(_build_graph(sub, p, dtype, f"{where}.schedule.{k}"))
+            times.append(_number(item["t"], f"{where}.schedule.{k}.t"))
+        return schedule(graphs, times, dtype)
+    kind = spec.get("kind", "ring")
+    if kind not in GRAPH_KINDS:
+        raise JaxsyncError(f"scenario key '{where}.kind' = {kind!r}; expected one of {', '.join(GRAPH_KINDS)}")
+    edges = spec.get("edges")
+    if kind == "edges" and edges is None:
+        raise JaxsyncError(f"scenario key '{where}.edges' is required when kind = 'edges'")
+    return make_graph(kind, p, edges=edges, weights=spec.get("weights"), directed=bool(spec.get("directed", True)), dtype=dtype)
+
+
+def _group_specs(d):
+    if "groups" in d:
+        for k in ("robot", "graph", "gains", "initial", "disturbance"):
+            if k in d:
+                raise JaxsyncError(f"scenario has both [[groups]] and a top-level [{k}] table; put '{k}' inside each group")
+        return [(g, f"groups.{i}") for i, g in enumerate(d["groups"])]
+    top = {k: d[k] for k in ("robot", "graph", "gains", "initial", "disturbance") if k in d}
+    return [(top, "")]
+
+
+def _pfx(where, key):
+    return f"{where}.{key}" if where else key
+
+
+def build(d):
+    """Validate a scenario dict and build its arrays (see the README for every key)."""
+    sim = d.get("sim", {})
+    dtype_name = sim.get("dtype", "float32")
+    if dtype_name not in ("float32", "float64"):
+        raise JaxsyncError(f"scenario key 'sim.dtype' = {dtype_name!r}; expected 'float32' or 'float64'")
+    if dtype_name == "float64" and not jax.config.jax_enable_x64:
+        raise JaxsyncError("sim.dtype = 'float64' needs 64-bit JAX: call jax.config.update('jax_enable_x64', True) first (the jaxsync command does this for you)")
+    dtype = jnp.float64 if dtype_name == "float64" else jnp.float32
+    dt = _number(sim.get("dt", 0.01), "sim.dt", positive=True)
+    duration = _number(sim.get("duration", 10.0), "sim.duration", positive=True)
+    integrator = sim.get("integrator", "rk4")
+    if integrator not in INTEGRATORS:
+        raise JaxsyncError(f"scenario key 'sim.integrator' = {integrator!r}; expected one of {', '.join(INTEGRATORS)}")
+    seeds = _number(sim.get("seeds", 16), "sim.seeds", positive=True, integer=True)
+    seed = _number(sim.get("seed", 0), "sim.seed", integer=True)
+    log_every = _number(sim.get("log_every", 1), "sim.log_every", positive=True, integer=True)
+    steps = int(round(duration / dt))
+    steps = max(log_every, (steps // log_every) * log_every)
+
+    ref_q = _get(d.get("reference", {}), "q", None, "reference")
+    if not isinstance(ref_q, list) or not ref_q:
+        raise JaxsyncError(f"scenario key 'reference.q' must be a list of per-joint expressions of t; got {ref_q!r}")
+    reference = Reference.create(ref_q)
+    n_ref = reference.dof
+
+    groups, inits, dists = [], [], []
+    for g, (spec, where) in enumerate(_group_specs(d)):
+        rspec = spec.get("robot", {})
+        count = _number(_get(rspec, "count", None, _pfx(where, "robot")), _pfx(where, "robot.count"), positive=True, integer=True)
+        base = _build_robot(rspec, dtype, _pfx(where, "robot"))
+        n = base.dof
+        if n != n_ref:
+            raise JaxsyncError(f"{_pfx(where, 'robot')}: robot has {n} joints but reference.q has {n_ref} expressions")
+        scale = np.asarray(rspec.get("scale", 1.0), np.float64)
+        if scale.ndim == 0:
+            scale = np.full((count,), float(scale))
+        if scale.shape != (count,) or np.any(scale <= 0) or not np.all(np.isfinite(scale)):
+            raise JaxsyncError(f"scenario key '{_pfx(where, 'robot.scale')}' must be a positive number or {count} positive per-robot factors; got {rspec.get('scale')!r}")
+        robots = stack([base if s == 1.0 else base.scaled(float(s)) for s in scale])
+        graph = _build_graph(spec.get("graph", {}), count, dtype, _pfx(where, "graph"))
+        gspec = spec.get("gains", {})
+        gains = Gains.create(
+            n,
+            _get(gspec, "k1", None, _pfx(where, "gains")),
+            _get(gspec, "k2", 0.0, _pfx(where, "gains")),
+            _get(gspec, "lam", None, _pfx(where, "gains")),
+            gspec.get("mask"),
+            dtype=dtype,
+            key=_pfx(where, "gains"),
+        )
+        groups.append(Group(robots=robots, graph=graph, gains=gains, name=str(spec.get("name", f"group{g}"))))
+        ispec = spec.get("initial", {})
+        w = _pfx(where, "initial")
+        inits.append(dict(
+            q=None if "q" not in ispec else _per_joint(ispec["q"], n, f"{w}.q", p=count),
+            qd=None if "qd" not in ispec else _per_joint(ispec["qd"], n, f"{w}.qd", p=count),
+            q_spread=_per_joint(ispec.get("q_spread", 0.0), n, f"{w}.q_spread"),
+            qd_spread=_per_joint(ispec.get("qd_spread", 0.0), n, f"{w}.qd_spread"),
+        ))
+        dspec = spec.get("disturbance", {})
+        w = _pfx(where, "disturbance")
+        amp = _per_joint(dspec.get("amplitude", 0.0), n, f"{w}.amplitude")
+        wmin = _number(dspec.get("omega_min", 0.5), f"{w}.omega_min", positive=True)
+        wmax = _number(dspec.get("omega_max", 5.0), f"{w}.omega_max", positive=True)
+        if wmax < wmin:
+            raise JaxsyncError(f"scenario key '{w}.omega_max' = {wmax} must be >= omega_min = {wmin}")
+        dists.append(None if not np.any(amp) else (amp, wmin, wmax))
+
+    network = Network(groups=tuple(groups), reference=reference)
+    cfg = SimConfig(dt=jnp.asarray(dt, dtype), steps=steps, integrator=integrator, log_every=log_every)
+    x0, dist = sample(network, inits, dists, seeds, seed, dtype)
+    return Scenario(spec=copy.deepcopy(d), network=network, cfg=cfg, x0=x0, dist=dist, dtype=dtype, seeds=seeds)
+
+
+def seed_keys(seed, seeds, offset=0):
+    """Deterministic per-seed keys: seed index k always gets fold_in(PRNGKey(seed), k)."""
+    base = jax.random.PRNGKey(seed)
+    return jax.vmap(lambda k: jax.random.fold_in(base, k))(jnp.arange(offset, offset + seeds))
+
+
+def sample(network, inits, dists, seeds, seed, dtype, offset=0):
+    """Initial states and disturbances of seeds offset … offset + seeds − 1."""
+    keys = seed_keys(seed, seeds, offset)
+    q_des0 = np.asarray(network.reference.position(jnp.asarray(0.0, dtype)), np.float64)
+    qs, qds, ds = [], [], []
+    for g, (group, init, dist) in enumerate(zip(network.groups, inits, dists)):
+        p, n = group.p, group.dof
+        kq, kv, ka, kb = (jax.vmap(lambda k: jax.random.fold_in(k, 4 * g + j))(keys) for j in range(4))
+        q_center = np.broadcast_to(q_des0, (p, n)) if init["q"] is None else init["q"]
+        qd_center = np.zeros((p, n)) if init["qd"] is None else init["qd"]
+        uq = jax.vmap(lambda k: jax.random.uniform(k, (p, n), dtype, -1.0, 1.0))(kq)
+        uv = jax.vmap(lambda k: jax.random.uniform(k, (p, n), dtype, -1.0, 1.0))(kv)
+        qs.append(jnp.asarray(q_center, dtype) + uq * jnp.asarray(init["q_spread"], dtype))
+        qds.append(jnp.asarray(qd_center, dtype) + uv * jnp.asarray(init["qd_spread"], dtype))
+        if dist is None:
+            ds.append(None)
+        else:
+            amp, wmin, wmax = dist
+            om = jax.vmap(lambda k: jax.random.uniform(k, (p, n), dtype, wmin, wmax))(ka)
+            ph = jax.vmap(lambda k: jax.random.uniform(k, (p, n), dtype, 0.0, 2 * math.pi))(kb)
+            ds.append(Disturbance(amp=jnp.broadcast_to(jnp.asarray(amp, dtype), (seeds, p, n)), omega=om, phase=ph))
+    return State(q=tuple(qs), qd=tuple(qds)), (tuple(ds) if any(x is not None for x in ds) else None)

@@ -1,0 +1,205 @@
+"""The batched rollout: one jitted ``lax.scan`` over time, robots vmapped inside, seeds on top.
+
+State of one seed: per group, q and q̇ of shape (p, n).  Each step evaluates the reference
+once (shared by every robot and seed), the composite variables s of every robot, the
+coupling as one matmul W @ s, the torques and the forward dynamics — one fused XLA
+program, no host callbacks.  Logs are decimated with a nested scan (the inner scan runs
+``log_every`` steps and emits nothing), so memory grows with the number of log points only.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jaxsync._tree import pytree_dataclass, static_field
+from jaxsync.control import Gains, group_torques
+from jaxsync.graphs import Graph
+from jaxsync.reference import Reference
+from jaxsync.robots.base import AbstractRobot
+
+INTEGRATORS = ("rk4", "semi-implicit-euler")
+DIVERGENCE_BOUND = 1e6  # |q| or |q̇| beyond this counts as a blow-up
+
+
+@pytree_dataclass
+class Group:
+    """p robots of one model class on one graph with one set of gains."""
+
+    robots: AbstractRobot  # stacked: every parameter array has a leading robot axis (p,)
+    graph: Graph
+    gains: Gains
+    name: str = static_field(default="group")
+
+    @property
+    def p(self):
+        return self.graph.p
+
+    @property
+    def dof(self):
+        return self.robots.dof
+
+
+@pytree_dataclass
+class Network:
+    groups: tuple  # of Group
+    reference: Reference
+
+
+@pytree_dataclass
+class Disturbance:
+    """Bounded, non-identical disturbance torques d_i(t) = a ⊙ sin(ω t + φ), per robot and joint."""
+
+    amp: jnp.ndarray  # (p, n)
+    omega: jnp.ndarray  # (p, n)
+    phase: jnp.ndarray  # (p, n)
+
+    def __call__(self, t):
+        return self.amp * jnp.sin(self.omega * t + self.phase)
+
+
+@pytree_dataclass
+class State:
+    q: tuple  # per group (p, n)
+    qd: tuple  # per group (p, n)
+
+
+@pytree_dataclass
+class SimConfig:
+    dt: jnp.ndarray  # scalar step size [s]
+    steps: int = static_field()
+    integrator: str = static_field(default="rk4")
+    log_every: int = static_field(default=1)
+    log_states: bool = static_field(default=True)
+
+    @property
+    def n_logs(self):
+        return self.steps // self.log_every + 1
+
+
+@pytree_dataclass
+class Trajectory:
+    t: jnp.ndarray  # (T,)
+    q: tuple  # per group (..., T, p, n), or () when states are not logged
+    qd: tuple
+    sync_error: jnp.ndarray  # (..., T): ‖V_syncᵀ{q}‖ summed in quadrature over groups
+    tracking_error: jnp.ndarray  # (..., T): ‖{q} − [1] q_d‖ over every robot
+    diverged_at: jnp.ndarray  # (...,) int32: first log index with a non-finite or blown-up state, −1 if none
+
+
+def _safe_norm(x, axes):
+    """‖x‖ with a finite gradient at x = 0 (sync errors reach exactly zero)."""
+    sq = jnp.sum(x * x, axis=axes)
+    pos = sq > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
+
+
+def errors(network, t, state):
+    """(sync_error, tracking_error) of one seed at time t."""
+    q_des = network.reference.position(t)
+    sync_sq, track_sq = 0.0, 0.0
+    for q in state.q:
+        dev = q - jnp.mean(q, axis=0, keepdims=True)
+        sync_sq = sync_sq + jnp.sum(dev * dev)
+        err = q - q_des
+        track_sq = track_sq + jnp.sum(err * err)
+    both = jnp.stack([sync_sq, track_sq])
+    pos = both > 0
+    out = jnp.where(pos, jnp.sqrt(jnp.where(pos, both, 1.0)), 0.0)
+    return out[0], out[1]
+
+
+def accelerations(network, t, state, dist):
+    """q̈ of every robot of every group for one seed; ``dist`` is a tuple of Disturbance or None."""
+    q_des, qd_des, qdd_des = network.reference(t)
+    out = []
+    for g, group in enumerate(network.groups):
+        q, qd = state.q[g], state.qd[g]
+        W = group.graph.at(t)
+        tau, _ = group_torques(group.robots, group.gains, W, q, qd, q_des, qd_des, qdd_des)
+        if dist is not None and dist[g] is not None:
+            tau = tau + dist[g](t)
+        out.append(jax.vmap(lambda r, a, b, c: r.forward_dynamics(a, b, c))(group.robots, q, qd, tau))
+    return tuple(out)
+
+
+def _step(network, cfg, t, state, dist):
+    dt = cfg.dt
+    if cfg.integrator == "semi-implicit-euler":
+        qdd = accelerations(network, t, state, dist)
+        qd = tuple(v + dt * a for v, a in zip(state.qd, qdd))
+        q = tuple(x + dt * v for x, v in zip(state.q, qd))
+        return State(q=q, qd=qd)
+
+    # Classical RK4 on (q, q̇).
+    def f(tt, s):
+        return s.qd, accelerations(network, tt, s, dist)
+
+    def axpy(a, dx, s):
+        return State(
+            q=tuple(x + a * v for x, v in zip(s.q, dx[0])),
+            qd=tuple(x + a * v for x, v in zip(s.qd, dx[1])),
+        )
+
+    k1 = f(t, state)
+    k2 = f(t + 0.5 * dt, axpy(0.5 * dt, k1, state))
+    k3 = f(t + 0.5 * dt, axpy(0.5 * dt, k2, state))
+    k4 = f(t + dt, axpy(dt, k3, state))
+    comb = jax.tree_util.tree_map(lambda a, b, c, d: (a + 2 * b + 2 * c + d) * (dt / 6), k1, k2, k3, k4)
+    return axpy(1.0, comb, state)
+
+
+def _state_ok(state):
+    ok = jnp.asarray(True)
+    for x in list(state.q) + list(state.qd):
+        ok = ok & jnp.all(jnp.isfinite(x)) & jnp.all(jnp.abs(x) < DIVERGENCE_BOUND)
+    return ok
+
+
+def rollout_one(network, cfg, x0, dist=None):
+    """Simulate one seed; returns a Trajectory without the leading seed axis."""
+    dtype = cfg.dt.dtype
+    t_of = lambda k: k.astype(dtype) * cfg.dt  # from the step index: no drift in float32
+
+    def inner(carry, k):
+        state = carry
+        return _step(network, cfg, t_of(k), state, dist), None
+
+    def outer(carry, j):
+        state, diverged_at = carry
+        ks = j * cfg.log_every + jnp.arange(cfg.log_every)
+        state, _ = jax.lax.scan(inner, state, ks)
+        t = t_of((j + 1) * cfg.log_every)
+        e_sync, e_track = errors(network, t, state)
+        diverged_at = jnp.where((diverged_at < 0) & ~_state_ok(state), j + 1, diverged_at)
+        logged = (state.q, state.qd) if cfg.log_states else ((), ())
+        return (state, diverged_at), (logged, e_sync, e_track)
+
+    e0 = errors(network, t_of(jnp.asarray(0)), x0)
+    d0 = jnp.where(_state_ok(x0), -1, 0).astype(jnp.int32)
+    (_, diverged_at), (logged, e_sync, e_track) = jax.lax.scan(outer, (x0, d0), jnp.arange(cfg.steps // cfg.log_every))
+    t = t_of(jnp.arange(cfg.n_logs) * cfg.log_every)
+    cat = lambda a, b: jnp.concatenate([a[None], b], axis=0)
+    if cfg.log_states:
+        q = tuple(cat(a, b) for a, b in zip(x0.q, logged[0]))
+        qd = tuple(cat(a, b) for a, b in zip(x0.qd, logged[1]))
+    else:
+        q, qd = (), ()
+    return Trajectory(
+        t=t, q=q, qd=qd,
+        sync_error=cat(e0[0], e_sync), tracking_error=cat(e0[1], e_track),
+        diverged_at=diverged_at,
+    )
+
+
+def _rollout_batch(network, cfg, x0, dist):
+    traj = jax.vmap(rollout_one, in_axes=(None, None, 0, 0))(network, cfg, x0, dist)
+    return Trajectory(t=traj.t[0], q=traj.q, qd=traj.qd, sync_error=traj.sync_error,
+                      tracking_error=traj.tracking_error, diverged_at=traj.diverged_at)
+
+
+rollout = jax.jit(_rollout_batch)
+rollout.__doc__ = """Simulate a batch of seeds: x0 is a State whose arrays have a leading seed axis (B,).
+
+``dist`` is a tuple (one per group) of Disturbance with a leading seed axis, or None.
+Returns a Trajectory with q, qd of shape (B, T, p, n) per group and errors (B, T).
+"""
