@@ -184,8 +184,15 @@ def _per_joint(v, n, where, p=None):
 ROBOT_BUILDERS = {}  # model name -> callable(spec: dict, dtype, where) -> one robot (backends register here)
 
 
+_LAZY_BACKENDS = {"mjcf": "jaxsync.robots.mjx"}  # model name -> module that registers its builder
+
+
 def _build_robot(spec, dtype, where):
     model = spec.get("model")
+    if model in _LAZY_BACKENDS and model not in ROBOT_BUILDERS:
+        import importlib
+
+        importlib.import_module(_LAZY_BACKENDS[model])
     if model in ROBOT_BUILDERS:
         return ROBOT_BUILDERS[model](spec, dtype, where)
     if model not in MODELS:

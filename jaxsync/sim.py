@@ -166,7 +166,7 @@ def rollout_one(network, cfg, x0, dist=None):
 
     def outer(carry, j):
         state, diverged_at = carry
-        ks = j * cfg.log_every + jnp.arange(cfg.log_every)
+        ks = j * cfg.log_every + jnp.arange(cfg.log_every, dtype=jnp.int32)
         state, _ = jax.lax.scan(inner, state, ks)
         t = t_of((j + 1) * cfg.log_every)
         e_sync, e_track = errors(network, t, state)
@@ -174,10 +174,10 @@ def rollout_one(network, cfg, x0, dist=None):
         logged = (state.q, state.qd) if cfg.log_states else ((), ())
         return (state, diverged_at), (logged, e_sync, e_track)
 
-    e0 = errors(network, t_of(jnp.asarray(0)), x0)
+    e0 = errors(network, t_of(jnp.asarray(0, jnp.int32)), x0)
     d0 = jnp.where(_state_ok(x0), -1, 0).astype(jnp.int32)
-    (_, diverged_at), (logged, e_sync, e_track) = jax.lax.scan(outer, (x0, d0), jnp.arange(cfg.steps // cfg.log_every))
-    t = t_of(jnp.arange(cfg.n_logs) * cfg.log_every)
+    (_, diverged_at), (logged, e_sync, e_track) = jax.lax.scan(outer, (x0, d0), jnp.arange(cfg.steps // cfg.log_every, dtype=jnp.int32))
+    t = t_of(jnp.arange(cfg.n_logs, dtype=jnp.int32) * cfg.log_every)
     cat = lambda a, b: jnp.concatenate([a[None], b], axis=0)
     if cfg.log_states:
         q = tuple(cat(a, b) for a, b in zip(x0.q, logged[0]))
