@@ -59,9 +59,21 @@ def composite(q, qd, q_des, qd_des, qdd_des, lam):
     return qr_d, qr_dd, s
 
 
+_DOT_MIN_P = 16  # below this many robots the matmul is written as a fused multiply-sum
+
+
 def coupling(W, s, k2, mask):
-    """K2 P Σ_j W_ij s_j for every robot i: one batched matmul over the robot axis, (p, n)."""
-    return (k2 * mask) * (W @ s)
+    """K2 P Σ_j W_ij s_j for every robot i: one batched matmul over the robot axis, (p, n).
+
+    For small p the product is written as broadcast-multiply-and-sum, which XLA fuses
+    with the rest of the step (a dot_general there costs layout transposes around a tiny
+    GEMM on CPU); from _DOT_MIN_P robots on it is a real dot.
+    """
+    if W.shape[-1] < _DOT_MIN_P:
+        Ws = jnp.sum(W[:, :, None] * s[None, :, :], axis=1)
+    else:
+        Ws = W @ s
+    return (k2 * mask) * Ws
 
 
 def sync_torque(robot, gains, q, qd, qr_d, qr_dd, s, u):
@@ -75,3 +87,17 @@ def group_torques(robots, gains, W, q, qd, q_des, qd_des, qdd_des):
     u = coupling(W, s, gains.k2, gains.mask)
     tau = jax.vmap(sync_torque, in_axes=(0, None, 0, 0, 0, 0, 0, 0))(robots, gains, q, qd, qr_d, qr_dd, s, u)
     return tau, s
+
+
+def closed_loop_accel(robot, gains, q, qd, qr_dd, s, u, d):
+    """q̈ of one robot under the law with its exact model, without forming τ.
+
+    Substituting eq. (tracking_controllerCH5_general) into M q̈ + C q̇ + g = τ + d gives
+    M (q̈ − q̈_r) = −C(q, q̇) s − K1 s + u + d, since C(q, q̇) is linear in its last argument.
+    This is the same closed loop with one M, one C·v and no g per evaluation (a third of the
+    work of forming τ and then solving the forward dynamics); tests check both paths agree.
+    """
+    from jaxsync._linalg import spd_solve
+
+    rhs = -robot.coriolis(q, qd, s) - gains.k1 * s + u + d
+    return qr_dd + spd_solve(robot.mass(q), rhs)

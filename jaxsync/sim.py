@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxsync._tree import pytree_dataclass, static_field
-from jaxsync.control import Gains, group_torques
+from jaxsync.control import Gains, closed_loop_accel, composite, coupling, group_torques
 from jaxsync.graphs import Graph
 from jaxsync.reference import Reference
 from jaxsync.robots.base import AbstractRobot
@@ -108,17 +108,26 @@ def errors(network, t, state):
     return out[0], out[1]
 
 
-def accelerations(network, t, state, dist):
-    """q̈ of every robot of every group for one seed; ``dist`` is a tuple of Disturbance or None."""
+def accelerations(network, t, state, dist, explicit_torque=False):
+    """q̈ of every robot of every group for one seed; ``dist`` is a tuple of Disturbance or None.
+
+    ``explicit_torque=True`` forms τ from the law and solves the forward dynamics; the default
+    uses the algebraically identical closed loop (control.closed_loop_accel), cheaper per step.
+    """
     q_des, qd_des, qdd_des = network.reference(t)
     out = []
     for g, group in enumerate(network.groups):
         q, qd = state.q[g], state.qd[g]
         W = group.graph.at(t)
-        tau, _ = group_torques(group.robots, group.gains, W, q, qd, q_des, qd_des, qdd_des)
-        if dist is not None and dist[g] is not None:
-            tau = tau + dist[g](t)
-        out.append(jax.vmap(lambda r, a, b, c: r.forward_dynamics(a, b, c))(group.robots, q, qd, tau))
+        d = dist[g](t) if dist is not None and dist[g] is not None else jnp.zeros_like(q)
+        if explicit_torque:
+            tau, _ = group_torques(group.robots, group.gains, W, q, qd, q_des, qd_des, qdd_des)
+            qdd = jax.vmap(lambda r, a, b, c: r.forward_dynamics(a, b, c))(group.robots, q, qd, tau + d)
+        else:
+            _, qr_dd, s = composite(q, qd, q_des, qd_des, qdd_des, group.gains.lam)
+            u = coupling(W, s, group.gains.k2, group.gains.mask)
+            qdd = jax.vmap(closed_loop_accel, in_axes=(0, None, 0, 0, 0, 0, 0, 0))(group.robots, group.gains, q, qd, qr_dd, s, u, d)
+        out.append(qdd)
     return tuple(out)
 
 
