@@ -164,10 +164,15 @@ def _state_ok(state):
     return ok
 
 
-def rollout_one(network, cfg, x0, dist=None):
-    """Simulate one seed; returns a Trajectory without the leading seed axis."""
+def rollout_one(network, cfg, x0, dist=None, k0=0):
+    """Simulate one seed from step index ``k0`` (time k0·dt); a Trajectory without the seed axis.
+
+    ``k0`` (an int32 array) lets a long run be split into segments that reuse one compiled
+    program, e.g. for a progress bar, with times identical to an unsplit run.
+    """
     dtype = cfg.dt.dtype
-    t_of = lambda k: k.astype(dtype) * cfg.dt  # from the step index: no drift in float32
+    k0 = jnp.asarray(k0, jnp.int32)
+    t_of = lambda k: (k0 + k).astype(dtype) * cfg.dt  # from the step index: no drift in float32
 
     def inner(carry, k):
         state = carry
@@ -200,8 +205,8 @@ def rollout_one(network, cfg, x0, dist=None):
     )
 
 
-def _rollout_batch(network, cfg, x0, dist):
-    traj = jax.vmap(rollout_one, in_axes=(None, None, 0, 0))(network, cfg, x0, dist)
+def _rollout_batch(network, cfg, x0, dist, k0=0):
+    traj = jax.vmap(rollout_one, in_axes=(None, None, 0, 0, None))(network, cfg, x0, dist, k0)
     return Trajectory(t=traj.t[0], q=traj.q, qd=traj.qd, sync_error=traj.sync_error,
                       tracking_error=traj.tracking_error, diverged_at=traj.diverged_at)
 
