@@ -1,0 +1,242 @@
+"""Run a built scenario end to end: compile, roll out (in segments, for progress), analyse, save.
+
+``simulate`` is the library entry point behind ``jaxsync run``; it returns the trajectory as
+NumPy arrays and the summary dict of DESIGN.md's contract.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import pathlib
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsync import analysis, graphs, sim
+
+
+@dataclasses.dataclass
+class Result:
+    traj: sim.Trajectory  # NumPy leaves, seed axis first
+    summary: dict
+    scenario: object
+
+
+def _versions():
+    out = {"jax": jax.__version__}
+    try:
+        import jaxlib
+
+        out["jaxlib"] = jaxlib.__version__
+    except ImportError:  # pragma: no cover
+        out["jaxlib"] = None
+    try:
+        import mujoco
+
+        out["mujoco"] = mujoco.__version__
+    except ImportError:
+        out["mujoco"] = None
+    out["numpy"] = np.__version__
+    return out
+
+
+def _segments(n_chunks, target=20):
+    """Largest divisor of n_chunks not above target: segments of equal length share one compile."""
+    for k in range(min(target, n_chunks), 0, -1):
+        if n_chunks % k == 0:
+            return k
+    return 1
+
+
+class _Progress:
+    def __init__(self, total, enabled, label="simulating"):
+        self.total, self.enabled, self.label, self.t0 = total, enabled, label, time.perf_counter()
+
+    def update(self, done):
+        if not self.enabled:
+            return
+        frac = done / self.total
+        el = time.perf_counter() - self.t0
+        eta = el / frac - el if frac > 0 else float("nan")
+        bar = "#" * int(30 * frac) + "-" * (30 - int(30 * frac))
+        line = f"{self.label} [{bar}] {100 * frac:5.1f}%  {el:6.1f}s elapsed, ETA {eta:5.1f}s"
+        if sys.stderr.isatty():
+            print(f"\r{line}", end="\n" if done >= self.total else "", file=sys.stderr, flush=True)
+        elif done == self.total or int(4 * done / self.total) != int(4 * (done - 1) / self.total):
+            print(line, file=sys.stderr, flush=True)  # a log file gets a few lines, not carriage returns
+
+
+def rollout_segmented(network, cfg, x0, dist, progress=False):
+    """sim.rollout split into equal segments (one compiled program) with a progress bar.
+
+    Returns (trajectory with NumPy leaves, compile seconds, run seconds).
+    """
+    n_chunks = cfg.steps // cfg.log_every
+    n_seg = _segments(n_chunks) if progress else 1
+    seg_cfg = dataclasses.replace(cfg, steps=cfg.steps // n_seg)
+    t0 = time.perf_counter()
+    compiled = jax.jit(sim._rollout_batch).lower(network, seg_cfg, x0, dist, jnp.asarray(0, jnp.int32)).compile()
+    compile_s = time.perf_counter() - t0
+    bar = _Progress(n_seg, progress and n_seg > 1)
+    parts = []
+    state = x0
+    t0 = time.perf_counter()
+    for k in range(n_seg):
+        tr = compiled(network, seg_cfg, state, dist, jnp.asarray(k * seg_cfg.steps, jnp.int32))
+        tr = jax.block_until_ready(tr)
+        state = sim.State(q=tuple(q[:, -1] for q in tr.q), qd=tuple(v[:, -1] for v in tr.qd)) if cfg.log_states else None
+        parts.append(jax.tree_util.tree_map(np.asarray, tr))
+        bar.update(k + 1)
+        if state is None and n_seg > 1:  # pragma: no cover - states are needed to continue
+            raise RuntimeError("segmented rollout needs cfg.log_states")
+    run_s = time.perf_counter() - t0
+    if n_seg == 1:
+        return parts[0], compile_s, run_s
+    first = parts[0]
+    div = np.full_like(first.diverged_at, -1)
+    offset = 0
+    for part in parts:
+        hit = (div < 0) & (part.diverged_at >= 0)
+        div = np.where(hit, part.diverged_at + offset, div)
+        offset += seg_cfg.steps // cfg.log_every
+    traj = sim.Trajectory(
+        t=np.concatenate([first.t] + [p.t[1:] for p in parts[1:]]),
+        q=tuple(np.concatenate([p.q[g] if i == 0 else p.q[g][:, 1:] for i, p in enumerate(parts)], axis=1) for g in range(len(first.q))),
+        qd=tuple(np.concatenate([p.qd[g] if i == 0 else p.qd[g][:, 1:] for i, p in enumerate(parts)], axis=1) for g in range(len(first.qd))),
+        sync_error=np.concatenate([first.sync_error] + [p.sync_error[:, 1:] for p in parts[1:]], axis=1),
+        tracking_error=np.concatenate([first.tracking_error] + [p.tracking_error[:, 1:] for p in parts[1:]], axis=1),
+        diverged_at=div,
+        **{f.name: getattr(first, f.name) for f in dataclasses.fields(first) if f.name not in ("t", "q", "qd", "sync_error", "tracking_error", "diverged_at")},
+    )
+    return traj, compile_s, run_s
+
+
+def _nanmedian(x):
+    x = np.asarray(x, np.float64)
+    x = x[np.isfinite(x)]
+    return float(np.median(x)) if x.size else float("nan")
+
+
+def summarize(sc, traj, compile_s, run_s):
+    """The summary.json dict (DESIGN.md contract 3) for a finished run."""
+    groups = []
+    for group in sc.network.groups:
+        W = np.asarray(group.graph.W, np.float64)
+        specs = [graphs.analyze(W[k], np.asarray(group.gains.k1), np.asarray(group.gains.k2)) for k in range(W.shape[0])]
+        groups.append({"name": group.name, "p": group.p, "dof": group.dof, "model": type(group.robots).__name__,
+                       "graph": group.graph.name, **{k: specs[0][k] for k in ("D1", "D2", "conditions", "theorem", "regular", "balanced")},
+                       "schedule_spectra": specs if len(specs) > 1 else None})
+    ok = traj.diverged_at < 0
+    m_bounds = analysis.inertia_bounds(sc.network, jax.tree_util.tree_map(lambda x: x[ok] if x.ndim and x.shape[0] == ok.shape[0] else x, traj)) if ok.any() else (float("nan"), float("nan"))
+    theory = analysis.theory_rates(sc.network, m_bounds)
+    e_sync = traj.sync_error[ok]
+    e_track = traj.tracking_error[ok]
+    n_robots = sum(g.p for g in sc.network.groups)
+    total_robot_steps = sc.seeds * n_robots * sc.cfg.steps
+    return {
+        "scenario": sc.spec.get("name"),
+        "D1": groups[0]["D1"],
+        "D2": groups[0]["D2"],
+        "groups": groups,
+        **theory,
+        "tracking_rate_fit": _nanmedian(analysis.fit_rate(traj.t, e_track)) if e_track.size else float("nan"),
+        "sync_rate_fit": _nanmedian(analysis.fit_rate(traj.t, e_sync)) if e_sync.size else float("nan"),
+        "sync_error_final": _nanmedian(e_sync[:, -1]) if e_sync.size else float("nan"),
+        "tracking_error_final": _nanmedian(e_track[:, -1]) if e_track.size else float("nan"),
+        "sync_error_initial": _nanmedian(e_sync[:, 0]) if e_sync.size else float("nan"),
+        "tracking_error_initial": _nanmedian(e_track[:, 0]) if e_track.size else float("nan"),
+        "inertia_bounds": list(m_bounds),
+        "seeds": sc.seeds,
+        "diverged_seeds": int((~ok).sum()),
+        "steps": sc.cfg.steps,
+        "dt": float(sc.cfg.dt),
+        "duration": float(sc.cfg.steps * float(sc.cfg.dt)),
+        "integrator": sc.cfg.integrator,
+        "dtype": jnp.dtype(sc.dtype).name,
+        "robots": n_robots,
+        "compile_s": compile_s,
+        "wall_s": run_s,
+        "robot_steps_per_s": total_robot_steps / run_s if run_s > 0 else float("nan"),
+        "device": str(jax.devices()[0]),
+        "versions": _versions(),
+    }
+
+
+def simulate(sc, progress=False):
+    """Roll out a built Scenario for all its seeds and analyse it; returns a Result."""
+    traj, compile_s, run_s = rollout_segmented(sc.network, sc.cfg, sc.x0, sc.dist, progress=progress)
+    return Result(traj=traj, summary=summarize(sc, traj, compile_s, run_s), scenario=sc)
+
+
+def _json_default(x):
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    raise TypeError(type(x))
+
+
+def _clean(obj):
+    """JSON has no NaN: write null for non-finite numbers."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    return obj
+
+
+def save(result, out, figures=True):
+    """Write summary.json, trajectory.npz and the PNG figures into directory ``out``; returns paths."""
+    from jaxsync import figures as figs
+
+    out = pathlib.Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    sc, traj, summary = result.scenario, result.traj, result.summary
+    t = np.asarray(traj.t)
+    q_des = np.asarray(jax.vmap(sc.network.reference.position)(jnp.asarray(t, sc.dtype)))
+    arrays = {"t": t, "q_des": q_des, "sync_error": traj.sync_error, "tracking_error": traj.tracking_error, "diverged_at": traj.diverged_at}
+    dofs = {g.dof for g in sc.network.groups}
+    if len(sc.network.groups) == 1 or len(dofs) == 1:
+        arrays["q"] = np.concatenate(traj.q, axis=2)
+        arrays["qd"] = np.concatenate(traj.qd, axis=2)
+        arrays["group_of_robot"] = np.concatenate([np.full(g.p, k) for k, g in enumerate(sc.network.groups)])
+    for k, g in enumerate(sc.network.groups):
+        if len(sc.network.groups) > 1:
+            arrays[f"q_{g.name}"] = traj.q[k]
+            arrays[f"qd_{g.name}"] = traj.qd[k]
+    for name, value in (getattr(traj, "extras", None) or {}).items():
+        arrays[f"extra_{name}"] = np.asarray(value)
+    paths = {"summary": out / "summary.json", "trajectory": out / "trajectory.npz"}
+    np.savez_compressed(paths["trajectory"], **arrays)
+    paths["summary"].write_text(json.dumps(_clean(summary), indent=2, default=_json_default) + "\n")
+    if figures:
+        names = [g.name for g in sc.network.groups]
+        labels = _joint_labels(sc)
+        paths["fig_tracking"] = figs.tracking_errors(t, traj.q, q_des, names, out / "tracking_errors.png", joint_labels=labels)
+        paths["fig_errors"] = figs.error_decay(t, traj.sync_error[traj.diverged_at < 0], traj.tracking_error[traj.diverged_at < 0], summary, out / "errors.png")
+        paths["fig_trajectories"] = figs.trajectories(t, traj.q, q_des, names, out / "trajectories.png", joint_labels=labels)
+        try:
+            from jaxsync.figures_ext import extra_figures
+        except ImportError:
+            extra_figures = None
+        if extra_figures is not None:
+            for k, p in enumerate(extra_figures(sc, traj, out) or []):
+                paths[f"fig_extra_{k}"] = p
+    return paths
+
+
+def _joint_labels(sc):
+    from jaxsync.robots import CartDoublePendulum, TwoLinkArm
+
+    r = sc.network.groups[0].robots
+    if isinstance(r, CartDoublePendulum):
+        return ["cart x − x_d [m]", "θ1 − θ1d [rad]", "θ2 − θ2d [rad]"]
+    if isinstance(r, TwoLinkArm):
+        return ["q1 − q1d [rad]", "q2 − q2d [rad]"]
+    return None
