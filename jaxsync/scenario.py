@@ -142,6 +142,8 @@ class Scenario:
     dist: tuple  # per group Disturbance with leading seed axis, or None
     dtype: object
     seeds: int
+    seed: int = 0  # sim.seed: the base of every per-seed key (seed_keys)
+    sampling: tuple = ()  # (inits, dists) so that sample(network, *sampling, n, seed, dtype, offset) draws more seeds
 
 
 def _get(d, key, default, where):
@@ -325,7 +327,8 @@ def build(d):
     network = Network(groups=tuple(groups), reference=reference)
     cfg = SimConfig(dt=jnp.asarray(dt, dtype), steps=steps, integrator=integrator, log_every=log_every)
     x0, dist = sample(network, inits, dists, seeds, seed, dtype)
-    return Scenario(spec=copy.deepcopy(d), network=network, cfg=cfg, x0=x0, dist=dist, dtype=dtype, seeds=seeds)
+    return Scenario(spec=copy.deepcopy(d), network=network, cfg=cfg, x0=x0, dist=dist, dtype=dtype, seeds=seeds,
+                    seed=seed, sampling=(tuple(inits), tuple(dists)))
 
 
 def seed_keys(seed, seeds, offset=0):

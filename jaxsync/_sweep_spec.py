@@ -1,0 +1,199 @@
+"""Sweep files: parse and validate the TOML that describes a grid × seeds sweep.
+
+A sweep file names a base scenario, optional fixed overrides, grid axes (dotted scenario
+keys with lists or ranges) and the Monte-Carlo seeds per grid point.  Every bad entry is a
+JaxsyncError of one line naming the key; whether an axis key exists in the scenario schema
+is checked when the plan is built (jaxsync.sweep.plan), with the same one-line errors.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import pathlib
+import tomllib
+
+import numpy as np
+
+from jaxsync.errors import JaxsyncError
+
+TOP_KEYS = ("name", "description", "scenario", "seeds", "chunk", "common_seeds", "set", "axes", "plot")
+RANGE_KEYS = ("start", "stop", "num", "step", "log")
+DEFAULT_CHUNK = 64
+MAX_GRID = 1_000_000
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepSpec:
+    """A parsed sweep file: base scenario, fixed overrides, axes (key, values) in order, seeds."""
+
+    source: str  # path of the sweep file (or "<dict>")
+    scenario: str  # shipped scenario name or a path (resolved against the sweep file's folder)
+    fixed: tuple  # ((dotted key, value), ...) applied to the base before the axes
+    axes: tuple  # ((dotted key, (value, ...)), ...); the last axis varies fastest
+    seeds: int | None  # Monte-Carlo seeds per grid point (None: the scenario's sim.seeds)
+    chunk: int  # rollouts (grid point × seed pairs) per chunk file
+    common_seeds: bool  # True: seed s draws the same initial state at every grid point
+    plot: tuple  # (x key, y key) of the heat maps, or ()
+    name: str = "sweep"
+
+    @property
+    def grid_shape(self):
+        return tuple(len(v) for _, v in self.axes)
+
+
+def _flatten(table, prefix, out, where):
+    """Dotted keys of nested tables (``gains.k1 = [...]`` in TOML is a nested table)."""
+    for k, v in table.items():
+        key = f"{prefix}.{k}" if prefix else str(k)
+        if isinstance(v, dict) and not any(r in v for r in ("start", "stop")):
+            if not v:
+                raise JaxsyncError(f"{where}: axis '{key}' is an empty table; give a list of values or {{start, stop, num}}")
+            _flatten(v, key, out, where)
+        else:
+            out.append((key, v))
+    return out
+
+
+def _range_values(key, r, where):
+    unknown = sorted(set(r) - set(RANGE_KEYS))
+    if unknown:
+        raise JaxsyncError(f"{where}: axis '{key}' range has unknown field(s) {unknown}; expected start, stop and num or step (log = true for a geometric range)")
+    for f in ("start", "stop"):
+        v = r.get(f)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise JaxsyncError(f"{where}: axis '{key}' range needs a finite number '{f}'; got {v!r}")
+    start, stop = float(r["start"]), float(r["stop"])
+    log = r.get("log", False)
+    if not isinstance(log, bool):
+        raise JaxsyncError(f"{where}: axis '{key}' range field 'log' must be true or false; got {log!r}")
+    if ("num" in r) == ("step" in r):
+        raise JaxsyncError(f"{where}: axis '{key}' range needs exactly one of 'num' (number of points) or 'step'; got {sorted(r)}")
+    if "num" in r:
+        num = r["num"]
+        if isinstance(num, bool) or not isinstance(num, int) or num < 1:
+            raise JaxsyncError(f"{where}: axis '{key}' range 'num' must be a positive integer; got {num!r}")
+        if log:
+            if start <= 0 or stop <= 0:
+                raise JaxsyncError(f"{where}: axis '{key}' log range needs positive start and stop; got {start}, {stop}")
+            vals = np.geomspace(start, stop, num)
+        else:
+            vals = np.linspace(start, stop, num)
+    else:
+        step = r["step"]
+        if log:
+            raise JaxsyncError(f"{where}: axis '{key}' log range takes 'num', not 'step'")
+        if isinstance(step, bool) or not isinstance(step, (int, float)) or not step > 0 or not math.isfinite(step):
+            raise JaxsyncError(f"{where}: axis '{key}' range 'step' must be a positive number; got {step!r}")
+        if stop < start:
+            raise JaxsyncError(f"{where}: axis '{key}' range has stop = {stop} < start = {start}")
+        n = int(math.floor((stop - start) / step + 1e-9)) + 1
+        vals = start + step * np.arange(n)
+    # 12 significant digits: 0.30000000000000004 becomes 0.3 in tables, plots and --set values.
+    return tuple(float(f"{float(v):.12g}") for v in vals)
+
+
+def _axis_values(key, v, where):
+    if isinstance(v, dict):
+        vals = _range_values(key, v, where)
+    elif isinstance(v, list):
+        vals = tuple(v)
+    else:
+        raise JaxsyncError(f"{where}: axis '{key}' must be a list of values or a range {{start, stop, num}}; got {v!r}")
+    if not vals:
+        raise JaxsyncError(f"{where}: axis '{key}' is empty; give at least one value")
+    for x in vals:
+        if isinstance(x, float) and not math.isfinite(x):
+            raise JaxsyncError(f"{where}: axis '{key}' holds a non-finite value {x!r}")
+        if isinstance(x, dict):
+            raise JaxsyncError(f"{where}: axis '{key}' values must be numbers, strings or lists; got a table {x!r}")
+    if len(set(map(repr, vals))) != len(vals):
+        raise JaxsyncError(f"{where}: axis '{key}' repeats a value: {list(vals)}")
+    return vals
+
+
+def _positive_int(v, key, where):
+    if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+        raise JaxsyncError(f"{where}: '{key}' must be a positive integer; got {v!r}")
+    return v
+
+
+def parse(d, source="<dict>", base_dir=None):
+    """A SweepSpec from the dict of a sweep file (``source`` names it in messages)."""
+    where = f"sweep file {source}"
+    if not isinstance(d, dict):
+        raise JaxsyncError(f"{where}: must be a TOML table")
+    unknown = sorted(set(d) - set(TOP_KEYS))
+    if unknown:
+        raise JaxsyncError(f"{where}: unknown key(s) {unknown}; known: {', '.join(TOP_KEYS)}")
+    scen = d.get("scenario")
+    if not isinstance(scen, str) or not scen:
+        raise JaxsyncError(f"{where}: 'scenario' (a shipped scenario name or a .toml path) is required")
+    if base_dir is not None and (scen.endswith(".toml") or "/" in scen):
+        p = pathlib.Path(scen)
+        if not p.is_absolute() and (pathlib.Path(base_dir) / p).exists():
+            scen = str(pathlib.Path(base_dir) / p)
+    fixed = d.get("set", {})
+    if not isinstance(fixed, dict):
+        raise JaxsyncError(f"{where}: 'set' must be a table of dotted scenario keys")
+    fixed = tuple(_flatten_fixed(fixed, "", []))
+    axes_t = d.get("axes")
+    if not isinstance(axes_t, dict) or not axes_t:
+        raise JaxsyncError(f"{where}: an [axes] table with at least one axis is required, e.g. \"gains.k1\" = [2.0, 5.0]")
+    axes = tuple((k, _axis_values(k, v, where)) for k, v in _flatten(axes_t, "", [], where))
+    keys = [k for k, _ in axes]
+    for k in keys:
+        if k.startswith("sim.seed"):
+            raise JaxsyncError(f"{where}: axis '{k}' is not allowed: seeds are set by the sweep's 'seeds' (sim.seed is the base of every key)")
+        if any(k == f for f, _ in fixed):
+            raise JaxsyncError(f"{where}: '{k}' is both an axis and a fixed [set] key")
+    n_points = int(np.prod([len(v) for _, v in axes]))
+    if n_points > MAX_GRID:
+        raise JaxsyncError(f"{where}: the grid has {n_points} points (more than {MAX_GRID}); split the sweep")
+    seeds = d.get("seeds")
+    if seeds is not None:
+        seeds = _positive_int(seeds, "seeds", where)
+    chunk = _positive_int(d.get("chunk", DEFAULT_CHUNK), "chunk", where)
+    common = d.get("common_seeds", True)
+    if not isinstance(common, bool):
+        raise JaxsyncError(f"{where}: 'common_seeds' must be true or false; got {common!r}")
+    plot_t = d.get("plot", {})
+    if not isinstance(plot_t, dict) or sorted(set(plot_t) - {"x", "y"}):
+        raise JaxsyncError(f"{where}: [plot] takes only x and y (two axis keys); got {plot_t!r}")
+    if plot_t:
+        if set(plot_t) != {"x", "y"}:
+            raise JaxsyncError(f"{where}: [plot] needs both x and y axis keys; got {sorted(plot_t)}")
+        for c in ("x", "y"):
+            if plot_t[c] not in keys:
+                raise JaxsyncError(f"{where}: plot.{c} = {plot_t[c]!r} is not one of the axes ({', '.join(keys)})")
+        if plot_t["x"] == plot_t["y"]:
+            raise JaxsyncError(f"{where}: plot.x and plot.y must be different axes; both are {plot_t['x']!r}")
+        plot = (plot_t["x"], plot_t["y"])
+    elif len(keys) >= 2:
+        plot = (keys[1], keys[0])
+    else:
+        plot = ()
+    name = str(d.get("name", pathlib.Path(source).stem if source != "<dict>" else "sweep"))
+    return SweepSpec(source=source, scenario=scen, fixed=fixed, axes=axes, seeds=seeds, chunk=chunk,
+                     common_seeds=common, plot=plot, name=name)
+
+
+def _flatten_fixed(table, prefix, out):
+    for k, v in table.items():
+        key = f"{prefix}.{k}" if prefix else str(k)
+        if isinstance(v, dict):
+            _flatten_fixed(v, key, out)
+        else:
+            out.append((key, v))
+    return out
+
+
+def load(path):
+    """Read and parse a sweep TOML file."""
+    p = pathlib.Path(str(path))
+    if not p.is_file():
+        raise JaxsyncError(f"sweep file {str(p)!r} does not exist")
+    try:
+        d = tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as err:
+        raise JaxsyncError(f"sweep file {p}: not valid TOML ({err})") from None
+    return parse(d, source=str(p), base_dir=p.parent)
