@@ -82,7 +82,7 @@ class Trajectory:
     q: tuple  # per group (..., T, p, n), or () when states are not logged
     qd: tuple
     sync_error: jnp.ndarray  # (..., T): ‖V_syncᵀ{q}‖ summed in quadrature over groups
-    tracking_error: jnp.ndarray  # (..., T): ‖{q} − [1] q_d‖ over every robot
+    tracking_error: jnp.ndarray  # (..., T): ‖[1]ᵀ{q − q_d}‖ = √p ‖q̄ − q_d‖ per group, summed in quadrature
     diverged_at: jnp.ndarray  # (...,) int32: first log index with a non-finite or blown-up state, −1 if none
 
 
@@ -94,14 +94,20 @@ def _safe_norm(x, axes):
 
 
 def errors(network, t, state):
-    """(sync_error, tracking_error) of one seed at time t."""
+    """(sync_error, tracking_error) of one seed at time t: the V_sync and [1] projections of {q}.
+
+    ‖{q} − [1]q_d‖² = tracking² + sync², so together they are the whole error, split along
+    the paper's eigenvectors (Sec. "Contraction with Multiple Time Scales").
+    """
     q_des = network.reference.position(t)
     sync_sq, track_sq = 0.0, 0.0
     for q in state.q:
-        dev = q - jnp.mean(q, axis=0, keepdims=True)
+        mean = jnp.mean(q, axis=0, keepdims=True)
+        dev = q - mean
         sync_sq = sync_sq + jnp.sum(dev * dev)
-        err = q - q_des
-        track_sq = track_sq + jnp.sum(err * err)
+        # the tracking mode [1]ᵀ{q − q_d} = √p (q̄ − q_d): the D1 direction of the spectral split
+        err = mean - q_des
+        track_sq = track_sq + q.shape[0] * jnp.sum(err * err)
     both = jnp.stack([sync_sq, track_sq])
     pos = both > 0
     out = jnp.where(pos, jnp.sqrt(jnp.where(pos, both, 1.0)), 0.0)
