@@ -255,8 +255,12 @@ def _pfx(where, key):
     return f"{where}.{key}" if where else key
 
 
-def build(d):
-    """Validate a scenario dict and build its arrays (see the README for every key)."""
+def build(d, draw=True):
+    """Validate a scenario dict and build its arrays (see the README for every key).
+
+    ``draw=False`` skips sampling the seeds (x0 and dist are None; ``sampling`` still holds
+    what scenario.sample needs): a sweep validates many grid points and draws seeds itself.
+    """
     sim = d.get("sim", {})
     dtype_name = sim.get("dtype", "float32")
     if dtype_name not in ("float32", "float64"):
@@ -326,7 +330,7 @@ def build(d):
 
     network = Network(groups=tuple(groups), reference=reference)
     cfg = SimConfig(dt=jnp.asarray(dt, dtype), steps=steps, integrator=integrator, log_every=log_every)
-    x0, dist = sample(network, inits, dists, seeds, seed, dtype)
+    x0, dist = sample(network, inits, dists, seeds, seed, dtype) if draw else (None, None)
     return Scenario(spec=copy.deepcopy(d), network=network, cfg=cfg, x0=x0, dist=dist, dtype=dtype, seeds=seeds,
                     seed=seed, sampling=(tuple(inits), tuple(dists)))
 
