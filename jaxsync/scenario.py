@@ -17,6 +17,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxsync import concurrent as _concurrent
+from jaxsync import extensions as _extensions
 from jaxsync.control import Gains
 from jaxsync.errors import JaxsyncError
 from jaxsync.graphs import GRAPH_KINDS, make_graph, schedule
@@ -32,6 +34,13 @@ _GROUP_KEYS = {
     "gains": {"k1": None, "k2": None, "lam": None, "mask": None},
     "initial": {"q": None, "qd": None, "q_spread": None, "qd_spread": None},
     "disturbance": {"amplitude": None, "omega_min": None, "omega_max": None},
+    # extensions (jaxsync/extensions.py documents each): law variants, adaptation, inhibition, delay,
+    # and references taken from a group above (concurrent synchronization)
+    "law": None,
+    "adaptive": {"gamma": None, "a0": None},
+    "inhibition": {"a": None, "b": None, "k": None},
+    "delay": {"T": None},
+    "follow": {"group": None, "robots": None, "map": None, "qdd": None, "omega": None},
 }
 SCHEMA = {
     "name": None,
@@ -238,7 +247,10 @@ def _build_graph(spec, p, dtype, where):
     edges = spec.get("edges")
     if kind == "edges" and edges is None:
         raise JaxsyncError(f"scenario key '{where}.edges' is required when kind = 'edges'")
-    return make_graph(kind, p, edges=edges, weights=spec.get("weights"), directed=bool(spec.get("directed", True)), dtype=dtype)
+    try:
+        return make_graph(kind, p, edges=edges, weights=spec.get("weights"), directed=bool(spec.get("directed", True)), dtype=dtype)
+    except JaxsyncError as err:  # name the scenario key (e.g. an edge to a robot the group does not have)
+        raise JaxsyncError(f"scenario key '{where}': {err}") from None
 
 
 def _group_specs(d):
@@ -291,7 +303,7 @@ def build(d, draw=True):
         count = _number(_get(rspec, "count", None, _pfx(where, "robot")), _pfx(where, "robot.count"), positive=True, integer=True)
         base = _build_robot(rspec, dtype, _pfx(where, "robot"))
         n = base.dof
-        if n != n_ref:
+        if n != n_ref and "follow" not in spec:  # a follower group's reference comes through its map
             raise JaxsyncError(f"{_pfx(where, 'robot')}: robot has {n} joints but reference.q has {n_ref} expressions")
         scale = np.asarray(rspec.get("scale", 1.0), np.float64)
         if scale.ndim == 0:
@@ -305,16 +317,23 @@ def build(d, draw=True):
             n,
             _get(gspec, "k1", None, _pfx(where, "gains")),
             _get(gspec, "k2", 0.0, _pfx(where, "gains")),
-            _get(gspec, "lam", None, _pfx(where, "gains")),
+            _get(gspec, "lam", 1.0 if spec.get("law") == "velocity" else None, _pfx(where, "gains")),  # Λ unused by law velocity
             gspec.get("mask"),
             dtype=dtype,
             key=_pfx(where, "gains"),
         )
-        groups.append(Group(robots=robots, graph=graph, gains=gains, name=str(spec.get("name", f"group{g}"))))
+        ext = _extensions.from_spec(spec, where, g, robots, graph, gains, groups, dt, steps * dt, dtype)
+        groups.append(Group(robots=robots, graph=graph, gains=gains, name=str(spec.get("name", f"group{g}")), ext=ext))
         ispec = spec.get("initial", {})
         w = _pfx(where, "initial")
+        q_follow = None
+        if ext is not None and ext.follow is not None and "q" not in ispec:  # start around the map of the senders' start
+            src = ext.follow.group
+            src_center = inits[src]["q"] if inits[src]["q"] is not None else np.broadcast_to(
+                np.asarray(reference.position(jnp.asarray(0.0, dtype)), np.float64), (groups[src].p, groups[src].dof))
+            q_follow = _concurrent.nominal_center(ext.follow, src_center, dtype)
         inits.append(dict(
-            q=None if "q" not in ispec else _per_joint(ispec["q"], n, f"{w}.q", p=count),
+            q=q_follow if "q" not in ispec else _per_joint(ispec["q"], n, f"{w}.q", p=count),
             qd=None if "qd" not in ispec else _per_joint(ispec["qd"], n, f"{w}.qd", p=count),
             q_spread=_per_joint(ispec.get("q_spread", 0.0), n, f"{w}.q_spread"),
             qd_spread=_per_joint(ispec.get("qd_spread", 0.0), n, f"{w}.qd_spread"),

@@ -8,10 +8,13 @@ program, no host callbacks.  Logs are decimated with a nested scan (the inner sc
 """
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 
 from jaxsync._tree import pytree_dataclass, static_field
+from jaxsync import extensions as _ext
 from jaxsync.control import Gains, closed_loop_accel, composite, coupling, group_torques
 from jaxsync.graphs import Graph
 from jaxsync.reference import Reference
@@ -29,6 +32,7 @@ class Group:
     graph: Graph
     gains: Gains
     name: str = static_field(default="group")
+    ext: object = None  # extensions.Extension (other laws, delay, inhibition, follower references) or None
 
     @property
     def p(self):
@@ -61,6 +65,7 @@ class Disturbance:
 class State:
     q: tuple  # per group (p, n)
     qd: tuple  # per group (p, n)
+    ctrl: tuple = ()  # per group controller state {"ode": ..., "buf": ...} (extensions.init_ctrl); () on the plain path
 
 
 @pytree_dataclass
@@ -84,6 +89,7 @@ class Trajectory:
     sync_error: jnp.ndarray  # (..., T): ‖V_syncᵀ{q}‖ summed in quadrature over groups
     tracking_error: jnp.ndarray  # (..., T): ‖[1]ᵀ{q − q_d}‖ = √p ‖q̄ − q_d‖ per group, summed in quadrature
     diverged_at: jnp.ndarray  # (...,) int32: first log index with a non-finite or blown-up state, −1 if none
+    extras: dict = dataclasses.field(default_factory=dict)  # extra logs of extension networks (extensions.errors); {} otherwise
 
 
 def _safe_norm(x, axes):
@@ -126,7 +132,8 @@ def accelerations(network, t, state, dist, explicit_torque=False):
         q, qd = state.q[g], state.qd[g]
         W = group.graph.at(t)
         d = dist[g](t) if dist is not None and dist[g] is not None else jnp.zeros_like(q)
-        if explicit_torque:
+        # Robots whose class sets explicit_dynamics (MJX) are advanced through their own forward dynamics.
+        if explicit_torque or getattr(type(group.robots), "explicit_dynamics", False):
             tau, _ = group_torques(group.robots, group.gains, W, q, qd, q_des, qd_des, qdd_des)
             qdd = jax.vmap(lambda r, a, b, c: r.forward_dynamics(a, b, c))(group.robots, q, qd, tau + d)
         else:
@@ -138,6 +145,8 @@ def accelerations(network, t, state, dist, explicit_torque=False):
 
 
 def _step(network, cfg, t, state, dist):
+    if _ext.active(network):  # other laws / delay / inhibition / follower groups: jaxsync.extensions
+        return _ext.step(network, cfg, t, state, dist)
     dt = cfg.dt
     if cfg.integrator == "semi-implicit-euler":
         qdd = accelerations(network, t, state, dist)
@@ -179,6 +188,11 @@ def rollout_one(network, cfg, x0, dist=None, k0=0):
     dtype = cfg.dt.dtype
     k0 = jnp.asarray(k0, jnp.int32)
     t_of = lambda k: (k0 + k).astype(dtype) * cfg.dt  # from the step index: no drift in float32
+    if _ext.active(network):
+        x0 = _ext.init_ctrl(network, x0)
+        errs = lambda t, s: _ext.errors(network, t, s, cfg.log_states)
+    else:
+        errs = lambda t, s: (*errors(network, t, s), {})
 
     def inner(carry, k):
         state = carry
@@ -189,14 +203,14 @@ def rollout_one(network, cfg, x0, dist=None, k0=0):
         ks = j * cfg.log_every + jnp.arange(cfg.log_every, dtype=jnp.int32)
         state, _ = jax.lax.scan(inner, state, ks)
         t = t_of((j + 1) * cfg.log_every)
-        e_sync, e_track = errors(network, t, state)
+        e_sync, e_track, extra = errs(t, state)
         diverged_at = jnp.where((diverged_at < 0) & ~_state_ok(state), j + 1, diverged_at)
         logged = (state.q, state.qd) if cfg.log_states else ((), ())
-        return (state, diverged_at), (logged, e_sync, e_track)
+        return (state, diverged_at), (logged, e_sync, e_track, extra)
 
-    e0 = errors(network, t_of(jnp.asarray(0, jnp.int32)), x0)
+    e0 = errs(t_of(jnp.asarray(0, jnp.int32)), x0)
     d0 = jnp.where(_state_ok(x0), -1, 0).astype(jnp.int32)
-    (_, diverged_at), (logged, e_sync, e_track) = jax.lax.scan(outer, (x0, d0), jnp.arange(cfg.steps // cfg.log_every, dtype=jnp.int32))
+    (_, diverged_at), (logged, e_sync, e_track, extra) = jax.lax.scan(outer, (x0, d0), jnp.arange(cfg.steps // cfg.log_every, dtype=jnp.int32))
     t = t_of(jnp.arange(cfg.n_logs, dtype=jnp.int32) * cfg.log_every)
     cat = lambda a, b: jnp.concatenate([a[None], b], axis=0)
     if cfg.log_states:
@@ -208,13 +222,14 @@ def rollout_one(network, cfg, x0, dist=None, k0=0):
         t=t, q=q, qd=qd,
         sync_error=cat(e0[0], e_sync), tracking_error=cat(e0[1], e_track),
         diverged_at=diverged_at,
+        extras=jax.tree_util.tree_map(cat, e0[2], extra),
     )
 
 
 def _rollout_batch(network, cfg, x0, dist, k0=0):
     traj = jax.vmap(rollout_one, in_axes=(None, None, 0, 0, None))(network, cfg, x0, dist, k0)
     return Trajectory(t=traj.t[0], q=traj.q, qd=traj.qd, sync_error=traj.sync_error,
-                      tracking_error=traj.tracking_error, diverged_at=traj.diverged_at)
+                      tracking_error=traj.tracking_error, diverged_at=traj.diverged_at, extras=traj.extras)
 
 
 rollout = jax.jit(_rollout_batch)

@@ -1,0 +1,70 @@
+"""Adaptive synchronization (Sec. "adaptive_sync", eqs. adaptive_sync_law, adaptive_defnition).
+
+    τ_i = Y_i(q_i, q̇_i, q̇_{i,r}, q̈_{i,r}) â_i − K1 s_i + K2 Σ_j W_ij s_j,
+    â̇_i = −Γ Y_iᵀ s_i,
+with Y the robot's regressor (M a + C v + g = Y θ) and Γ = diag(gamma).  The estimate â_i of
+every robot is continuous state (p, n_params) in the scan carry, integrated by the same
+integrator as (q, q̇); the robots themselves move with their true parameters.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsync._tree import pytree_dataclass
+from jaxsync.errors import JaxsyncError
+
+
+@pytree_dataclass
+class Adaptive:
+    gamma: jnp.ndarray  # (n_params,) diagonal of Γ
+    a0: jnp.ndarray  # (p, n_params) initial estimates â_i(0)
+
+
+def accel(robot, gamma, q, qd, qr_d, qr_dd, s, u, d, a_hat):
+    """(q̈, â̇) of one robot under the adaptive law; u = K2 P Σ W s − K1 s + extra coupling terms."""
+    Y = robot.regressor(q, qd, qr_d, qr_dd)
+    tau = Y @ a_hat + u
+    return robot.forward_dynamics(q, qd, tau + d), -gamma * (Y.T @ s)
+
+
+def lyapunov_q(robot, q, s, a_hat, gamma):
+    """½ sᵀ M(q) s + ½ ãᵀ Γ⁻¹ ã of one robot (ã = â − a); its sum over robots never increases when L_sym ≥ 0."""
+    at = a_hat - robot.parameters()
+    return 0.5 * s @ (robot.mass(q) @ s) + 0.5 * at @ (at / gamma)
+
+
+def from_spec(spec, where, robots, p, dtype):
+    """An Adaptive from a group's ``adaptive`` table (gamma, a0)."""
+    pre = f"{where}." if where else ""
+    key = f"{pre}adaptive"
+    try:
+        true = np.asarray(jax.vmap(lambda r: r.parameters())(robots), np.float64)  # (p, n_params)
+        n_a = int(true.shape[-1])
+    except NotImplementedError:
+        raise JaxsyncError(f"scenario key '{pre}law' = 'adaptive' needs a robot with a parameter regressor (two-link, point-mass); {type(robots).__name__} has none") from None
+    if not isinstance(spec, dict) or "gamma" not in spec:
+        raise JaxsyncError(f"scenario key '{key}' must be a table with gamma ({n_a} adaptation gains) and a0 ({n_a} initial estimates)")
+    vals = {}
+    for name, v, default in (("gamma", spec.get("gamma"), None), ("a0", spec.get("a0"), "true")):
+        if v is None and default == "true":
+            vals[name] = None
+            continue
+        a = np.asarray(v, np.float64) if not isinstance(v, str) else np.asarray(np.nan)
+        if a.ndim == 0:
+            a = np.full((n_a,), float(a))
+        if name == "a0" and a.shape == (p, n_a):
+            pass
+        elif a.shape != (n_a,):
+            raise JaxsyncError(f"scenario key '{key}.{name}' must be a number or {n_a} values (one per parameter{', or a ' + str(p) + '×' + str(n_a) + ' array' if name == 'a0' else ''}); got {v!r}")
+        if not np.all(np.isfinite(a)):
+            raise JaxsyncError(f"scenario key '{key}.{name}' must be finite; got {v!r}")
+        vals[name] = a
+    if np.any(vals["gamma"] <= 0):
+        raise JaxsyncError(f"scenario key '{key}.gamma' (Γ) must be positive definite (every entry > 0); got {vals['gamma'].tolist()}")
+    a0 = vals["a0"]
+    if a0 is None:  # no initial estimate given: start from the truth (no adaptation transient)
+        a0 = true
+    a0 = np.broadcast_to(a0, (p, n_a))
+    return Adaptive(gamma=jnp.asarray(vals["gamma"], dtype), a0=jnp.asarray(a0, dtype))

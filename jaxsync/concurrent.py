@@ -1,0 +1,164 @@
+"""Concurrent synchronization in a feedback hierarchy (Sec. "concurrent", Corollary "Corollary_con").
+
+A lower group does not see the leader's q_d(t): each of its robots i takes its reference from a
+chosen robot j_i of a group above, through a differentiable pre-conditioning map
+    q_{d,i} = f(q_{j_i}, t)            (dimensions may differ: f: R^m × R → R^n),
+    q̇_{d,i} = ∂f/∂q · q̇_{j_i} + ∂f/∂t  (a JVP of the sender's (q, q̇): exactly what is sent),
+and q̈_{d,i} as the paper's simulation does it: the receiver high-pass filters the sent q̇_d
+(a filtered derivative,  ẑ = ω_c (q̇_d − z),  q̈_d ≈ ω_c (q̇_d − z),  transfer s ω_c/(s + ω_c)).
+The filter state z is continuous state integrated with the robots (it lives in the scan carry).
+``qdd = "exact"`` instead differentiates the map once more along the sender's true q̈ (a
+second JVP), for comparison; the paper's q̈_d came from a filter or a nonlinear observer.
+"""
+from __future__ import annotations
+
+import ast
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsync._tree import pytree_dataclass, static_field
+from jaxsync.errors import JaxsyncError
+
+QDD_MODES = ("filter", "exact")
+# Default filter cut-off ω_c [rad/s] (the paper does not state its filter constant).  50 rad/s
+# (time constant 20 ms) passes the leader's motion (< 1 rad/s) and the synchronization
+# transients (rates of a few 1/s) with under 6° of phase lag at 5 rad/s, and keeps
+# ω_c·dt ≤ 0.5 for dt ≤ 10 ms, well inside RK4's stability region.
+DEFAULT_OMEGA = 50.0
+
+_FUNCS = {
+    "sin": jnp.sin, "cos": jnp.cos, "tan": jnp.tan, "exp": jnp.exp, "log": jnp.log,
+    "sqrt": jnp.sqrt, "tanh": jnp.tanh, "arctan": jnp.arctan, "abs": jnp.abs,
+}
+_BINOPS = {ast.Add: jnp.add, ast.Sub: jnp.subtract, ast.Mult: jnp.multiply, ast.Div: jnp.divide, ast.Pow: jnp.power}
+
+
+def compile_map(expr, m, key):
+    """Parse one map expression of the sender's joints ``q[0] … q[m-1]`` and ``t`` → fn(q, t)."""
+    try:
+        tree = ast.parse(str(expr), mode="eval")
+    except SyntaxError as err:
+        raise JaxsyncError(f"{key}: map expression {expr!r} does not parse ({err.msg})") from None
+
+    def build(node):
+        if isinstance(node, ast.Expression):
+            return build(node.body)
+        if isinstance(node, ast.Constant) and isinstance(node.value, (int, float)) and not isinstance(node.value, bool):
+            v = float(node.value)
+            return lambda q, t: jnp.asarray(v, q.dtype)
+        if isinstance(node, ast.Name):
+            if node.id == "t":
+                return lambda q, t: t
+            if node.id in ("pi", "e"):
+                v = math.pi if node.id == "pi" else math.e
+                return lambda q, t: jnp.asarray(v, q.dtype)
+            raise JaxsyncError(f"{key}: unknown name {node.id!r} in map {expr!r}; use q[k], t, pi, e")
+        if isinstance(node, ast.Subscript) and isinstance(node.value, ast.Name) and node.value.id == "q":
+            idx = node.slice
+            if not (isinstance(idx, ast.Constant) and isinstance(idx.value, int) and 0 <= idx.value < m):
+                raise JaxsyncError(f"{key}: map {expr!r} indexes the sender's q with {ast.unparse(idx)!r}; the sender has joints q[0] … q[{m - 1}]")
+            k = idx.value
+            return lambda q, t: q[k]
+        if isinstance(node, ast.BinOp) and type(node.op) in _BINOPS:
+            f, a, b = _BINOPS[type(node.op)], build(node.left), build(node.right)
+            return lambda q, t: f(a(q, t), b(q, t))
+        if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
+            a = build(node.operand)
+            return (lambda q, t: -a(q, t)) if isinstance(node.op, ast.USub) else a
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id in _FUNCS and len(node.args) == 1 and not node.keywords:
+            f, a = _FUNCS[node.func.id], build(node.args[0])
+            return lambda q, t: f(a(q, t))
+        raise JaxsyncError(f"{key}: map {expr!r} may use only numbers, q[k], t, pi, e, + - * / ** and {', '.join(sorted(_FUNCS))}")
+
+    return build(tree)
+
+
+@pytree_dataclass
+class Follow:
+    """Where a lower group's references come from: robot ``robots[i]`` of group ``group``."""
+
+    robots: jnp.ndarray  # (p,) int32 indices into the sending group
+    omega: jnp.ndarray  # () high-pass filter cut-off ω_c [rad/s]
+    group: int = static_field(default=0)
+    exprs: tuple = static_field(default=None)  # n map expressions, or None for the identity
+    n_src: int = static_field(default=1)
+    qdd: str = static_field(default="filter")
+
+    def f(self, q, t):
+        """The pre-conditioning map for one sender state q (m,) → (n,)."""
+        if self.exprs is None:
+            return q
+        fs = [compile_map(e, self.n_src, "follow.map") for e in self.exprs]
+        return jnp.stack([fn(q, t) for fn in fs])
+
+    def _qd_of(self, q, qd, t):
+        return jax.jvp(lambda a, b: self.f(a, b), (q, t), (qd, jnp.ones_like(t)))
+
+    def reference(self, q_src, qd_src, t):
+        """(q_d, q̇_d) of every receiving robot, each (p, n), from the sending group's (q, q̇)."""
+        qs, qds = q_src[self.robots], qd_src[self.robots]
+        return jax.vmap(self._qd_of, in_axes=(0, 0, None))(qs, qds, t)
+
+    def exact_qdd(self, q_src, qd_src, qdd_src, t):
+        """q̈_d (p, n) by differentiating the map along the sender's true (q̇, q̈)."""
+        qs, qds, qdds = q_src[self.robots], qd_src[self.robots], qdd_src[self.robots]
+
+        def one(q, qd, qdd):
+            vel = lambda a, b, c: self._qd_of(a, b, c)[1]
+            return jax.jvp(vel, (q, qd, t), (qd, qdd, jnp.ones_like(t)))[1]
+
+        return jax.vmap(one)(qs, qds, qdds)
+
+    def filter_qdd(self, qd_des, z):
+        """(q̈_d estimate, ż) of the filtered derivative of the sent q̇_d; z (p, n)."""
+        y = self.omega * (qd_des - z)
+        return y, y
+
+
+def from_spec(spec, where, g, p, n, groups, dtype):
+    """A Follow from a group's ``follow`` table; ``groups`` are the groups built so far."""
+    key = f"{where}.follow" if where else "follow"
+    if not isinstance(spec, dict):
+        raise JaxsyncError(f"scenario key '{key}' must be a table with group, robots (and optional map, qdd, omega)")
+    src = spec.get("group")
+    if isinstance(src, bool) or not isinstance(src, int):
+        raise JaxsyncError(f"scenario key '{key}.group' must be the index of a group above this one (0 … {g - 1}); got {src!r}")
+    if not 0 <= src < g:
+        raise JaxsyncError(f"scenario key '{key}.group' = {src}: group {g} can follow only a group above it in the hierarchy, 0 … {g - 1}" if g > 0
+                           else f"scenario key '{key}': the first group has no group above it to follow; it tracks reference.q")
+    sender = groups[src]
+    robots = spec.get("robots", list(range(p)))
+    if not isinstance(robots, list) or len(robots) != p or not all(isinstance(r, int) and not isinstance(r, bool) for r in robots):
+        raise JaxsyncError(f"scenario key '{key}.robots' must list {p} robot indices of group {src} (one sender per robot); got {robots!r}")
+    bad = [r for r in robots if not 0 <= r < sender.p]
+    if bad:
+        raise JaxsyncError(f"scenario key '{key}.robots' names robot(s) {bad} of group {src}, which has robots 0 … {sender.p - 1} only")
+    m = sender.dof
+    exprs = spec.get("map")
+    if exprs is None:
+        if m != n:
+            raise JaxsyncError(f"scenario key '{key}.map' is required: group {src} has {m} joints, this group {n}; give {n} expressions of q[0] … q[{m - 1}] and t")
+    else:
+        if not isinstance(exprs, list) or len(exprs) != n:
+            raise JaxsyncError(f"scenario key '{key}.map' must be a list of {n} expressions (one per joint of this group); got {exprs!r}")
+        exprs = tuple(str(e) for e in exprs)
+        for k, e in enumerate(exprs):
+            compile_map(e, m, f"{key}.map[{k}]")
+    qdd = spec.get("qdd", "filter")
+    if qdd not in QDD_MODES:
+        raise JaxsyncError(f"scenario key '{key}.qdd' = {qdd!r}; expected one of {', '.join(QDD_MODES)}")
+    omega = spec.get("omega", DEFAULT_OMEGA)
+    if isinstance(omega, bool) or not isinstance(omega, (int, float)) or not math.isfinite(omega) or omega <= 0:
+        raise JaxsyncError(f"scenario key '{key}.omega' (filter cut-off, rad/s) must be a positive number; got {omega!r}")
+    return Follow(robots=jnp.asarray(np.asarray(robots), jnp.int32), omega=jnp.asarray(float(omega), dtype),
+                  group=src, exprs=exprs, n_src=m, qdd=qdd)
+
+
+def nominal_center(follow, q_src_center, dtype):
+    """Where the receiving robots start by default: the map of their senders' nominal start, (p, n)."""
+    q = jnp.asarray(np.asarray(q_src_center), dtype)[follow.robots]
+    t0 = jnp.asarray(0.0, dtype)
+    return np.asarray(jax.vmap(lambda a: follow.f(a, t0))(q), np.float64)

@@ -1,0 +1,89 @@
+"""Time-delayed coupling (Sec. "Synchronization with Time-Delays", eq. two_robot_time_new2).
+
+Robot j sends r_j = q̇_j + Λ q_j; robot i hears it T_ij seconds late and forms
+    s_j(t − T_ij) = r_j(t − T_ij) − (q̇_{d,j}(t) + Λ q_{d,j}(t))
+(the reference part at the current time, as in the paper), so u_i = K2 P Σ_j W_ij s_j(t − T_ij).
+The past r of every robot is a ring buffer (N, p, n) in the scan carry, written once per step at
+t_k = k dt.  Delays need not be multiples of dt: the value at t − T is linearly interpolated
+between the two stored samples around it — also for RK4's stages at t + dt/2 and t + dt, which
+need s at t + c·dt − T.  Before t = 0 the history is constant, r(t < 0) = r(0).  Per-edge delays
+are a (p, p) matrix; T_ij = 0 means that edge is instantaneous.  A non-zero delay must be at
+least dt (the stage times then never reach past the newest stored sample).
+"""
+from __future__ import annotations
+
+import math
+
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsync._tree import pytree_dataclass, static_field
+from jaxsync.errors import JaxsyncError
+
+
+@pytree_dataclass
+class Delay:
+    """Per-edge delays as multiples of dt (floats) and the static ring-buffer length."""
+
+    steps: jnp.ndarray  # (p, p) T_ij / dt
+    instant: jnp.ndarray  # (p, p) bool: T_ij == 0
+    n_buf: int = static_field(default=2)
+
+    def init(self, r0):
+        """Ring buffer filled with the constant pre-history r(0); r0 (p, n)."""
+        hist = jnp.broadcast_to(r0, (self.n_buf,) + r0.shape)
+        return {"hist": hist, "k": jnp.asarray(-1, jnp.int32)}
+
+    def push(self, buf, r):
+        """Store r(t_k) at slot k mod N; returns the new buffer (k = last stored step index)."""
+        k = buf["k"] + 1
+        hist = buf["hist"].at[k % self.n_buf].set(r)
+        return {"hist": hist, "k": k}
+
+    def sent(self, buf, c):
+        """r_j(t_k + c·dt − T_ij) for every edge, (p, p, n), by linear interpolation in the buffer."""
+        k = buf["k"]
+        pos = k.astype(self.steps.dtype) + c - self.steps  # fractional step index, (p, p)
+        m0 = jnp.floor(pos)
+        fr = (pos - m0)[..., None]
+        m0 = m0.astype(jnp.int32)
+        i0 = jnp.clip(m0, 0, k) % self.n_buf
+        i1 = jnp.clip(m0 + 1, 0, k) % self.n_buf
+        p = self.steps.shape[-1]
+        j = jnp.arange(p, dtype=jnp.int32)[None, :]
+        hist = buf["hist"]
+        return (1.0 - fr) * hist[i0, j] + fr * hist[i1, j]
+
+
+def delayed_coupling(delay, buf, c, W, s, rd):
+    """Σ_j W_ij s_j(t − T_ij), (p, n); s (p, n) now, rd (p, n) = q̇_{d,j}(t) + Λ q_{d,j}(t)."""
+    s_del = delay.sent(buf, c) - rd[None, :, :]
+    s_use = jnp.where(delay.instant[..., None], s[None, :, :], s_del)
+    return jnp.einsum("ij,ijn->in", W, s_use)
+
+
+def from_spec(spec, where, p, dt, duration, dtype):
+    """A Delay from a group's ``delay`` table (T: seconds, a number or a p×p per-edge matrix)."""
+    pre = f"{where}." if where else ""
+    key = f"{pre}delay.T"
+    if not isinstance(spec, dict) or "T" not in spec:
+        raise JaxsyncError(f"scenario key '{pre}delay' must be a table with T (seconds: a number, or a {p}×{p} matrix T[i][j] = delay of robot j's signal at robot i)")
+    T = spec["T"]
+    try:
+        a = np.asarray(T, np.float64)
+    except (TypeError, ValueError):
+        raise JaxsyncError(f"scenario key '{key}' must be a number or a {p}×{p} matrix of seconds; got {T!r}") from None
+    if a.ndim == 0:
+        a = np.full((p, p), float(a))
+    if a.shape != (p, p):
+        raise JaxsyncError(f"scenario key '{key}' must be a number or a {p}×{p} matrix (one delay per edge); got shape {list(a.shape)}")
+    if not np.all(np.isfinite(a)) or np.any(a < 0):
+        raise JaxsyncError(f"scenario key '{key}' must hold finite delays ≥ 0; got {a.tolist()}")
+    small = a[(a > 0) & (a < dt * (1 - 1e-9))]
+    if small.size:
+        raise JaxsyncError(f"scenario key '{key}': a delay of {small.min():g} s is shorter than sim.dt = {dt:g} s; use 0 (no delay), a delay ≥ dt, or a smaller sim.dt")
+    tmax = float(a.max())
+    if tmax >= duration:
+        raise JaxsyncError(f"scenario key '{key}': the delay buffer ({tmax:g} s) is longer than the run (sim.duration = {duration:g} s); shorten the delay or run longer")
+    n_buf = int(math.ceil(tmax / dt)) + 2
+    return Delay(steps=jnp.asarray(a / dt, dtype), instant=jnp.asarray(a == 0), n_buf=n_buf)
