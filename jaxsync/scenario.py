@@ -253,13 +253,16 @@ def _build_graph(spec, p, dtype, where):
         raise JaxsyncError(f"scenario key '{where}': {err}") from None
 
 
+_TOP_GROUP_KEYS = ("robot", "graph", "gains", "initial", "disturbance", "law", "adaptive", "inhibition", "delay", "follow")
+
+
 def _group_specs(d):
     if "groups" in d:
-        for k in ("robot", "graph", "gains", "initial", "disturbance"):
+        for k in _TOP_GROUP_KEYS:
             if k in d:
                 raise JaxsyncError(f"scenario has both [[groups]] and a top-level [{k}] table; put '{k}' inside each group")
         return [(g, f"groups.{i}") for i, g in enumerate(d["groups"])]
-    top = {k: d[k] for k in ("robot", "graph", "gains", "initial", "disturbance") if k in d}
+    top = {k: d[k] for k in _TOP_GROUP_KEYS if k in d}
     return [(top, "")]
 
 
