@@ -9,12 +9,13 @@ from jaxsync.graphs import split_spectrum
 from jaxsync.robots.point_mass import PointMass
 
 
-def fit_rate(t, e, hi=0.3, lo=1e-7, floor=None, min_points=5):
+def fit_rate(t, e, hi=0.3, lo=1e-7, floor=None, min_points=5, tail=0.5):
     """Exponential rate λ (1/s) of e(t) ≈ c e^{−λ t}, by least squares on log e.
 
     The fit uses the samples after e has fallen below ``hi`` × its peak and before it
     reaches ``lo`` × peak or an absolute ``floor`` (round-off: 1e-5 in float32, 1e-11
-    in float64 by default, relative to the peak).  Returns NaN when fewer than
+    in float64 by default, relative to the peak), and of those only the later ``tail``
+    fraction of the decades spanned (the asymptotic, slowest mode).  Returns NaN when fewer than
     ``min_points`` samples remain.  t (T,), e (..., T) → (...,).
     """
     if floor is None:
@@ -39,6 +40,12 @@ def fit_rate(t, e, hi=0.3, lo=1e-7, floor=None, min_points=5):
         if stop - start < min_points:
             continue
         tt, yy = t[start:stop], np.log(np.maximum(row[start:stop], 1e-300))
+        # Keep the asymptotic part: the last `tail` fraction of the log-decades spanned, where
+        # the slowest mode dominates (faster modes bias a fit over the whole window).
+        cut = yy[0] - tail * (yy[0] - yy.min())
+        late = np.nonzero(yy <= cut)[0]
+        if late.size and stop - start - late[0] >= min_points:
+            tt, yy = tt[late[0]:], yy[late[0]:]
         slope = np.polyfit(tt, yy, 1)[0]
         out[b] = -slope
     return out.reshape(e.shape[:-1])

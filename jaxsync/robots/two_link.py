@@ -1,6 +1,7 @@
 """The two-link planar manipulator of Slotine & Li, Applied Nonlinear Control (1991), Sec. 9.2.
 
-Horizontal plane (no gravity).  The textbook parameterization (p. 396):
+Horizontal plane (no gravity); the effector centre of mass lies at angle q1 + q2 − δe at
+distance lce from joint 2.  The textbook parameterization (p. 396):
     a1 = I1 + m1 lc1² + Ie + me lce² + me l1²,   a2 = Ie + me lce²,
     a3 = me l1 lce cos δe,                          a4 = me l1 lce sin δe,
     M11 = a1 + 2 a3 cos q2 + 2 a4 sin q2,  M12 = a2 + a3 cos q2 + a4 sin q2,  M22 = a2,

@@ -1,0 +1,357 @@
+"""Core simulator: robot identities, spectra against the paper, exact rates, batching, recompiles."""
+import json
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxsync import analysis, graphs, scenario as S, sim
+from jaxsync.control import Gains
+from jaxsync.reference import Reference
+from jaxsync.robots import CartDoublePendulum, PointMass, TwoLinkArm, christoffel_coriolis, stack
+
+F64 = jnp.float64
+MODELS = {
+    "two-link": lambda dtype=F64: TwoLinkArm.create(dtype=dtype),
+    "cart-double-pendulum": lambda dtype=F64: CartDoublePendulum.create(dtype=dtype),
+    "point-mass": lambda dtype=F64: PointMass.create(dof=3, m=[1.0, 2.0, 0.5], dtype=dtype),
+}
+
+
+def _states(robot, n=6, seed=0):
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(-2.0, 2.0, (n, robot.dof))
+    qd = rng.uniform(-3.0, 3.0, (n, robot.dof))
+    v = rng.uniform(-3.0, 3.0, (n, robot.dof))
+    return [jnp.asarray(x, F64) for x in (q, qd, v)]
+
+
+def _cmat(robot, q, qd):
+    return jax.jacfwd(lambda v: robot.coriolis(q, qd, v))(jnp.zeros_like(qd))
+
+
+@pytest.mark.parametrize("name", list(MODELS))
+def test_mdot_minus_2c_is_skew(name):
+    robot = MODELS[name]()
+    for q, qd, _ in zip(*_states(robot)):
+        Mdot = jax.jvp(robot.mass, (q,), (qd,))[1]
+        N = Mdot - 2.0 * _cmat(robot, q, qd)
+        np.testing.assert_allclose(N, -N.T, atol=1e-12)
+        # and it is not trivially zero for the nonlinear models
+        if name != "point-mass":
+            assert np.abs(np.asarray(Mdot)).max() > 1e-3
+
+
+@pytest.mark.parametrize("name", list(MODELS))
+def test_coriolis_matches_christoffel_symbols_of_mass(name):
+    robot = MODELS[name]()
+    for q, qd, v in zip(*_states(robot, seed=1)):
+        ref = christoffel_coriolis(robot.mass, q, qd, v)
+        np.testing.assert_allclose(robot.coriolis(q, qd, v), ref, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", list(MODELS))
+def test_gravity_is_gradient_of_potential(name):
+    robot = MODELS[name]()
+    for q, _, _ in zip(*_states(robot, seed=2)):
+        np.testing.assert_allclose(robot.gravity(q), jax.grad(robot.potential)(q), atol=1e-12)
+
+
+def _kinetic_mass(pos_fns, q):
+    """M from kinematics alone: Σ m J_vᵀ J_v + I J_ωᵀ J_ω (independent of the models' formulas)."""
+    M = 0.0
+    for mass, inertia, pos, ang in pos_fns:
+        Jv = jax.jacfwd(pos)(q)
+        Jw = jax.jacfwd(ang)(q)
+        M = M + mass * Jv.T @ Jv + inertia * jnp.outer(Jw, Jw)
+    return M
+
+
+def test_cart_pendulum_mass_from_kinematics():
+    r = CartDoublePendulum.create(dtype=F64)
+    m0, m1, m2, l1, l2 = (float(getattr(r, k)) for k in ("m0", "m1", "m2", "l1", "l2"))
+    bodies = [
+        (m0, 0.0, lambda q: jnp.stack([q[0], 0.0 * q[0]]), lambda q: 0.0 * q[0]),
+        (m1, m1 * l1**2 / 12, lambda q: jnp.stack([q[0] + 0.5 * l1 * jnp.sin(q[1]), 0.5 * l1 * jnp.cos(q[1])]), lambda q: q[1]),
+        (m2, m2 * l2**2 / 12, lambda q: jnp.stack([q[0] + l1 * jnp.sin(q[1]) + 0.5 * l2 * jnp.sin(q[1] + q[2]),
+                                                  l1 * jnp.cos(q[1]) + 0.5 * l2 * jnp.cos(q[1] + q[2])]), lambda q: q[1] + q[2]),
+    ]
+    for q, _, _ in zip(*_states(r, seed=3)):
+        np.testing.assert_allclose(r.mass(q), _kinetic_mass(bodies, q), rtol=1e-12, atol=1e-12)
+    # potential: g Σ m_k y_k with the same kinematics
+    q = jnp.asarray([0.3, 0.4, -0.7], F64)
+    V = 9.81 * sum(m * pos(q)[1] for m, _, pos, _ in bodies)
+    np.testing.assert_allclose(r.potential(q), V, rtol=1e-12)
+
+
+def test_two_link_mass_from_kinematics_and_textbook_values():
+    r = TwoLinkArm.create(dtype=F64)
+    p = {k: float(getattr(r, k)) for k in ("m1", "l1", "me", "delta_e", "I1", "lc1", "Ie", "lce")}
+    # The book's formulas place the effector's centre of mass at angle q1 + q2 − δe.
+    bodies = [
+        (p["m1"], p["I1"], lambda q: p["lc1"] * jnp.stack([jnp.cos(q[0]), jnp.sin(q[0])]), lambda q: q[0]),
+        (p["me"], p["Ie"], lambda q: p["l1"] * jnp.stack([jnp.cos(q[0]), jnp.sin(q[0])])
+         + p["lce"] * jnp.stack([jnp.cos(q[0] + q[1] - p["delta_e"]), jnp.sin(q[0] + q[1] - p["delta_e"])]), lambda q: q[0] + q[1]),
+    ]
+    for q, _, _ in zip(*_states(r, seed=4)):
+        np.testing.assert_allclose(r.mass(q), _kinetic_mass(bodies, q), rtol=1e-12, atol=1e-12)
+    # Slotine & Li (p. 396) parameter values: a = (3.34, 0.97, 1.0392, 0.6)
+    np.testing.assert_allclose(r.parameters(), [3.34, 0.97, 1.2 * math.cos(math.pi / 6), 0.6], rtol=1e-12)
+
+
+def test_two_link_regressor_identity():
+    r = TwoLinkArm.create(dtype=F64)
+    a_true = r.parameters()
+    rng = np.random.default_rng(5)
+    for _ in range(8):
+        q, qd, v, acc = (jnp.asarray(rng.uniform(-2, 2, 2), F64) for _ in range(4))
+        lhs = r.mass(q) @ acc + r.coriolis(q, qd, v) + r.gravity(q)
+        np.testing.assert_allclose(r.regressor(q, qd, v, acc) @ a_true, lhs, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["two-link", "cart-double-pendulum"])
+def test_energy_conserved_without_torque(name):
+    """τ = 0, no damping: energy is conserved to RK4 accuracy (drift shrinks ~16× when dt halves)."""
+    robot = MODELS[name]()
+    q = jnp.asarray(np.linspace(0.2, 0.6, robot.dof), F64)
+    qd = jnp.asarray(np.linspace(-0.5, 0.7, robot.dof), F64)
+
+    def f(x):
+        q, qd = x
+        return qd, robot.forward_dynamics(q, qd, jnp.zeros_like(q))
+
+    def drift(dt, T=3.0):
+        def step(x, _):
+            k1 = f(x)
+            k2 = f(jax.tree_util.tree_map(lambda a, b: a + 0.5 * dt * b, x, k1))
+            k3 = f(jax.tree_util.tree_map(lambda a, b: a + 0.5 * dt * b, x, k2))
+            k4 = f(jax.tree_util.tree_map(lambda a, b: a + dt * b, x, k3))
+            x = jax.tree_util.tree_map(lambda a, b, c, d, e: a + dt / 6 * (b + 2 * c + 2 * d + e), x, k1, k2, k3, k4)
+            return x, robot.energy(*x)
+
+        _, E = jax.lax.scan(step, (q, qd), None, length=int(round(T / dt)))
+        E0 = robot.energy(q, qd)
+        return float(jnp.max(jnp.abs(E - E0)) / jnp.abs(E0))
+
+    d1, d2 = drift(4e-3), drift(2e-3)
+    assert d2 < 1e-6, d2
+    assert 10.0 < d1 / d2 < 24.0, (d1, d2)  # fourth order: the drift is integration error only
+
+
+# ------------------------------------------------------------------------- spectra
+
+
+def _an(kind, p, k1, k2):
+    g = graphs.make_graph(kind, p, dtype=F64)
+    return graphs.analyze(np.asarray(g.W[0]), np.array([k1]), np.array([k2]))
+
+
+def test_paper_spectra_p2_p3_p4():
+    k1, k2 = 5.0, 2.0
+    a = _an("ring", 2, k1, k2)
+    np.testing.assert_allclose(a["D1"], [k1 - k2]) ; np.testing.assert_allclose(a["D2"], [[k1 + k2]])
+    a = _an("ring", 3, k1, k2)
+    np.testing.assert_allclose(a["D1"], [k1 - 2 * k2]); np.testing.assert_allclose(a["D2"], [[k1 + k2, k1 + k2]])
+    a = _an("ring", 4, k1, k2)
+    np.testing.assert_allclose(a["D1"], [k1 - 2 * k2]); np.testing.assert_allclose(a["D2"], [[k1, k1, k1 + 2 * k2]], atol=1e-12)
+    assert a["conditions"]["tracking_sync"] and a["theorem"] == "tracking_sync"
+    # the percolation effect (Sec. "Examples"): V's columns of the paper for p = 4
+    V = 0.5 * np.array([[1, 1, 0, -math.sqrt(2)], [1, -1, -math.sqrt(2), 0], [1, 1, 0, math.sqrt(2)], [1, -1, math.sqrt(2), 0]])
+    L = graphs.per_joint_laplacian(jnp.asarray(graphs.ring_matrix(4)), jnp.asarray([k1]), jnp.asarray([k2]))[0]
+    np.testing.assert_allclose(V.T @ np.asarray(L) @ V, np.diag([k1 - 2 * k2, k1 + 2 * k2, k1, k1]), atol=1e-12)
+
+
+@pytest.mark.parametrize("p", range(2, 11))
+def test_ring_and_chain_closed_forms(p):
+    k1, k2 = np.array([7.0, 3.0]), np.array([1.5, 0.5])
+    for kind, closed in (("ring", graphs.ring_spectrum), ("chain", graphs.chain_spectrum)):
+        a = graphs.analyze(graphs.make_graph(kind, p, dtype=F64).W[0], k1, k2)
+        for j in range(2):
+            ev = closed(p, k1[j], k2[j])
+            np.testing.assert_allclose(a["D1"][j], ev[0], atol=1e-12)
+            np.testing.assert_allclose(sorted(a["D2"][j]), sorted(ev[1:]), atol=1e-12)
+        assert a["regular"]
+
+
+def test_directed_ring_uses_symmetric_part_and_complete_graph():
+    a = _an("directed-ring", 5, 6.0, 1.0)
+    b = _an("ring", 5, 6.0, 1.0)
+    np.testing.assert_allclose(a["D1"], b["D1"]); np.testing.assert_allclose(a["D2"], b["D2"])
+    assert not a["symmetric"] and a["balanced"]
+    c = _an("complete", 5, 6.0, 1.0)
+    np.testing.assert_allclose(c["D1"], [6.0 - 2.0]); np.testing.assert_allclose(c["D2"], [[6.0 + 2.0 / 4] * 4])
+
+
+def test_condition_flags_fail_when_they_should():
+    a = _an("ring", 4, 4.0, 2.0)  # K1 = 2 K2: indifferent tracking
+    assert not a["conditions"]["tracking_sync_conv"] and a["conditions"]["tracking_sync_unstable"]
+    a = _an("ring", 4, 3.0, 2.0)  # D1 < 0
+    assert a["theorem"] is None and not a["conditions"]["tracking_sync_conv"]
+    W = graphs.edges_matrix(4, [(0, 1), (1, 0), (1, 2), (2, 1)], directed=True)  # a path without end loops
+    assert not graphs.is_regular(W)
+
+
+# ------------------------------------------------------------------------- rollouts
+
+
+def _point_network(p=4, m=2.0, k1=6.0, k2=1.0, lam=10.0, kind="ring", dtype=F64):
+    robots = stack([PointMass.create(dof=2, m=m, dtype=dtype)] * p)
+    gains = Gains.create(2, k1, k2, lam, dtype=dtype)
+    group = sim.Group(robots=robots, graph=graphs.make_graph(kind, p, dtype=dtype), gains=gains)
+    return sim.Network(groups=(group,), reference=Reference.create(["sin(0.5*t)", "0.3*t"]))
+
+
+def _x0(network, B, seed=0, dtype=F64, spread=1.0):
+    rng = np.random.default_rng(seed)
+    g = network.groups[0]
+    q = jnp.asarray(rng.uniform(-spread, spread, (B, g.p, g.dof)), dtype)
+    qd = jnp.asarray(rng.uniform(-spread, spread, (B, g.p, g.dof)), dtype)
+    return sim.State(q=(q,), qd=(qd,))
+
+
+@pytest.mark.parametrize("kind", ["ring", "chain"])
+def test_constant_inertia_rates_are_eig_over_m(kind):
+    m, k1, k2, lam = 2.0, 6.0, 1.0, 10.0
+    net = _point_network(p=4, m=m, k1=k1, k2=k2, lam=lam, kind=kind)
+    cfg = sim.SimConfig(dt=jnp.asarray(0.002, F64), steps=6000, integrator="rk4", log_every=10)
+    tr = sim.rollout(net, cfg, _x0(net, 8), None)
+    closed = graphs.ring_spectrum(4, k1, k2) if kind == "ring" else graphs.chain_spectrum(4, k1, k2)
+    exact_track, exact_sync = min(lam, closed[0] / m), min(lam, min(closed[1:]) / m)
+    fit_t = analysis.fit_rate(tr.t, tr.tracking_error, hi=0.1)
+    fit_s = analysis.fit_rate(tr.t, tr.sync_error, hi=0.1)
+    # summary.json reports the median over seeds: within 2 %.  A seed whose initial state barely
+    # excites the slowest mode shows a mixture of modes for longer: each seed within 5 %.
+    np.testing.assert_allclose(np.median(fit_t), exact_track, rtol=0.02)
+    np.testing.assert_allclose(np.median(fit_s), exact_sync, rtol=0.02)
+    np.testing.assert_allclose(fit_t, exact_track, rtol=0.05)
+    np.testing.assert_allclose(fit_s, exact_sync, rtol=0.05)
+    th = analysis.theory_rates(net)
+    assert th["theory_exact"]
+    np.testing.assert_allclose([th["tracking_rate_theory"], th["sync_rate_theory"]], [exact_track, exact_sync], rtol=1e-9)
+
+
+def test_batch_equals_one_by_one_and_paths_agree():
+    net = _point_network()
+    sc = S.build(S.load("four-robot", ["sim.seeds=3", "sim.duration=1.0", 'sim.dtype="float64"', "sim.log_every=20"]))
+    tr = sim.rollout(sc.network, sc.cfg, sc.x0, None)
+    for b in range(3):
+        x0b = jax.tree_util.tree_map(lambda x: x[b:b + 1], sc.x0)
+        tb = sim.rollout(sc.network, sc.cfg, x0b, None)
+        np.testing.assert_array_equal(np.asarray(tb.q[0][0]), np.asarray(tr.q[0][b]))
+    # the closed-loop fast path equals forming τ and solving the forward dynamics
+    state = sim.State(q=tuple(x[0] for x in sc.x0.q), qd=tuple(x[0] for x in sc.x0.qd))
+    for t in (0.0, 0.7, 3.1):
+        a = sim.accelerations(sc.network, jnp.asarray(t, F64), state, None, explicit_torque=False)[0]
+        b = sim.accelerations(sc.network, jnp.asarray(t, F64), state, None, explicit_torque=True)[0]
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-10)
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_four_robot_runs_in_both_dtypes(dtype):
+    sc = S.build(S.load("four-robot", ["sim.seeds=2", "sim.duration=2.0", f'sim.dtype="{dtype}"']))
+    tr = sim.rollout(sc.network, sc.cfg, sc.x0, sc.dist)
+    assert tr.q[0].dtype == jnp.dtype(dtype) and tr.sync_error.dtype == jnp.dtype(dtype)
+    assert np.all(np.asarray(tr.diverged_at) == -1)
+    assert np.all(np.asarray(tr.sync_error[:, -1]) < 0.2 * np.asarray(tr.sync_error[:, 0]))
+
+
+def test_changing_a_gain_does_not_recompile():
+    import chex
+
+    chex.clear_trace_counter()
+
+    def fresh(*args):  # a new function object, so the jit cache and trace count start empty
+        return sim._rollout_batch(*args)
+
+    f = jax.jit(chex.assert_max_traces(fresh, n=1))
+    net = _point_network(dtype=jnp.float32)
+    cfg = sim.SimConfig(dt=jnp.asarray(0.01, jnp.float32), steps=20, log_every=10)
+    x0 = _x0(net, 2, dtype=jnp.float32)
+    outs = []
+    for k1 in (6.0, 7.0, 9.0):
+        g = net.groups[0]
+        g2 = sim.Group(robots=g.robots, graph=g.graph, gains=Gains.create(2, k1, 1.0, 10.0, dtype=jnp.float32), name=g.name)
+        outs.append(f(sim.Network(groups=(g2,), reference=net.reference), cfg, x0, None))
+    assert f._cache_size() == 1
+    assert not np.allclose(outs[0].q[0], outs[2].q[0])  # the gain really changed the result
+
+
+def test_diverging_seed_is_flagged_not_fatal():
+    net = _point_network(k1=1.0, k2=1.0, lam=1.0)  # D1 = −1 < 0: tracking unstable
+    net = sim.Network(groups=net.groups, reference=Reference.create(["0", "0"]))
+    cfg = sim.SimConfig(dt=jnp.asarray(0.01, F64), steps=4000, log_every=10)
+    x0 = _x0(net, 2)
+    x0 = sim.State(q=(x0.q[0].at[0].set(0.0),), qd=(x0.qd[0].at[0].set(0.0),))  # seed 0 at rest at q_d
+    tr = sim.rollout(net, cfg, x0, None)
+    div = np.asarray(tr.diverged_at)
+    assert div[0] == -1 and div[1] > 0
+    assert np.all(np.asarray(tr.q[0][0]) == 0.0)
+
+
+def test_disturbances_are_seeded_and_non_identical():
+    sc = S.build(S.load("four-robot", ["sim.seeds=2", "sim.duration=0.5", "disturbance.amplitude=[0.5, 0.1, 0.1]"]))
+    d = sc.dist[0]
+    assert d.omega.shape == (2, 4, 3)
+    assert np.ptp(np.asarray(d.phase[0]), axis=0).min() > 0  # robots differ
+    sc2 = S.build(S.load("four-robot", ["sim.seeds=2", "sim.duration=0.5", "disturbance.amplitude=[0.5, 0.1, 0.1]"]))
+    np.testing.assert_array_equal(np.asarray(d.phase), np.asarray(sc2.dist[0].phase))  # deterministic per seed
+
+
+# ------------------------------------------------------------------------- the command
+
+
+def test_run_four_robot_default_seeds_syncs_faster_than_it_tracks(tmp_path):
+    from jaxsync.cli import main
+
+    assert main(["run", "four-robot", "--out", str(tmp_path), "--quiet"]) == 0
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["seeds"] == 64 and s["diverged_seeds"] == 0
+    assert s["sync_rate_fit"] > s["tracking_rate_fit"] > 0
+    # fitted rates respect the theory's guaranteed lower bounds (contraction in the metric M)
+    assert s["sync_rate_fit"] >= 0.95 * s["sync_rate_theory"]
+    assert s["tracking_rate_fit"] >= 0.95 * s["tracking_rate_theory"]
+    assert s["sync_error_final"] < 1e-3 * s["sync_error_initial"]
+    assert s["tracking_error_final"] < 1e-2 * s["tracking_error_initial"]
+    z = np.load(tmp_path / "trajectory.npz")
+    assert z["q"].shape == (64, z["t"].shape[0], 4, 3) and z["q_des"].shape == (z["t"].shape[0], 3)
+    for fig in ("tracking_errors.png", "errors.png", "trajectories.png"):
+        assert (tmp_path / fig).stat().st_size > 10_000
+
+
+BAD = [
+    (["--set", "gains.k1=-5.0"], "gains.k1"),
+    (["--set", "gains.lam=[5.0, 0.0, 5.0]"], "gains.lam"),
+    (["--set", "gains.k2=[1.0, 2.0]"], "gains.k2"),
+    (["--set", "graph.kind='edges'", "--set", "graph.edges=[[0, 7]]"], "edge"),
+    (["--set", "initial.q=[[0.0, nan, 0.0]]"], "initial.q"),
+    (["--set", "gains.k3=1.0"], "gains.k3"),
+    (["--set", "reference.q=['0.2*t', 'cos(', '0']"], "reference"),
+    (["--set", "reference.q=['0.2*t', 'import_os(t)', '0']"], "reference"),
+    (["--set", "sim.dtype='float16'"], "sim.dtype"),
+    (["--set", "robot.model='unicycle'"], "robot.model"),
+]
+
+
+@pytest.mark.parametrize("extra,needle", BAD)
+def test_bad_input_is_one_clear_line(extra, needle, tmp_path, capsys):
+    from jaxsync.cli import main
+
+    code = main(["run", "four-robot", "--out", str(tmp_path), "--quiet", *extra])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert len(err) == 1 and err[0].startswith("jaxsync: error:") and needle in err[0], err
+    assert "Traceback" not in "\n".join(err)
+
+
+def test_spectrum_command(capsys):
+    from jaxsync.cli import main
+
+    assert main(["spectrum", "--graph", "ring", "--p", "4", "--k1", "5", "--k2", "2"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    np.testing.assert_allclose(out["D1"], [1.0]); np.testing.assert_allclose(out["D2"], [[5.0, 5.0, 9.0]], atol=1e-12)
+    assert out["theorem"] == "tracking_sync"
+    assert main(["spectrum", "four-robot"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    np.testing.assert_allclose(out["D1"], [1.0, 1.0, 1.0], atol=1e-6)
