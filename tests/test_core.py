@@ -309,9 +309,12 @@ def test_run_four_robot_default_seeds_syncs_faster_than_it_tracks(tmp_path):
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["seeds"] == 64 and s["diverged_seeds"] == 0
     assert s["sync_rate_fit"] > s["tracking_rate_fit"] > 0
-    # fitted rates respect the theory's guaranteed lower bounds (contraction in the metric M)
-    assert s["sync_rate_fit"] >= 0.95 * s["sync_rate_theory"]
-    assert s["tracking_rate_fit"] >= 0.95 * s["tracking_rate_theory"]
+    # Fitted rates sit at the theory's lower bounds D/λ_max(M).  The bound is on the M-weighted
+    # norm; a Euclidean-norm fit over a finite window may dip below it by up to log√cond(M)
+    # over the window's span, so allow 10 %.
+    assert s["sync_rate_fit"] >= 0.9 * s["sync_rate_theory"]
+    assert s["tracking_rate_fit"] >= 0.9 * s["tracking_rate_theory"]
+    assert s["sync_rate_fit"] > 3 * s["tracking_rate_fit"]  # D2_min / D1 = 5: well separated time scales
     assert s["sync_error_final"] < 1e-3 * s["sync_error_initial"]
     assert s["tracking_error_final"] < 1e-2 * s["tracking_error_initial"]
     z = np.load(tmp_path / "trajectory.npz")
