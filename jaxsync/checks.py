@@ -1,0 +1,80 @@
+"""Scenario-specific warnings for ``jaxsync run``: where a paper's guarantee does not cover the setup.
+
+``warnings(scenario) -> list[str]``; each line names the group and the paper's section.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsync import graphs
+
+
+def heterogeneous(group):
+    """True when the robots of a group differ in any physical parameter (robot.scale, params)."""
+    for leaf in jax.tree_util.tree_leaves(group.robots):
+        a = np.asarray(leaf)
+        if a.ndim and a.shape[0] == group.p and np.ptp(a, axis=0).max() > 0:
+            return True
+    return False
+
+
+def _d1(group):
+    """D1 per joint for every graph of the group's schedule, (S, n)."""
+    W = np.asarray(group.graph.W, np.float64)
+    k1 = jnp.asarray(np.asarray(group.gains.k1, np.float64))
+    k2 = jnp.asarray(np.asarray(group.gains.k2 * group.gains.mask, np.float64))
+    return np.stack([np.asarray(graphs.split_spectrum(jnp.asarray(w), k1, k2)[0]) for w in W])
+
+
+def warnings(scenario):
+    """Warnings for a built Scenario (list of one-line strings, possibly empty)."""
+    out = []
+    net = scenario.network
+    dt = float(scenario.cfg.dt)
+    for g, group in enumerate(net.groups):
+        name = f"group {g} ({group.name})" if len(net.groups) > 1 else "the network"
+        ext = getattr(group, "ext", None)
+        law = ext.law if ext is not None else "sync"
+        D1 = _d1(group)
+        scale = max(1.0, float(np.abs(np.asarray(group.gains.k1)).max()))
+        indifferent = bool(np.any(np.abs(D1) <= 1e-9 * scale))
+        inhibited = ext is not None and ext.inhibition is not None
+        if indifferent and not inhibited:
+            if heterogeneous(group):
+                out.append(f"{name}: indifferent tracking (D1 = 0) with non-identical robots: synchronization is not "
+                           "guaranteed (Sec. nonid_sync: Theorem tracking_sync_unstable needs identical robots); use D1 > 0")
+            else:
+                out.append(f"{name}: indifferent tracking (D1 = 0): the robots synchronize but the tracking error is not "
+                           "driven to zero (Theorem tracking_sync_unstable)")
+        if np.any(D1 < -1e-9 * scale):
+            out.append(f"{name}: D1 < 0 on some joint: tracking is unstable (Theorem tracking_sync_conv needs L > 0)")
+        for k, w in enumerate(np.asarray(group.graph.W)):
+            if not graphs.is_regular(w):
+                out.append(f"{name}: graph {k} is not regular: the spectral split into D1 and D2 is not exact "
+                           "(the theorems assume a regular graph; Remark on balanced graphs)")
+                break
+        if law in ("pd", "velocity"):
+            ref = net.reference
+            t = jnp.linspace(0.0, float(scenario.cfg.dt) * scenario.cfg.steps, 7).astype(scenario.cfg.dt.dtype)
+            qd = np.asarray(jax.vmap(lambda tt: ref(tt)[1])(t))
+            if np.abs(qd).max() > 1e-9:
+                out.append(f"{name}: law '{law}' assumes a rest reference (q̇_d = 0, Sec. PD_Sync_Big); reference.q moves")
+            if law == "velocity":
+                out.append(f"{name}: velocity coupling synchronizes velocities only; positions do not synchronize "
+                           "without gravity (Sec. PD_Sync_Big)")
+        if ext is not None and ext.delay is not None:
+            if group.p != 2:
+                out.append(f"{name}: delayed coupling: the paper proves synchronization for two robots "
+                           "(eq. two_robot_time_new2); for p = {group.p} it is not covered")
+            out.append(f"{name}: delayed coupling synchronizes but with a moving reference the tracking error "
+                       "keeps a bias of order K2 T (d/dt)(q̇_d + Λ q_d) / D1")
+        if ext is not None and ext.follow is not None and ext.follow.qdd == "filter":
+            if float(ext.follow.omega) * dt > 2.0:
+                out.append(f"{name}: follow.omega · sim.dt = {float(ext.follow.omega) * dt:.3g} is near the integrator's "
+                           "stability limit; lower follow.omega or sim.dt")
+        if ext is not None and ext.adaptive is not None:
+            out.append(f"{name}: adaptive law: the estimates â need not converge to the true parameters without "
+                       "persistent excitation (Sec. adaptive_sync)")
+    return out
