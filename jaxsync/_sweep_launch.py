@@ -58,17 +58,37 @@ def probe_devices(timeout=300):
     return platform, int(count)
 
 
+def _cpu_only():
+    """True when JAX can only use the CPU here: JAX_PLATFORMS=cpu or no accelerator plugin installed."""
+    if os.environ.get("JAX_PLATFORMS", "").strip().lower() == "cpu":
+        return True
+    import importlib.metadata
+    import importlib.util
+
+    if importlib.metadata.entry_points(group="jax_plugins"):
+        return False
+    try:
+        return importlib.util.find_spec("jax_plugins") is None
+    except (ImportError, ValueError):  # pragma: no cover
+        return False
+
+
+def _devices():
+    # Skip the probe (a whole JAX start-up) where there is nothing but the CPU to find.
+    return ("cpu", 1) if _cpu_only() else probe_devices()
+
+
 def resolve_processes(text):
     """(processes, platform, local device count); platform is None when it was not needed."""
     if text in (None, "auto"):
-        platform, n_dev = probe_devices()
+        platform, n_dev = _devices()
         if platform == "cpu":
             return len(os.sched_getaffinity(0)), platform, n_dev
         return n_dev, platform, n_dev
     n = parse_processes(text)
     if n == 1:
         return 1, None, None
-    platform, n_dev = probe_devices()
+    platform, n_dev = _devices()
     return n, platform, n_dev
 
 
@@ -191,8 +211,9 @@ def launch(spec, sweep_file, out, n, platform, n_dev, figures=True):
             env["JAXSYNC_SWEEP_PARENT"] = str(os.getpid())
             if platform == "cpu":
                 env["JAX_PLATFORMS"] = "cpu"
-                env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " " + CPU_XLA_FLAGS).strip()
-                env["JAXSYNC_SWEEP_CORE"] = str(cpus[i % len(cpus)])
+                if os.environ.get("JAXSYNC_SWEEP_CPU_PIN", "1") != "0":  # 0: leave threads free (benchmarks compare)
+                    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " " + CPU_XLA_FLAGS).strip()
+                    env["JAXSYNC_SWEEP_CORE"] = str(cpus[i % len(cpus)])
             elif n_dev:
                 mine = [d for d in range(n_dev) if d % n == i] or [i % n_dev]
                 cmd += ["--local-devices", ",".join(map(str, mine))]
