@@ -381,3 +381,17 @@ def test_plain_path_unchanged_and_inert_extension_matches_it():
     tr2 = sim.rollout(sc2.network, sc2.cfg, sc2.x0, sc2.dist)
     assert np.abs(np.asarray(tr2.q[0]) - np.asarray(tr.q[0])).max() < 1e-10
     assert np.allclose(np.asarray(tr2.sync_error), np.asarray(tr.sync_error), rtol=1e-9, atol=1e-12)
+
+
+def test_extra_figures_and_warnings_for_adaptive_pair(tmp_path):
+    from jaxsync.checks import warnings
+    from jaxsync.figures_ext import extra_figures
+
+    sc, tr = run("adaptive-pair", ["sim.duration=0.5"])
+    paths = extra_figures(sc, tr, tmp_path)
+    assert sorted(p.name for p in paths) == ["adaptive_estimates.png", "group_errors.png"]
+    assert all(p.stat().st_size > 10_000 for p in paths)
+    assert any("estimates" in w for w in warnings(sc))
+    sc2 = S.build(S.load("adaptive-pair-indifferent", ["sim.seeds=1"]))
+    assert any("indifferent" in w for w in warnings(sc2))
+    assert extra_figures(S.build(S.load("four-robot", ["sim.seeds=1"])), sim.Trajectory(t=tr.t, q=(), qd=(), sync_error=tr.sync_error, tracking_error=tr.tracking_error, diverged_at=tr.diverged_at), tmp_path) == []
