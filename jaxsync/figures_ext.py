@@ -133,6 +133,9 @@ def extra_figures(scenario, traj, outdir):
     out = pathlib.Path(outdir)
     out.mkdir(parents=True, exist_ok=True)
     paths = []
+    n_t = np.asarray(traj.t).shape[0]
+    if any(np.asarray(v).ndim < 2 or np.asarray(v).shape[1] != n_t for v in extras.values()):
+        return []  # extras not logged on the trajectory's time axis (e.g. a segmented run): nothing to draw
     seed = _seed0_ok(traj)
     groups = scenario.network.groups
     has_states = len(traj.q) == len(groups)
