@@ -62,7 +62,7 @@ def test_mixed_digraph_rates_from_symmetric_part():
     D2min = np.sort(ev)[1] if np.isclose(np.sort(ev)[0], D1) else ev.min()
     assert D1 == pytest.approx(2.0) and D2min == pytest.approx(4.0)
     for b in range(2):
-        assert slope(tr.t, tr.sync_error[b], 1.0, 4.0) == pytest.approx(D2min, rel=0.03)
+        assert slope(tr.t, tr.sync_error[b], 2.0, 5.0) == pytest.approx(D2min, rel=0.03)
         assert slope(tr.t, tr.tracking_error[b], 2.0, 7.0) == pytest.approx(D1, rel=0.03)
 
 
