@@ -1,0 +1,386 @@
+"""Robots from MJCF files, simulated through MuJoCo MJX, behind the same contract as the closed forms.
+
+Any MJCF file with hinge / slide joints and one motor per joint (fully actuated, as the paper
+assumes) becomes an ``MJXRobot``:
+
+- ``mass(q)``: MJX's composite-rigid-body M (``mjx.fwd_position`` then the public ``mjx.full_m``),
+  joint armature included, as MuJoCo puts it in M.
+- ``coriolis(q, qd, v)``: C(q, q̇) v in the Christoffel form, as half the directional derivative
+  of MuJoCo's bias force b(q, w) = C(q, w) w + g(q) in velocity (one ``jax.jvp``):
+      ∂/∂ε b(q, q̇ + ε v)|₀ = C(q, v) q̇ + C(q, q̇) v = 2 C(q, q̇) v.
+  The last step holds because the Christoffel C(q, a) b = Σ_jk Γ_ijk a_j b_k has Γ_ijk symmetric
+  in (j, k): it is the unique symmetric bilinear form whose diagonal is the quadratic form
+  C(q, q̇) q̇ that MuJoCo's recursive Newton-Euler returns.  So Ṁ − 2C is skew (tests check it).
+- ``gravity(q)``: every position-only generalized force at zero velocity, qfrc_bias − qfrc_passive
+  (gravity, joint springs, gravity compensation): the gradient of ``potential``.
+- ``forward_dynamics(q, qd, tau)``: ``mjx.forward`` with τ as ``qfrc_applied``; q̈ = ``qacc``.
+  Rollouts of groups of these robots go through it (class flag ``explicit_dynamics``, see sim.py):
+  the dynamics are MuJoCo's, the controller only supplies τ.
+
+Velocity-dependent passive forces (joint damping, fluid drag) are not in the contract
+M q̈ + C q̇ + g = τ, so files with them are refused unless ``drop_damping`` is set.  Constraints
+(contacts, limits, equality, friction loss) are refused too and then disabled in the model, so
+MJX runs no constraint solver (whose while loop blocks reverse-mode gradients).
+
+Heterogeneous robots are the same file with masses, inertias and armature multiplied
+(``scaled``): M, C and the gravity part of g scale exactly by the factor.  The whole ``mjx.Model``
+is the robot's data: its jax.Array fields stack along a leading robot axis (``robots.stack``)
+and vmap; its numpy fields are pytree metadata, identical across scaled copies of one file.
+The model file is read once, at build time; nothing is downloaded.
+"""
+from __future__ import annotations
+
+import contextlib
+import copy
+import importlib.resources
+import io
+import pathlib
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from jaxsync._tree import pytree_dataclass, replace, static_field
+from jaxsync.errors import JaxsyncError
+from jaxsync.robots.base import AbstractRobot
+
+# mujoco.mjx prints "Failed to import warp" to stdout when the optional warp backend is absent;
+# keep the `jaxsync` command's output clean.
+with contextlib.redirect_stdout(io.StringIO()):
+    from mujoco import mjx
+
+_JOINT_OK = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
+_DSBL = mujoco.mjtDisableBit
+
+
+def asset_names():
+    """MJCF files shipped in jaxsync/assets."""
+    root = importlib.resources.files("jaxsync") / "assets"
+    return sorted(p.name for p in root.iterdir() if p.name.endswith(".xml"))
+
+
+def asset_path(name):
+    """Filesystem path of a shipped asset (``"panda.xml"``; the suffix may be left out)."""
+    name = name if name.endswith(".xml") else f"{name}.xml"
+    res = importlib.resources.files("jaxsync") / "assets" / name
+    if not res.is_file():
+        raise JaxsyncError(f"no shipped MJCF asset {name!r}; shipped: {', '.join(asset_names())}")
+    return str(res)
+
+
+def _resolve(file, key):
+    if not isinstance(file, str) or not file:
+        raise JaxsyncError(f"scenario key '{key}' must be a path to an MJCF file or a shipped asset ({', '.join(asset_names())}); got {file!r}")
+    path = pathlib.Path(file).expanduser()
+    if path.is_file():
+        return str(path)
+    name = file if file.endswith(".xml") else f"{file}.xml"
+    res = importlib.resources.files("jaxsync") / "assets" / name
+    if "/" not in file and res.is_file():
+        return str(res)
+    raise JaxsyncError(f"scenario key '{key}' = {file!r}: no such file, and not a shipped asset ({', '.join(asset_names())})")
+
+
+def load_mjmodel(file, key="robot.file"):
+    """Compile an MJCF file (path or shipped asset name) into a mujoco.MjModel."""
+    path = _resolve(file, key)
+    try:
+        return mujoco.MjModel.from_xml_path(path)
+    except Exception as err:  # mujoco raises ValueError with the compiler's message
+        msg = " ".join(str(err).split())
+        raise JaxsyncError(f"scenario key '{key}' = {file!r}: MuJoCo cannot compile it ({msg})") from None
+
+
+def _name(m, objtype, i):
+    return mujoco.mj_id2name(m, objtype, i) or f"#{i}"
+
+
+def _contact_pairs(m):
+    """Geom pairs MuJoCo's collision filter would test (a conservative reading of its rules)."""
+    if m.npair:
+        return [(int(m.pair_geom1[0]), int(m.pair_geom2[0]))]
+    excluded = {int(s) for s in m.exclude_signature[: m.nexclude]}
+    filterparent = not (m.opt.disableflags & _DSBL.mjDSBL_FILTERPARENT)
+    out = []
+    for i in range(m.ngeom):
+        for j in range(i + 1, m.ngeom):
+            if not ((m.geom_contype[i] & m.geom_conaffinity[j]) or (m.geom_contype[j] & m.geom_conaffinity[i])):
+                continue
+            b1, b2 = int(m.geom_bodyid[i]), int(m.geom_bodyid[j])
+            w1, w2 = int(m.body_weldid[b1]), int(m.body_weldid[b2])
+            if w1 == w2:
+                continue  # same rigid body (or both welded to the world)
+            if filterparent and ((w1 != 0 and int(m.body_weldid[m.body_parentid[w1]]) == w2) or (w2 != 0 and int(m.body_weldid[m.body_parentid[w2]]) == w1)):
+                continue
+            if ((min(b1, b2) << 16) + max(b1, b2)) in excluded:
+                continue
+            out.append((i, j))
+    return out
+
+
+def check_mjmodel(m, key="robot.file", drop_damping=False):
+    """Raise JaxsyncError unless ``m`` is a fully actuated, constraint-free hinge/slide robot."""
+    if m.nv == 0:
+        raise JaxsyncError(f"{key}: the model has no joints; jaxsync needs a robot with hinge or slide joints")
+    for j in range(m.njnt):
+        if int(m.jnt_type[j]) not in _JOINT_OK:
+            kind = mujoco.mjtJoint(int(m.jnt_type[j])).name.removeprefix("mjJNT_").lower()
+            raise JaxsyncError(f"{key}: joint '{_name(m, mujoco.mjtObj.mjOBJ_JOINT, j)}' is a {kind} joint; only hinge and slide joints are supported")
+    # Fully actuated: one plain motor (fixed gain, no bias, no dynamics) per joint.
+    owner = {}
+    for a in range(m.nu):
+        aname = _name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, a)
+        plain = (
+            int(m.actuator_trntype[a]) == int(mujoco.mjtTrn.mjTRN_JOINT)
+            and int(m.actuator_dyntype[a]) == int(mujoco.mjtDyn.mjDYN_NONE)
+            and int(m.actuator_gaintype[a]) == int(mujoco.mjtGain.mjGAIN_FIXED)
+            and int(m.actuator_biastype[a]) == int(mujoco.mjtBias.mjBIAS_NONE)
+            and m.actuator_gear[a, 0] != 0 and m.actuator_gainprm[a, 0] != 0
+        )
+        if not plain:
+            raise JaxsyncError(f"{key}: actuator '{aname}' is not a <motor> on a joint; jaxsync needs exactly one motor per joint (fully actuated)")
+        j = int(m.actuator_trnid[a, 0])
+        if j in owner:
+            raise JaxsyncError(f"{key}: joint '{_name(m, mujoco.mjtObj.mjOBJ_JOINT, j)}' has two motors ('{owner[j]}', '{aname}'); jaxsync needs exactly one motor per joint")
+        owner[j] = aname
+    missing = [_name(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(m.njnt) if j not in owner]
+    if missing:
+        raise JaxsyncError(f"{key}: joint(s) {missing} have no motor; the synchronization law needs a fully actuated robot (one <motor> per joint)")
+    if m.ntendon:
+        raise JaxsyncError(f"{key}: the model has {m.ntendon} tendon(s); MJCF robots with tendons are not supported")
+    flags = int(m.opt.disableflags)
+    if not flags & _DSBL.mjDSBL_CONSTRAINT:
+        fix = 'add <option><flag constraint="disable"/></option> to the file'
+        if not flags & _DSBL.mjDSBL_CONTACT:
+            pairs = _contact_pairs(m)
+            if pairs:
+                g1, g2 = (_name(m, mujoco.mjtObj.mjOBJ_GEOM, g) for g in pairs[0])
+                raise JaxsyncError(f"{key}: geoms '{g1}' and '{g2}' can collide; jaxsync simulates robots without contacts: set contype=\"0\" conaffinity=\"0\" on them or add <option><flag contact=\"disable\"/></option>")
+        if m.neq and not flags & _DSBL.mjDSBL_EQUALITY:
+            raise JaxsyncError(f"{key}: the model has {m.neq} equality constraint(s); jaxsync needs an unconstrained robot: remove them or {fix}")
+        if np.any(m.jnt_limited) and not flags & _DSBL.mjDSBL_LIMIT:
+            j = int(np.flatnonzero(m.jnt_limited)[0])
+            raise JaxsyncError(f"{key}: joint '{_name(m, mujoco.mjtObj.mjOBJ_JOINT, j)}' has a range limit (a constraint); remove limited/range or {fix}")
+        if np.any(m.dof_frictionloss > 0) and not flags & _DSBL.mjDSBL_FRICTIONLOSS:
+            raise JaxsyncError(f"{key}: the model has joint frictionloss (a constraint); remove it or {fix}")
+    if (np.any(m.dof_damping != 0) or np.any(m.dof_dampingpoly != 0)) and not drop_damping:
+        raise JaxsyncError(f"{key}: the model has joint damping, a velocity force outside M q'' + C q' + g = tau; remove it or set robot.params.drop_damping = true")
+    if np.any(m.jnt_stiffnesspoly != 0):
+        raise JaxsyncError(f"{key}: nonlinear joint stiffness (stiffnesspoly) is not supported; use linear stiffness")
+    if m.opt.density != 0 or m.opt.viscosity != 0:
+        raise JaxsyncError(f"{key}: the model has fluid forces (option density/viscosity), velocity forces outside the robot contract; set them to 0")
+
+
+def _cast(tree, dtype):
+    """Every floating array leaf of ``tree`` in ``dtype`` (integer and bool leaves untouched)."""
+    def f(x):
+        if isinstance(x, (jax.Array, np.ndarray)) and jnp.issubdtype(x.dtype, jnp.floating):
+            return jnp.asarray(x, dtype)
+        return x
+    return jax.tree_util.tree_map(f, tree)
+
+
+@pytree_dataclass
+class MJXRobot(AbstractRobot):
+    """A fully actuated MJCF robot simulated through MJX (see the module docstring).
+
+    ``model`` is the whole ``mjx.Model`` (its arrays gain a leading robot axis when stacked).
+    """
+
+    model: mjx.Model
+    dof: int = static_field(default=1)
+    name: str = static_field(default="mjcf")
+
+    # sim.accelerations advances groups of this class through forward_dynamics (MJX), not through
+    # the closed-loop shortcut that uses mass()/coriolis() only.
+    explicit_dynamics = True
+
+    @classmethod
+    def from_mjmodel(cls, m, dtype=jnp.float32, key="robot.file", armature=None, gravity=None, drop_damping=False, name="mjcf"):
+        """Check, configure (constraints off) and upload a mujoco.MjModel; returns one robot."""
+        m = copy.copy(m)
+        if armature is not None:
+            arm = np.broadcast_to(np.asarray(armature, np.float64), (m.nv,))
+            m.dof_armature[:] = arm
+        if gravity is not None:
+            m.opt.gravity[:] = np.asarray(gravity, np.float64)
+        if drop_damping:
+            m.dof_damping[:] = 0.0
+            m.dof_dampingpoly[:] = 0.0
+        check_mjmodel(m, key, drop_damping=drop_damping)
+        # No constraint rows at all: MJX's forward then skips its solver (reverse-mode safe).
+        m.opt.disableflags |= int(_DSBL.mjDSBL_CONSTRAINT) | int(_DSBL.mjDSBL_CONTACT)
+        try:
+            mx = mjx.put_model(m, impl="jax")
+        except NotImplementedError as err:
+            raise JaxsyncError(f"{key}: MJX cannot simulate this model ({err})") from None
+        return cls(model=_cast(mx, dtype), dof=int(m.nv), name=name)
+
+    @classmethod
+    def from_file(cls, file, dtype=jnp.float32, key="robot.file", **kwargs):
+        """Robot from an MJCF path or a shipped asset name (``"panda.xml"``)."""
+        kwargs.setdefault("name", pathlib.Path(str(file)).stem)
+        return cls.from_mjmodel(load_mjmodel(file, key), dtype, key, **kwargs)
+
+    # --------------------------------------------------------------- MJX plumbing
+
+    @property
+    def dtype(self):
+        return self.model.body_mass.dtype
+
+    def _data(self, q, qd=None, tau=None):
+        d = _cast(mjx.make_data(self.model), self.dtype)
+        upd = {"qpos": q.astype(self.dtype)}
+        if qd is not None:
+            upd["qvel"] = qd.astype(self.dtype)
+        if tau is not None:
+            upd["qfrc_applied"] = tau.astype(self.dtype)
+        return d.replace(**upd)
+
+    def _position(self, q):
+        """mjx.Data after the position stage (kinematics, com, M)."""
+        return mjx.fwd_position(self.model, self._data(q))
+
+    def _velocity_forces(self, dpos, qd):
+        """(qfrc_bias, qfrc_passive) at velocity qd, given the position-stage data."""
+        d = mjx.fwd_velocity(self.model, dpos.replace(qvel=qd.astype(self.dtype)))
+        return d.qfrc_bias, d.qfrc_passive
+
+    # Strict dtype promotion (the test config) would trip on MJX internals that mix default-dtype
+    # constants with the model's; the computations are local, so promote as standard JAX does
+    # there and return the robot's dtype.
+
+    def mass(self, q):
+        with jax.numpy_dtype_promotion("standard"):
+            return mjx.full_m(self.model, self._position(q)).astype(q.dtype)
+
+    def coriolis(self, q, qd, v):
+        with jax.numpy_dtype_promotion("standard"):
+            dpos = self._position(q)
+            bias = lambda w: self._velocity_forces(dpos, w)[0]
+            _, dbias = jax.jvp(bias, (qd.astype(self.dtype),), (v.astype(self.dtype),))
+            return (0.5 * dbias).astype(q.dtype)
+
+    def gravity(self, q):
+        with jax.numpy_dtype_promotion("standard"):
+            bias, passive = self._velocity_forces(self._position(q), jnp.zeros_like(q))
+            return (bias - passive).astype(q.dtype)
+
+    def bias(self, q, qd):
+        """MuJoCo's qfrc_bias = C(q, q̇) q̇ + g_gravity(q), shape (dof,)."""
+        with jax.numpy_dtype_promotion("standard"):
+            return self._velocity_forces(self._position(q), qd)[0].astype(q.dtype)
+
+    def forward_dynamics(self, q, qd, tau):
+        """q̈ from ``mjx.forward`` with τ applied as generalized force (actuator controls zero)."""
+        with jax.numpy_dtype_promotion("standard"):
+            d = mjx.forward(self.model, self._data(q, qd, tau))
+            return d.qacc.astype(q.dtype)
+
+    def law_accel(self, q, qd, qr_d, qr_dd, f):
+        """q̈ of the robot under τ = M(q) q̈_r + C(q, q̇) q̇_r + g(q) + f, through MJX's forward stage.
+
+        The law of eq. (tracking_controllerCH5_general) with f = −K1 s + K2 P Σ_j W_ij s_j + d.
+        One MJX position pass and one linearized velocity pass give M, b = qfrc_bias, 2 C q̇_r and
+        2 C q̇ (g = b − C q̇ − passive); τ is then applied as qfrc_applied and MJX's
+        ``fwd_actuation`` / ``fwd_acceleration`` (its factored-M solve) return q̈.  Same result as
+        ``forward_dynamics(q, qd, sync_torque + d)`` at a quarter of the MJX passes (tests check it).
+        """
+        return _law_accel(self, q, qd, qr_d, qr_dd, f)
+
+    def potential(self, q):
+        """V(q) = −Σ_b (1 − gravcomp_b) m_b gᵀ x_b + ½ Σ_j k_j (q_j − q_spring,j)², with ∇V = gravity(q)."""
+        m = self.model
+        with jax.numpy_dtype_promotion("standard"):
+            d = self._position(q)
+            grav = jnp.zeros(3, self.dtype) if (m.opt.disableflags & _DSBL.mjDSBL_GRAVITY) else m.opt.gravity
+            weight = m.body_mass * (1.0 - m.body_gravcomp)
+            v_grav = -jnp.sum(weight * (d.xipos @ grav))
+            if m.opt.disableflags & _DSBL.mjDSBL_SPRING:
+                v_spring = 0.0
+            else:
+                adr = m.jnt_qposadr  # hinge/slide: one qpos per joint
+                dq = q[adr].astype(self.dtype) - m.qpos_spring[adr]
+                v_spring = 0.5 * jnp.sum(m.jnt_stiffness * dq * dq)
+            return (v_grav + v_spring).astype(q.dtype)
+
+    def scaled(self, factor):
+        """Masses, rotational inertias and armature multiplied by ``factor`` (M, C, g_gravity scale exactly)."""
+        m = self.model
+        f = jnp.asarray(factor, self.dtype)
+        return replace(self, model=m.replace(
+            body_mass=m.body_mass * f,
+            body_subtreemass=m.body_subtreemass * f,
+            body_inertia=m.body_inertia * f,
+            dof_armature=m.dof_armature * f,
+        ))
+
+
+@jax.jit
+def _law_accel(robot, q, qd, qr_d, qr_dd, f):
+    # jit-wrapped so that the four RK4 stages (and every group of one model) trace MJX once: the
+    # inner jaxpr is cached by argument signature.
+    m, dt = robot.model, robot.dtype
+    with jax.numpy_dtype_promotion("standard"):
+        dpos = robot._position(q)
+        M = mjx.full_m(m, dpos)
+
+        def velocity(w):
+            d = mjx.fwd_velocity(m, dpos.replace(qvel=w))
+            return d.qfrc_bias, d
+
+        bias, lin, dvel = jax.linearize(velocity, qd.astype(dt), has_aux=True)
+        two_c_qr, two_c_qd = lin(qr_d.astype(dt)), lin(qd.astype(dt))  # 2 C(q, q̇) q̇_r, 2 C(q, q̇) q̇
+        grav = bias - 0.5 * two_c_qd - dvel.qfrc_passive
+        tau = M @ qr_dd.astype(dt) + 0.5 * two_c_qr + grav + f.astype(dt)
+        d = mjx.fwd_actuation(m, dvel.replace(qfrc_applied=tau))
+        d = mjx.fwd_acceleration(m, d)
+        return d.qacc_smooth.astype(q.dtype)
+
+
+# ----------------------------------------------------------------------------- scenario backend
+
+_PARAMS = ("armature", "drop_damping", "gravity")
+
+
+def build_robot(spec, dtype, where):
+    """ROBOT_BUILDERS["mjcf"]: one MJXRobot from a scenario's robot table (keys file, params)."""
+    if jnp.dtype(dtype) == jnp.float64 and not jax.config.jax_enable_x64:
+        raise JaxsyncError("sim.dtype = 'float64' needs 64-bit JAX: call jax.config.update('jax_enable_x64', True) first")
+    key = f"{where}.file"
+    if "file" not in spec:
+        raise JaxsyncError(f"scenario key '{key}' is required when {where}.model = 'mjcf' (an MJCF path or a shipped asset: {', '.join(asset_names())})")
+    params = dict(spec.get("params", {}))
+    unknown = sorted(set(params) - set(_PARAMS))
+    if unknown:
+        raise JaxsyncError(f"unknown mjcf parameter(s) {unknown} in '{where}.params'; expected some of {', '.join(_PARAMS)}")
+    kwargs = {}
+    if "armature" in params:
+        a = np.asarray(params["armature"], np.float64) if not isinstance(params["armature"], (str, bool)) else None
+        if a is None or a.ndim > 1 or not np.all(np.isfinite(a)) or np.any(a < 0):
+            raise JaxsyncError(f"scenario key '{where}.params.armature' must be a number >= 0 or one per joint; got {params['armature']!r}")
+        kwargs["armature"] = a
+    if "gravity" in params:
+        g = params["gravity"]
+        ok = isinstance(g, list) and len(g) == 3 and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in g)
+        if not ok:
+            raise JaxsyncError(f"scenario key '{where}.params.gravity' must be a list of 3 numbers [gx, gy, gz]; got {g!r}")
+        kwargs["gravity"] = [float(x) for x in g]
+    if "drop_damping" in params:
+        if not isinstance(params["drop_damping"], bool):
+            raise JaxsyncError(f"scenario key '{where}.params.drop_damping' must be true or false; got {params['drop_damping']!r}")
+        kwargs["drop_damping"] = params["drop_damping"]
+    m = load_mjmodel(spec["file"], key)
+    if "armature" in kwargs and kwargs["armature"].ndim == 1 and kwargs["armature"].shape != (m.nv,):
+        raise JaxsyncError(f"scenario key '{where}.params.armature' must be a number or {m.nv} per-joint values; got {params['armature']!r}")
+    return MJXRobot.from_mjmodel(m, dtype, key, name=pathlib.Path(spec["file"]).stem, **kwargs)
+
+
+def _register():
+    from jaxsync import scenario
+
+    scenario.ROBOT_BUILDERS["mjcf"] = build_robot
+
+
+_register()
