@@ -75,8 +75,12 @@ def rollout_segmented(network, cfg, x0, dist, progress=False):
 
     Returns (trajectory with NumPy leaves, compile seconds, run seconds).
     """
+    from jaxsync import extensions
+
     n_chunks = cfg.steps // cfg.log_every
-    n_seg = _segments(n_chunks) if progress else 1
+    # Extension networks carry controller state (â, filters, delay buffers) that the logged
+    # trajectory does not return, so they run as one segment.
+    n_seg = _segments(n_chunks) if progress and not extensions.active(network) else 1
     seg_cfg = dataclasses.replace(cfg, steps=cfg.steps // n_seg)
     t0 = time.perf_counter()
     compiled = jax.jit(sim._rollout_batch).lower(network, seg_cfg, x0, dist, jnp.asarray(0, jnp.int32)).compile()
@@ -133,6 +137,14 @@ def summarize(sc, traj, compile_s, run_s):
     ok = traj.diverged_at < 0
     m_bounds = analysis.inertia_bounds(sc.network, jax.tree_util.tree_map(lambda x: x[ok] if x.ndim and x.shape[0] == ok.shape[0] else x, traj)) if ok.any() else (float("nan"), float("nan"))
     theory = analysis.theory_rates(sc.network, m_bounds)
+    laws = {getattr(getattr(g, "ext", None), "law", "sync") for g in sc.network.groups}
+    special = [g.name for g in sc.network.groups if getattr(g, "ext", None) is not None and (
+        getattr(g.ext, "law", "sync") != "sync" or getattr(g.ext, "delay", None) is not None or getattr(g.ext, "inhibition", None) is not None)]
+    if special:
+        # The rates D/λ(M) hold for the exact-model law of eq. (tracking_controllerCH5_general);
+        # PD/velocity/adaptive laws, delays and inhibition links have other (or only asymptotic) rates.
+        theory = {k: (float("nan") if isinstance(v, float) else v) for k, v in theory.items()}
+        theory["theory_note"] = f"no exponential-rate theory for groups {special} (laws {sorted(laws)}, delay or inhibition)"
     e_sync = traj.sync_error[ok]
     e_track = traj.tracking_error[ok]
     n_robots = sum(g.p for g in sc.network.groups)
