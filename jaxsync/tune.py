@@ -48,7 +48,6 @@ from jaxsync.errors import JaxsyncError
 from jaxsync.graphs import Graph, split_spectrum
 
 OBJECTIVES = ("spectral", "rollout")
-_UNROLL = 1
 
 
 # ----------------------------------------------------------------------------- feasible set
@@ -253,7 +252,7 @@ def cost_one(network, cfg, x0, dist, weights, chunk=50, truncate=0, checkpoint=T
 
     def one_chunk(state, j):
         ks = j * chunk + jnp.arange(chunk, dtype=jnp.int32)
-        (state, acc), _ = jax.lax.scan(one_step, (state, jnp.zeros((), dtype)), ks, unroll=_UNROLL)
+        (state, acc), _ = jax.lax.scan(one_step, (state, jnp.zeros((), dtype)), ks)
         return state, acc
 
     if checkpoint:
@@ -295,8 +294,9 @@ def make_step(loss_fn, optimizer):
 
     def step(theta, opt_state, *data):
         loss, g = jax.value_and_grad(loss_fn)(theta, *data)
-        updates, opt_state = optimizer.update(g, opt_state, theta)
-        return optax.apply_updates(theta, updates), opt_state, loss, optax.global_norm(g)
+        with jax.numpy_dtype_promotion("standard"):  # optax mixes its int32 step count with floats
+            updates, opt_state = optimizer.update(g, opt_state, theta)
+        return optax.apply_updates(theta, updates), opt_state, loss, optax.tree.norm(g)
 
     return jax.jit(step)
 
@@ -307,17 +307,24 @@ def make_optimizer(lr, clip):
     return optax.chain(*parts)
 
 
-def _record(theta, boxes, Ws):
+def _spectra_of(theta, boxes, Ws):
+    """Per group: (k1, k2, lam, D1, D2, designed edge weights or None) of an iterate."""
     out = []
     for th, box, W in zip(theta, boxes, Ws):
         k1, k2, lam, Wt = gains_from_theta(th, box, W)
         D1, D2 = spectra(Wt, k1, k2)
-        rec = dict(k1=np.asarray(k1, np.float64).tolist(), k2=np.asarray(k2, np.float64).tolist(),
-                   lam=np.asarray(lam, np.float64).tolist(),
-                   D1=np.asarray(D1, np.float64).tolist(), D2=np.asarray(D2, np.float64).tolist(),
-                   ratio=float(jnp.min(D2) / jnp.max(D1)))
-        if box.edges:
-            rec["weights"] = np.asarray(Wt[0], np.float64)[tuple(np.asarray(box.edges).T)].tolist()
+        w = Wt[0][tuple(np.asarray(box.edges, np.int32).T)] if box.edges else None
+        out.append((k1, k2, lam, D1, D2, w))
+    return out
+
+
+def _record(arrays):
+    out = []
+    for k1, k2, lam, D1, D2, w in arrays:
+        f = lambda x: np.asarray(x, np.float64).tolist()
+        rec = dict(k1=f(k1), k2=f(k2), lam=f(lam), D1=f(D1), D2=f(D2), ratio=float(np.min(np.asarray(D2)) / np.max(np.asarray(D1))))
+        if w is not None:
+            rec["weights"] = f(w)
         out.append(rec)
     return out
 
@@ -350,6 +357,7 @@ def optimize(loss_fn, theta0, data, boxes, Ws, steps=200, lr=0.05, clip=1.0, pro
     opt = make_optimizer(lr, clip)
     step = make_step(loss_fn, opt)
     final_loss = jax.jit(loss_fn)
+    describe = jax.jit(lambda th: _spectra_of(th, boxes, Ws))
     theta, opt_state = theta0, opt.init(theta0)
     history = []
     for it in range(steps + 1):
@@ -357,7 +365,7 @@ def optimize(loss_fn, theta0, data, boxes, Ws, steps=200, lr=0.05, clip=1.0, pro
             new_theta, new_state, loss, gnorm = step(theta, opt_state, *data)
         else:
             loss, gnorm = final_loss(theta, *data), jnp.asarray(jnp.nan)
-        history.append(dict(step=it, objective=float(sign * loss), grad_norm=float(gnorm), groups=_record(theta, boxes, Ws)))
+        history.append(dict(step=it, objective=float(sign * loss), grad_norm=float(gnorm), groups=_record(describe(theta))))
         if not np.isfinite(float(loss)):
             raise JaxsyncError(f"tune: the objective became {float(loss)} at step {it}; lower --lr or --k-max, or shorten --horizon")
         if it < steps:
@@ -589,11 +597,13 @@ def main(args):
         chunk, trunc = args.chunk, args.truncate
         loss = lambda th, x, d: rollout_cost(th, boxes, net, cfg, x, d, weights, chunk, trunc, True)
         theta, hist = optimize(loss, theta0, (x_tr, d_tr), boxes, Ws, steps, lr, args.clip, progress, sign=1.0)
+        # Compare with the scenario's own gains exactly (the paper's for four-robot), not their image in the box.
         evaluate = jax.jit(lambda th, x, d: rollout_cost(th, boxes, net, cfg, x, d, weights, chunk, 0, False))
+        evaluate_own = jax.jit(lambda x, d: gains_cost(net, cfg, x, d, weights, chunk))
         extra = dict(
             train_seeds=B, held_out_seeds=args.held_out, horizon_s=float(cfg.steps * float(cfg.dt)), steps_per_rollout=cfg.steps,
-            cost_train_start=float(evaluate(theta0, x_tr, d_tr)), cost_train_tuned=float(evaluate(theta, x_tr, d_tr)),
-            cost_held_out_start=float(evaluate(theta0, x_te, d_te)), cost_held_out_tuned=float(evaluate(theta, x_te, d_te)),
+            cost_train_scenario=float(evaluate_own(x_tr, d_tr)), cost_train_tuned=float(evaluate(theta, x_tr, d_tr)),
+            cost_held_out_scenario=float(evaluate_own(x_te, d_te)), cost_held_out_tuned=float(evaluate(theta, x_te, d_te)),
             weights=dict(sync=args.w_sync, track=args.w_track, effort=args.w_effort), chunk=chunk, truncate=trunc, clip=args.clip,
         )
     wall = time.perf_counter() - t0

@@ -1,0 +1,368 @@
+"""Gain design (jaxsync.tune): gradients vs finite differences, feasibility of every iterate,
+the spectral design vs a dense grid search on the paper's closed-form spectra, no recompiles,
+the TOML writer, the command, and (slow) the rollout design on the four-robot scenario.
+"""
+import json
+import math
+import pathlib
+import time
+import tomllib
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxsync import cli
+from jaxsync import scenario as S
+from jaxsync import tune as T
+from jaxsync._tree import replace
+from jaxsync.graphs import chain_matrix, chain_spectrum, edges_matrix, ring_matrix, ring_spectrum
+
+F64 = jnp.float64
+
+
+def _W(W):
+    return jnp.asarray(np.asarray(W, np.float64)[None], F64)
+
+
+def _random_theta(box, dof, key, scale=1.5):
+    ks = jax.random.split(key, 4)
+    th = {k: scale * jax.random.normal(kk, (dof,), F64) for k, kk in zip("abl", ks[:3])}
+    if box.edges:
+        th["w"] = scale * jax.random.normal(ks[3], (len(box.edges),), F64)
+    return th
+
+
+def _flat(theta):
+    leaves, tdef = jax.tree_util.tree_flatten(theta)
+    sizes = [x.size for x in leaves]
+    flat = jnp.concatenate([x.ravel() for x in leaves])
+
+    def unflat(v):
+        out, i = [], 0
+        for x, n in zip(leaves, sizes):
+            out.append(v[i:i + n].reshape(x.shape))
+            i += n
+        return jax.tree_util.tree_unflatten(tdef, out)
+
+    return flat, unflat
+
+
+def _central_fd(f, theta, h):
+    flat, unflat = _flat(theta)
+    g = np.zeros(flat.shape[0])
+    for i in range(flat.shape[0]):
+        e = jnp.zeros_like(flat).at[i].set(h)
+        g[i] = (float(f(unflat(flat + e))) - float(f(unflat(flat - e)))) / (2 * h)
+    return g
+
+
+# A weighted, irregular, undirected graph (5 robots) for the edge-weight design.
+IRREGULAR = edges_matrix(5, [(0, 1), (1, 2), (2, 3), (3, 4), (4, 0), (0, 2)], weights=[1.0, 0.7, 1.3, 0.9, 1.1, 0.5], directed=False)
+
+GRAPHS = {
+    "ring4": (ring_matrix(4), False),  # D2 has a repeated eigenvalue (k1, twice)
+    "chain6": (chain_matrix(6), False),
+    "irregular5-edges": (IRREGULAR, True),  # edge weights designed too: eigenvalues cross
+}
+
+
+# ----------------------------------------------------------------------------- gradients
+
+
+@pytest.mark.parametrize("name", list(GRAPHS))
+def test_spectral_gradient_matches_central_differences(name):
+    W0, edges = GRAPHS[name]
+    W = _W(W0)
+    box = T.make_box(W, 2, k_max=[10.0, 8.0], d1_min=1.0, tune_edges=edges, dtype=F64)
+    f = jax.jit(lambda th: T.spectral_objective((th,), (box,), (W,), 0.05))
+    for k in range(3):
+        th = _random_theta(box, 2, jax.random.PRNGKey(k))
+        g_ad = _flat(jax.grad(f)(th))[0]
+        g_fd = _central_fd(f, th, 1e-6)
+        assert np.all(np.isfinite(np.asarray(g_ad)))
+        np.testing.assert_allclose(np.asarray(g_ad), g_fd, rtol=1e-6, atol=1e-8)
+    if name == "ring4":  # the repeated eigenvalue is really there at these gains
+        k1, k2, _, _ = T.gains_from_theta(th, box, W)
+        D2 = np.asarray(T.spectra(W, k1, k2)[1])
+        assert abs(D2[0, 0, 0] - D2[0, 0, 1]) < 1e-12
+
+
+ROLL_TOML = """
+name = "tune-fd"
+[sim]
+dt = 0.01
+duration = {duration}
+integrator = "rk4"
+dtype = "float64"
+seeds = {seeds}
+seed = 3
+[reference]
+q = ["0.5*sin(t)", "0.3*cos(2*t)"]
+[robot]
+model = "two-link"
+count = 3
+scale = [1.0, 1.2, 0.8]
+[graph]
+kind = "ring"
+[gains]
+k1 = 5.0
+k2 = 2.0
+lam = 5.0
+[initial]
+q_spread = [0.5, 0.5]
+qd_spread = [0.3, 0.3]
+[disturbance]
+amplitude = [0.5, 0.2]
+"""
+
+
+def _two_link(tmp_path, duration=0.4, seeds=2):
+    path = tmp_path / "fd.toml"
+    path.write_text(ROLL_TOML.format(duration=duration, seeds=seeds))
+    return S.build(S.load(str(path)))
+
+
+def test_rollout_gradient_matches_central_differences(tmp_path):
+    """Heterogeneous two-link arms with disturbances, 40 RK4 steps in 4 checkpointed chunks, 2 seeds."""
+    sc = _two_link(tmp_path)
+    g = sc.network.groups[0]
+    box = T.make_box(g.graph.W, 2, dtype=F64)
+    w = T.CostWeights(*(jnp.asarray(v, F64) for v in (1.0, 1.0, 1e-3)))
+    th0 = (T.theta_from_gains(g.gains.k1, g.gains.k2, g.gains.lam, box, g.graph.W),)
+
+    def make(checkpoint, truncate=0):
+        return jax.jit(lambda th: T.rollout_cost(th, (box,), sc.network, sc.cfg, sc.x0, sc.dist, w, 10, truncate, checkpoint))
+
+    f = make(True)
+    g_ad = np.asarray(_flat(jax.grad(f)(th0))[0])
+    g_fd = _central_fd(f, th0, 1e-6)
+    np.testing.assert_allclose(g_ad, g_fd, rtol=1e-5, atol=1e-9)
+    assert np.abs(g_ad).max() > 1e-4  # a real, non-zero gradient
+    # The cost itself against an independent sum of the same terms from sim.rollout's logged states.
+    from jaxsync import sim
+    from jaxsync.control import group_torques
+
+    net = T.network_from_theta(sc.network, th0, (box,))
+    cfg = replace(sc.cfg, log_every=1)
+    tr = sim.rollout(net, cfg, sc.x0, sc.dist)
+    q, qd = np.asarray(tr.q[0])[:, :-1], np.asarray(tr.qd[0])[:, :-1]  # (B, T, p, n), left Riemann sum
+    ts = np.asarray(tr.t)[:-1]
+    ref = jax.vmap(net.reference)(jnp.asarray(ts))
+    qdes = np.asarray(ref[0])
+    dev = q - q.mean(axis=2, keepdims=True)
+    err = q - qdes[None, :, None, :]
+    tau = jax.vmap(jax.vmap(lambda a, b, r0, r1, r2: group_torques(net.groups[0].robots, net.groups[0].gains, net.groups[0].graph.W[0], a, b, r0, r1, r2)[0],
+                            in_axes=(0, 0, 0, 0, 0)), in_axes=(0, 0, None, None, None))(jnp.asarray(q), jnp.asarray(qd), *ref)
+    expect = np.mean((dev**2).sum((2, 3)) + (err**2).sum((2, 3)) + 1e-3 * (np.asarray(tau) ** 2).sum((2, 3)))
+    np.testing.assert_allclose(float(f(th0)), expect, rtol=1e-10)
+
+
+def test_checkpoint_and_truncation_change_memory_not_values(tmp_path):
+    """Semi-implicit Euler (a 4× smaller program to compile than RK4; the scan machinery is the same)."""
+    sc = _two_link(tmp_path)
+    cfg = replace(sc.cfg, integrator="semi-implicit-euler")
+    g = sc.network.groups[0]
+    box = T.make_box(g.graph.W, 2, dtype=F64)
+    w = T.CostWeights(*(jnp.asarray(v, F64) for v in (1.0, 1.0, 1e-3)))
+    th0 = (T.theta_from_gains(g.gains.k1, g.gains.k2, g.gains.lam, box, g.graph.W),)
+
+    def grads(checkpoint, truncate):
+        return jax.grad(lambda th: T.rollout_cost(th, (box,), sc.network, cfg, sc.x0, sc.dist, w, 10, truncate, checkpoint))(th0)
+
+    # One program: the full gradient with and without checkpoints, a window as long as the horizon, a short window.
+    g_ck, g_plain, g_long, g_short = (np.asarray(_flat(x)[0]) for x in jax.jit(lambda: (grads(True, 0), grads(False, 0), grads(True, 40), grads(True, 10)))())
+    np.testing.assert_allclose(g_plain, g_ck, rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(g_long, g_ck, rtol=1e-10, atol=1e-14)
+    assert np.all(np.isfinite(g_short)) and not np.allclose(g_short, g_ck, rtol=1e-3)  # truncation does cut something
+    # A truncated gradient is the sum over windows of the gradient of each window's cost from its (fixed) start state.
+    net = lambda th: T.network_from_theta(sc.network, th, (box,))
+
+    def window_sum(th):
+        x, total = sc.x0, 0.0
+        for j in range(4):
+            c, x = jax.vmap(lambda x1, d1: _window(net(th), cfg, x1, d1, w, j * 10, 10))(jax.lax.stop_gradient(x), sc.dist)
+            total = total + jnp.mean(c) * 10 / 40
+        return total
+
+    g_ref = np.asarray(_flat(jax.jit(jax.grad(window_sum))(th0))[0])
+    np.testing.assert_allclose(g_short, g_ref, rtol=1e-9, atol=1e-13)
+
+
+def _window(net, cfg, x, d, w, k0, n):
+    """(mean step_cost over steps k0 … k0 + n − 1 from state x, the state after them): a plain scan, no checkpoint."""
+    from jaxsync import sim as _sim
+
+    def body(carry, k):
+        x, total = carry
+        t = k.astype(F64) * cfg.dt
+        return (_sim._step(net, cfg, t, x, d), total + T.step_cost(net, t, x, w)), None
+
+    (x, total), _ = jax.lax.scan(body, (x, jnp.zeros((), F64)), k0 + jnp.arange(n, dtype=jnp.int32))
+    return total / n, x
+
+
+# ----------------------------------------------------------------------------- feasibility
+
+
+def _check_feasible(hist, d1_min, k_max):
+    assert len(hist) > 1
+    for h in hist:
+        for grp in h["groups"]:
+            D1, D2 = np.asarray(grp["D1"]), np.asarray(grp["D2"])
+            assert np.all(D1 >= d1_min * (1 - 1e-6)) and np.all(D1 > 0), (h["step"], D1)
+            assert np.all(D2 > 0), (h["step"], D2)
+            for k in ("k1", "k2", "lam"):
+                assert np.all(np.asarray(grp[k]) > 0)
+            assert np.all(np.asarray(grp["k1"]) <= np.asarray(k_max) * (1 + 1e-6))
+            assert np.all(np.asarray(grp["k2"]) <= np.asarray(k_max) * (1 + 1e-6))
+
+
+@pytest.mark.parametrize("name", list(GRAPHS))
+def test_every_spectral_iterate_is_feasible(name):
+    W0, edges = GRAPHS[name]
+    # Start from an aggressive coupling (D1 at its lower bound) and take large steps.
+    _, _, hist = T.design_spectral(_W(W0), 2, k1=[9.0, 4.0], k2=[4.0, 1.5], lam=[5.0, 5.0], steps=60, lr=0.5,
+                                   dtype=F64, k_max=10.0, d1_min=0.5, tune_edges=edges)
+    _check_feasible(hist, 0.5, 10.0)
+    assert hist[-1]["objective"] > hist[0]["objective"]
+
+
+# ----------------------------------------------------------------------------- grid search
+
+
+def _grid_best(spectrum, p, k_max, d1_min, G):
+    """Best hard ratio min D2 / max D1 over a G×G grid per joint of 2 joints (a G⁴ grid), closed forms."""
+    ks = np.linspace(0.0, k_max, G + 1)[1:]  # 0 < K ≤ k_max
+    k1, k2 = (a.ravel() for a in np.meshgrid(ks, ks, indexing="ij"))
+    eig = np.stack([spectrum(p, a, b) for a, b in zip(k1, k2)])  # (G², p); column 0 is D1
+    d1, m2 = eig[:, 0], eig[:, 1:].min(axis=1)
+    ok = d1 >= d1_min - 1e-12
+    d1, m2 = d1[ok], m2[ok]
+    ratio = np.minimum(m2[:, None], m2[None, :]) / np.maximum(d1[:, None], d1[None, :])  # joints 0 × 1
+    return float(ratio.max())
+
+
+@pytest.mark.parametrize("kind,p,W_fn,spectrum,sup", [
+    # sup: K1 = k_max, D1 = d1_min; ring p = 4: min D2 = K1, chain p = 6: min D2 = K1 − √3 K2.
+    ("ring", 4, ring_matrix, ring_spectrum, lambda km, d: km / d),
+    ("chain", 6, chain_matrix, chain_spectrum, lambda km, d: (km - math.sqrt(3) * (km - d) / 2) / d),
+])
+def test_spectral_design_reaches_grid_search_best(kind, p, W_fn, spectrum, sup):
+    """Two joints, k_max = 10, d1_min = 1; grid: K1, K2 ∈ {0.2, 0.4, …, 10} per joint (50⁴ points)."""
+    k_max, d1_min = 10.0, 1.0
+    W = _W(W_fn(p))
+    theta, box, hist = T.design_spectral(W, 2, k1=[5.0, 5.0], k2=[2.0, 2.0], lam=[5.0, 5.0], steps=300, lr=0.1,
+                                         dtype=F64, k_max=k_max, d1_min=d1_min)
+    k1, k2, _, _ = (np.asarray(x) for x in T.gains_from_theta(theta, box, W))
+    eig = np.stack([spectrum(p, a, b) for a, b in zip(k1, k2)])  # closed form, not eigvalsh
+    tuned = eig[:, 1:].min() / eig[:, 0].max()
+    best = _grid_best(spectrum, p, k_max, d1_min, 50)
+    assert tuned >= 0.99 * best, (tuned, best)
+    assert tuned <= sup(k_max, d1_min) * (1 + 1e-9)
+    np.testing.assert_allclose(hist[-1]["groups"][0]["ratio"], tuned, rtol=1e-9)  # eigvalsh agrees with the closed form
+
+
+# ----------------------------------------------------------------------------- recompiles
+
+
+def test_optimizer_step_traces_once(tmp_path):
+    W = _W(ring_matrix(4))
+    box = T.make_box(W, 2, dtype=F64)
+    loss = chex.assert_max_traces(lambda th, W: -T.spectral_objective(th, (box,), (W,), 0.01), n=1)
+    opt = T.make_optimizer(0.1, 1.0)
+    step = T.make_step(loss, opt)
+    th = (T.theta_from_gains([5.0, 5.0], [2.0, 2.0], [5.0, 5.0], box, W),)
+    st = opt.init(th)
+    for _ in range(4):
+        th, st, _, _ = step(th, st, W * 1.0)
+    assert step._cache_size() == 1
+
+    pm = ROLL_TOML.format(duration=0.1, seeds=4).replace('model = "two-link"', 'model = "point-mass"\nparams = {dof = 2, m = [1.0, 2.0]}')
+    (tmp_path / "pm.toml").write_text(pm)
+    sc = S.build(S.load(str(tmp_path / "pm.toml")))
+    g = sc.network.groups[0]
+    box = T.make_box(g.graph.W, 2, dtype=F64)
+    w = T.CostWeights(*(jnp.asarray(v, F64) for v in (1.0, 1.0, 1e-3)))
+    rloss = chex.assert_max_traces(lambda th, x, d: T.rollout_cost(th, (box,), sc.network, sc.cfg, x, d, w, 5, 5, True), n=1)
+    step = T.make_step(rloss, opt)
+    th = (T.theta_from_gains(g.gains.k1, g.gains.k2, g.gains.lam, box, g.graph.W),)
+    st = opt.init(th)
+    half = lambda tree, sl: jax.tree_util.tree_map(lambda a: a[sl], tree)
+    for sl in (slice(0, 2), slice(2, 4), slice(0, 2)):  # new gains and new seeds every step
+        th, st, _, _ = step(th, st, half(sc.x0, sl), half(sc.dist, sl))
+    assert step._cache_size() == 1
+
+
+# ----------------------------------------------------------------------------- TOML and the command
+
+
+@pytest.mark.parametrize("name", S.list_scenarios())
+def test_toml_writer_round_trips_shipped_scenarios(name):
+    d = S.load(name)
+    assert tomllib.loads(T.to_toml(d)) == d
+
+
+def test_toml_writer_nested_tables_and_strings():
+    d = {"name": 'a "quoted" name', "sim": {"dt": 1e-5, "seeds": 3, "flag": True},
+         "groups": [{"name": "g0", "robot": {"model": "point-mass", "params": {"m": [1.0, 2.5]}},
+                     "graph": {"schedule": [{"t": 0.0, "kind": "ring"}, {"t": 2.0, "kind": "edges", "edges": [[0, 1], [1, 0]]}]}},
+                    {"name": "g1", "gains": {"k1": [5.0, 6.0]}}]}
+    assert tomllib.loads(T.to_toml(d)) == d
+
+
+def test_tune_command_spectral(tmp_path, capsys):
+    out = tmp_path / "out"
+    rc = cli.main(["tune", "four-robot", "--objective", "spectral", "--steps", "40", "--lr", "0.3", "--quiet", "--out", str(out)])
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["ratio_final"][0] > summary["ratio_start"][0]
+    d = S.load(str(out / "tuned.toml"))  # what `jaxsync run DIR/tuned.toml` loads
+    sc = S.build(d)
+    k1, k2 = np.asarray(sc.network.groups[0].gains.k1), np.asarray(sc.network.groups[0].gains.k2)
+    np.testing.assert_allclose(k1, summary["gains"][0]["k1"], rtol=1e-6)
+    np.testing.assert_allclose(k1 - 2 * k2, np.full(3, 1.0), atol=0.05)  # D1 = K1 − 2K2 pushed to d1_min on the ring
+    assert d["gains"]["lam"] == 5.0  # the spectral design leaves Λ alone
+    hist = json.loads((out / "history.json").read_text())
+    assert len(hist["history"]) == 41
+    _check_feasible(hist["history"], 1.0, 10.0)
+    assert (out / "tune.png").stat().st_size > 1000
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["--objective", "gradient"], "--objective"),
+    (["--d1-min", "0"], "--d1-min"),
+    (["--k-max", "0.5"], "k-max"),
+    (["--k-max", "[1, 2]"], "k-max"),
+    (["--steps", "0"], "--steps"),
+    (["--truncate", "7"], "--truncate"),
+])
+def test_tune_command_bad_options(tmp_path, capsys, argv, needle):
+    rc = cli.main(["tune", "four-robot", "--out", str(tmp_path / "o"), "--quiet"] + argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and needle in err[0] and err[0].startswith("jaxsync: error:")
+
+
+# ----------------------------------------------------------------------------- rollout design (slow)
+
+
+@pytest.mark.slow
+def test_rollout_design_beats_paper_gains_on_held_out_seeds(tmp_path, capsys):
+    """Four-robot scenario (float32), 10 s horizon, 8 training seeds, 16 held-out seeds, 40 Adam steps."""
+    out = tmp_path / "roll"
+    t0 = time.perf_counter()
+    rc = cli.main(["tune", "four-robot", "--objective", "rollout", "--steps", "40", "--lr", "0.1", "--horizon", "10",
+                   "--seeds", "8", "--held-out", "16", "--quiet", "--out", str(out)])
+    assert rc == 0
+    hist = json.loads((out / "history.json").read_text())
+    print(f"\nrollout design: train {hist['cost_train_scenario']:.5g} -> {hist['cost_train_tuned']:.5g}; "
+          f"held-out {hist['cost_held_out_scenario']:.5g} -> {hist['cost_held_out_tuned']:.5g}; {time.perf_counter() - t0:.0f}s")
+    start = hist["start"]["groups"][0]
+    np.testing.assert_allclose(start["k1"], 5.0, rtol=1e-3)  # the paper's gains are the start
+    np.testing.assert_allclose(start["k2"], 2.0, rtol=1e-2)
+    np.testing.assert_allclose(start["lam"], 5.0, rtol=1e-3)
+    assert hist["cost_held_out_tuned"] < hist["cost_held_out_scenario"]
+    assert hist["cost_train_tuned"] < hist["cost_train_scenario"]
+    _check_feasible(hist["history"], 1.0, 10.0)
