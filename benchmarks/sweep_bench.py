@@ -1,7 +1,7 @@
 """Sweep throughput with 1 and 2 worker processes on the CPU, measured in one run.
 
 Runs the same four-robot (K1, K2) sweep with ``jaxsync sweep --processes 1`` (one JAX process)
-and ``--processes 2`` (two jax.distributed workers on 127.0.0.1, each pinned to one core),
+and ``--processes 2`` (two jax.distributed workers on 127.0.0.1, one XLA thread each),
 alternating, each into a fresh output folder, and reports for each:
 
 * ``wall_s`` / ``robot_steps_per_s_wall``: the whole command, start-up and compiles included;
@@ -10,7 +10,8 @@ alternating, each into a fresh output folder, and reports for each:
   over the time from that first chunk's completion to the process's last, summed over processes;
 
 and the speed-ups of 2 processes over 1 (ratios of runs in this same benchmark).  An extra
-two-process run without core pinning (JAXSYNC_SWEEP_CPU_PIN=0) shows what pinning buys.
+two-process variants compare one XLA thread per worker (JAXSYNC_SWEEP_CPU_PIN=threads, the
+default), that plus pinning each worker to a core (=core), and neither (=0).
 The persistent compilation cache is off so every run compiles.  Other programs sharing the
 machine change the numbers: the load average before and after is recorded.
 
@@ -58,13 +59,12 @@ def _steady(recs, plan_steps_per_row):
     return total_rate, compile_s
 
 
-def run_one(sweep_file, out, processes, pin=True):
+def run_one(sweep_file, out, processes, pin="threads"):
     from jaxsync import _sweep_store as store
 
     env = dict(os.environ, JAXSYNC_CACHE_DIR="off")
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + [x for x in env.get("PYTHONPATH", "").split(os.pathsep) if x])
-    if not pin:
-        env["JAXSYNC_SWEEP_CPU_PIN"] = "0"
+    env["JAXSYNC_SWEEP_CPU_PIN"] = pin
     cmd = [sys.executable, "-m", "jaxsync.cli", "sweep", str(sweep_file), "--out", str(out),
            "--processes", str(processes), "--no-figures"]
     t0 = time.perf_counter()
@@ -75,7 +75,7 @@ def run_one(sweep_file, out, processes, pin=True):
     per_row = prog["steps"] * prog["robots"]
     rate, compile_s = _steady(store.read_compute_log(out), per_row)
     return {
-        "processes": processes, "pinned": pin and processes > 1, "wall_s": wall,
+        "processes": processes, "pin": pin if processes > 1 else None, "wall_s": wall,
         "robot_steps": meta["robot_steps"], "robot_steps_per_s_wall": meta["robot_steps"] / wall,
         "robot_steps_per_s": rate, "compile_s": compile_s, "chunks": meta["chunks"],
     }
@@ -84,10 +84,11 @@ def run_one(sweep_file, out, processes, pin=True):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=2)
-    ap.add_argument("--seeds", type=int, default=32)
-    ap.add_argument("--chunk", type=int, default=32)
-    ap.add_argument("--duration", type=float, default=10.0)
-    ap.add_argument("--no-unpinned", action="store_true", help="skip the unpinned two-process run")
+    ap.add_argument("--seeds", type=int, default=64)
+    ap.add_argument("--chunk", type=int, default=64)
+    ap.add_argument("--duration", type=float, default=30.0)
+    ap.add_argument("--pins", default="threads,core,0",
+                    help="two-process variants (JAXSYNC_SWEEP_CPU_PIN): threads = one XLA thread (default), core = also pinned to a core, 0 = neither")
     args = ap.parse_args(argv)
     import jax
 
@@ -95,16 +96,16 @@ def main(argv=None):
     f = tmp / "bench.toml"
     f.write_text(SWEEP.format(seeds=args.seeds, chunk=args.chunk, duration=args.duration))
     load0 = os.getloadavg()
+    pins = [p for p in args.pins.split(",") if p]
     runs = []
-    for rep in range(args.repeats):
-        for n in (1, 2):
-            runs.append(run_one(f, tmp / f"p{n}-{rep}", n))
-    if not args.no_unpinned:
-        runs.append(run_one(f, tmp / "p2-unpinned", 2, pin=False))
+    for rep in range(args.repeats):  # alternate, so that a change of machine load hits every variant
+        runs.append(run_one(f, tmp / f"p1-{rep}", 1))
+        for pin in pins:
+            runs.append(run_one(f, tmp / f"p2-{pin}-{rep}", 2, pin=pin))
     load1 = os.getloadavg()
 
-    def best(n, pinned=True, key="robot_steps_per_s"):
-        vals = [r[key] for r in runs if r["processes"] == n and (n == 1 or r["pinned"] == pinned)]
+    def best(n, pin="threads", key="robot_steps_per_s"):
+        vals = [r[key] for r in runs if r["processes"] == n and (n == 1 or r["pin"] == pin)]
         return max(vals) if vals else float("nan")
 
     result = {
@@ -119,7 +120,8 @@ def main(argv=None):
         "robot_steps_per_s_2p": best(2),
         "speedup_2p_over_1p": best(2) / best(1),
         "speedup_2p_over_1p_wall": best(2, key="robot_steps_per_s_wall") / best(1, key="robot_steps_per_s_wall"),
-        "speedup_2p_pinned_over_unpinned": (best(2) / best(2, pinned=False)) if not args.no_unpinned else None,
+        "speedup_2p_by_pin": {pin: best(2, pin) / best(1) for pin in pins},
+        "speedup_2p_by_pin_wall": {pin: best(2, pin, "robot_steps_per_s_wall") / best(1, key="robot_steps_per_s_wall") for pin in pins},
         "note": "best of the repeats per configuration; the machine is shared with other jobs (see loadavg)",
     }
     print(json.dumps(result, indent=2))

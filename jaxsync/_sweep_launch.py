@@ -7,9 +7,10 @@ every worker has exited cleanly.  Each worker calls ``jax.distributed.initialize
 hosts the coordination service, bound to the loopback address only), takes the chunks k with
 k mod N = jax.process_index(), and waits at a barrier of the runtime before shutting down.
 
-On CPU a worker is pinned to one core (``os.sched_setaffinity``) and XLA's own thread pools
-are limited to one thread (``--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1``),
-so N workers on N cores do not fight over them.  On GPU each worker gets its share of the
+On CPU each worker's XLA thread pools are limited to one thread
+(``--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1``), so N workers on N cores
+do not fight over them; JAXSYNC_SWEEP_CPU_PIN=core also pins worker i to core i
+(``os.sched_setaffinity``), which measured slower on a shared machine.  On GPU each worker gets its share of the
 local devices (``local_device_ids``).
 """
 from __future__ import annotations
@@ -183,7 +184,7 @@ def _package_root():
     return str(pathlib.Path(__file__).resolve().parent.parent)
 
 
-def launch(spec, sweep_file, out, n, platform, n_dev, figures=True):
+def launch(spec, sweep_file, out, n, platform, n_dev, figures=True, overrides=()):
     """Start n local workers of this sweep, wait for them, then consolidate (the parent side)."""
     import jax
 
@@ -208,11 +209,18 @@ def launch(spec, sweep_file, out, n, platform, n_dev, figures=True):
             env["PYTHONPATH"] = os.pathsep.join([_package_root()] + [x for x in env.get("PYTHONPATH", "").split(os.pathsep) if x])
             cmd = [sys.executable, "-m", "jaxsync.cli", "sweep", str(sweep_file), "--out", str(out),
                    "--processes", str(n), "--process-id", str(i), "--coordinator", coordinator, "--worker"]
+            cmd += [f"--set={item}" for item in overrides]
             env["JAXSYNC_SWEEP_PARENT"] = str(os.getpid())
             if platform == "cpu":
                 env["JAX_PLATFORMS"] = "cpu"
-                if os.environ.get("JAXSYNC_SWEEP_CPU_PIN", "1") != "0":  # 0: leave threads free (benchmarks compare)
+                # JAXSYNC_SWEEP_CPU_PIN: "threads" (default) one XLA thread per worker, the OS
+                # places them; "core" also pins worker i to core i; "0" neither.  Measured on the
+                # shared 2-core machine (benchmarks/sweep_bench.py): "threads" was fastest, "core"
+                # slowest, since a pinned worker cannot leave a core that another job is using.
+                pin = os.environ.get("JAXSYNC_SWEEP_CPU_PIN", "threads")
+                if pin != "0":
                     env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " " + CPU_XLA_FLAGS).strip()
+                if pin == "core":
                     env["JAXSYNC_SWEEP_CORE"] = str(cpus[i % len(cpus)])
             elif n_dev:
                 mine = [d for d in range(n_dev) if d % n == i] or [i % n_dev]

@@ -187,8 +187,8 @@ def _flatten_fixed(table, prefix, out):
     return out
 
 
-def load(path):
-    """Read and parse a sweep TOML file."""
+def load(path, overrides=()):
+    """Read and parse a sweep TOML file; ``overrides`` are ``KEY=VALUE`` on the sweep file's own keys."""
     p = pathlib.Path(str(path))
     if not p.is_file():
         raise JaxsyncError(f"sweep file {str(p)!r} does not exist")
@@ -196,4 +196,12 @@ def load(path):
         d = tomllib.loads(p.read_text())
     except tomllib.TOMLDecodeError as err:
         raise JaxsyncError(f"sweep file {p}: not valid TOML ({err})") from None
+    if overrides:
+        from jaxsync.scenario import parse_value, set_key
+
+        for item in overrides:
+            if "=" not in item:
+                raise JaxsyncError(f"--set expects KEY=VALUE; got {item!r}")
+            key, text = item.split("=", 1)
+            set_key(d, key.strip(), parse_value(text.strip()))
     return parse(d, source=str(p), base_dir=p.parent)

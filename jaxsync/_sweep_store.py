@@ -99,9 +99,9 @@ def clean_temporaries(out):
                         pass
 
 
-def log_computed(out, k, process, rows, seconds):
+def log_computed(out, k, process, rows, seconds, device=""):
     """Append one line to log/computed.log (O_APPEND: lines of concurrent writers never interleave)."""
-    line = json.dumps({"chunk": k, "process": process, "pid": os.getpid(), "rows": rows,
+    line = json.dumps({"chunk": k, "process": process, "pid": os.getpid(), "rows": rows, "device": str(device),
                        "seconds": round(seconds, 4), "time": time.time()}) + "\n"
     fd = os.open(pathlib.Path(out) / LOG_DIR / "computed.log", os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
     try:

@@ -351,12 +351,12 @@ def run_chunks(plan, out, process_index=0, process_count=1, devices=None, on_chu
     computed = []
 
     def finish():
-        k, prog, rows, res, t0 = inflight.popleft()
+        k, prog, rows, res, t0, dev = inflight.popleft()
         e_sync, e_track, div = jax.device_get(res)
         arrays = _chunk_metrics(plan, prog, rows, e_sync, e_track, div)
         arrays.update(plan_hash=np.array(plan.hash), chunk=np.array(k, np.int64))
         store.write_chunk(out, k, arrays)
-        store.log_computed(out, k, process_index, len(rows), time.perf_counter() - t0)
+        store.log_computed(out, k, process_index, len(rows), time.perf_counter() - t0, dev)
         computed.append(k)
         if on_chunk is not None:
             on_chunk(k)
@@ -367,7 +367,7 @@ def run_chunks(plan, out, process_index=0, process_count=1, devices=None, on_chu
         dev = devices[n % len(devices)]
         args = jax.device_put((prog.const, var, cfg, x0, dist), dev)
         res = fn(prog.treedef, prog.mask, *args)
-        inflight.append((k, prog, rows, res, t0))
+        inflight.append((k, prog, rows, res, t0, dev))
         if len(inflight) >= depth:
             finish()
     while inflight:
@@ -436,6 +436,8 @@ def add_parser(subparsers):
     p.add_argument("--processes", default="auto",
                    help="worker processes joined by jax.distributed on 127.0.0.1: 'auto' (default) = one per CPU core, "
                         "or one per accelerator; 1 = run in this process")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a key of the sweep file (e.g. --set seeds=1024 --set chunk=4096)")
     p.add_argument("--no-figures", action="store_true", help="skip the heat-map PNGs")
     # Advanced: run as one process of an externally launched job (e.g. one per host).
     p.add_argument("--process-id", type=int, default=None, help=argparse_suppress())
@@ -468,7 +470,7 @@ def _execute(args):
     from jaxsync import _sweep_launch as launch
     from jaxsync import _sweep_report as report
 
-    spec = _sweep_spec.load(args.sweep_file)
+    spec = _sweep_spec.load(args.sweep_file, getattr(args, "set", None) or ())
     out = pathlib.Path(args.out)
 
     if args.process_id is not None:  # one process of a jax.distributed job
@@ -495,13 +497,15 @@ def _execute(args):
         wall = time.perf_counter() - t0
         return report.consolidate(p, out, figures=not args.no_figures,
                                   run_info={"processes": 1, "platform": jax.default_backend(), "wall_s": wall})
-    return launch.launch(spec, args.sweep_file, out, n, platform, n_dev, figures=not args.no_figures)
+    return launch.launch(spec, args.sweep_file, out, n, platform, n_dev, figures=not args.no_figures,
+                         overrides=getattr(args, "set", None) or ())
 
 
-def run(sweep_file, out, processes=1, figures=True):
-    """Library entry: run (or resume) a sweep file into ``out``; returns the summary dict."""
+def run(sweep_file, out, processes=1, figures=True, overrides=()):
+    """Library entry: run (or resume) a sweep file into ``out``; returns the run description (run.json)."""
     import argparse
 
     args = argparse.Namespace(sweep_file=str(sweep_file), out=str(out), processes=str(processes), no_figures=not figures,
+                              set=list(overrides),
                               process_id=None, coordinator=None, local_devices=None, worker=False)
     return _execute(args)

@@ -91,6 +91,12 @@ def test_bad_sweep_files_are_one_line_errors(tmp_path, capsys, body, fragment):
     assert fragment in capsys.readouterr().err
 
 
+def test_command_line_overrides_of_the_sweep_file(tmp_path):
+    f = _write(tmp_path, "s.toml", 'scenario = "four-robot"\nseeds = 2\n[axes]\n"gains.k1" = [1.0]\n')
+    spec = sw._sweep_spec.load(f, ["seeds=8", "chunk=4", "set.sim.duration=2.0"])
+    assert (spec.seeds, spec.chunk, spec.fixed) == (8, 4, (("sim.duration", 2.0),))
+
+
 def test_ranges_and_nested_keys(tmp_path):
     f = _write(tmp_path, "s.toml", 'scenario = "four-robot"\n[axes]\ngains.k1 = {start = 1.0, stop = 2.0, step = 0.5}\n'
                                    'gains.k2 = {start = 0.1, stop = 10.0, num = 3, log = true}\n')
@@ -166,10 +172,11 @@ def test_unstable_gains_are_recorded_and_the_sweep_finishes(tmp_path):
 
 def test_out_folder_of_another_sweep_is_refused(tmp_path):
     f = _sweep_file(tmp_path, '"gains.k1" = [3.0]\n', seeds=1, chunk=1, duration=0.2)
-    sw.run(f, tmp_path / "out", processes=1, figures=False)
+    sw.prepare_out(sw.plan(sw._sweep_spec.load(f)), tmp_path / "out")
+    sw.prepare_out(sw.plan(sw._sweep_spec.load(f)), tmp_path / "out")  # the same sweep: fine (resume)
     _sweep_file(tmp_path, '"gains.k1" = [4.0]\n', seeds=1, chunk=1, duration=0.2)
     with pytest.raises(JaxsyncError, match="holds a different sweep"):
-        sw.run(f, tmp_path / "out", processes=1, figures=False)
+        sw.prepare_out(sw.plan(sw._sweep_spec.load(f)), tmp_path / "out")
 
 
 # ----------------------------------------------------------------------------- processes
@@ -263,3 +270,18 @@ def _alive(pid):
             return fh.read().split()[2] != "Z"
     except OSError:
         return False
+
+
+def test_one_process_with_two_local_devices_equals_one_device(mp_sweep, tmp_path):
+    """A process holding several devices (a multi-GPU process) stripes its chunks over them.
+
+    Two forced host devices stand in for two GPUs; the results must not change.
+    """
+    f, ref = mp_sweep
+    out = tmp_path / "twodev"
+    env = _env()
+    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
+    res = subprocess.run(_cmd(f, out, 1), env=env, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert len({r["device"] for r in store.read_compute_log(out)}) == 2
+    _assert_same(_results(ref), _results(out), exact=False)
