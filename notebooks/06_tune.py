@@ -36,6 +36,9 @@ from jaxsync import experiment, scenario, tune
 
 import nbtools as nb
 
+# The simulated check below runs in float64: over its 15 000 steps float32 rounding of q
+# leaves the slow tracking error on a floor near 1e-3, which would bend the fitted rates.
+jax.config.update("jax_enable_x64", True)
 OUT = nb.out_dir("06_tune")
 K_MAX, D1_MIN = 10.0, 1.0
 
@@ -78,10 +81,11 @@ nb.save(fig, OUT / "spectral_design.png")
 # Both designs have D1 = 1, so tracking should be about as fast; the smallest
 # synchronization gain doubles (5 → 10).  The tuned gains are stiffer (max D2 = K1 + 2K2 = 19,
 # and λmin(M) ≈ 0.015 for these robots): RK4 needs roughly dt · max D / λmin(M) < 2.8, so both
-# runs use dt = 2 ms instead of the scenario's 5 ms.
+# runs use dt = 2 ms instead of the scenario's 5 ms.  The table lists the theory's guaranteed
+# rates D / λmax(M) beside the fitted ones.
 
 # %%
-common = [f"sim.seeds={nb.pick(32, 4)}", "sim.dt=0.002"]
+common = [f"sim.seeds={nb.pick(32, 4)}", "sim.dt=0.002", "sim.dtype='float64'"]
 runs = {}
 for name, (a, b) in {"paper": (5.0, 2.0), "tuned": (float(k1[0]), float(k2[0]))}.items():
     sc_g = scenario.build(scenario.load("four-robot", common + [f"gains.k1={a}", f"gains.k2={b}"]))
@@ -91,7 +95,9 @@ for name, (a, b) in {"paper": (5.0, 2.0), "tuned": (float(k1[0]), float(k2[0]))}
 speedup = runs["tuned"]["sync_rate_fit"] / runs["paper"]["sync_rate_fit"]
 assert runs["tuned"]["diverged_seeds"] == 0 and runs["paper"]["diverged_seeds"] == 0
 assert speedup > 1.4, speedup  # min D2 doubled: markedly faster synchronization
-assert abs(runs["tuned"]["tracking_rate_fit"] / runs["paper"]["tracking_rate_fit"] - 1) < 0.25  # same D1
+assert abs(runs["tuned"]["tracking_rate_fit"] / runs["paper"]["tracking_rate_fit"] - 1) < 0.1  # same D1
+for r in runs.values():  # both at or above the theory's guaranteed rates D / λmax(M)
+    assert r["sync_rate_fit"] >= 0.95 * r["sync_rate_theory"] and r["tracking_rate_fit"] >= 0.95 * r["tracking_rate_theory"], r
 
 # %% [markdown]
 # ## 2 · Rollout design: differentiate through the simulator
@@ -166,6 +172,8 @@ nb.table([
     ("min D2 / D1 at the start (paper gains, mapped into the box)", 5.0, ratio[0]),
     ("sim: sync rate, paper → tuned [1/s]", "faster (min D2: 5 → 10)", f"{runs['paper']['sync_rate_fit']:.3g} → {runs['tuned']['sync_rate_fit']:.3g} (×{speedup:.2f})"),
     ("sim: tracking rate, paper → tuned [1/s]", "about equal (D1 = 1 both)", f"{runs['paper']['tracking_rate_fit']:.3g} → {runs['tuned']['tracking_rate_fit']:.3g}"),
+    ("sim: guaranteed sync rate, paper → tuned [1/s]", f"{runs['paper']['sync_rate_theory']:.3g} → {runs['tuned']['sync_rate_theory']:.3g}", "(bound)"),
+    ("sim: guaranteed tracking rate [1/s]", f"{runs['paper']['tracking_rate_theory']:.3g}", "(bound)"),
     ("rollout design: training cost", "decreases", f"{c_train[0]:.4g} → {c_train[1]:.4g}"),
     ("rollout design: held-out cost", "decreases", f"{c_test[0]:.4g} → {c_test[1]:.4g}"),
 ])
