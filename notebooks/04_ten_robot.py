@@ -118,7 +118,9 @@ nb.save(fig, OUT / "ten_robot_sim.png")
 # Per group: the sync error ‖V_syncᵀ q‖ within the group and the error against the
 # leader's q_d, medians over seeds.  The theory bound on each group's sync rate is its own
 # D2/λmax(M) (λ over that group's states); a lower group cannot settle before its senders
-# do, since until then its robots receive different references.
+# do, since until then its robots receive different references.  The error of robots 1–4
+# levels off near 1e-4 after ~35 s: float32 rounding of the growing cart position (with
+# `sim.dtype = "float64"` and dt = 2.5 ms it keeps falling, to ~1e-7 at 60 s).
 
 # %%
 sync_g = tr.extras["sync_error_groups"]  # (seeds, T, groups)
@@ -157,7 +159,7 @@ for r in per_group:
 rows = []
 for info, r in zip(s["groups"], per_group):
     rows += [
-        (f"{r['name']}: D1, min D2", f"{info['D1'][0]:.3g}, {min(info['D2'][0]):.3g}", "—"),
+        (f"{r['name']}: D1, min D2", "0 < D1 < D2 (Theorem tracking_sync)", f"{info['D1'][0]:.3g}, {min(info['D2'][0]):.3g}"),
         (f"{r['name']}: sync error", "→ 0 exponentially", f"{r['sync0']:.3g} → {r['sync1']:.1e}"),
         (f"{r['name']}: sync rate [1/s]", f"≥ {r['theory']:.3g} (own D2/λmax(M), λmax = {r['m_max']:.3g})", r["fit"]),
         (f"{r['name']}: error vs leader's q_d", "→ 0 (follow the leader)", f"{r['lead0']:.3g} → {r['lead1']:.1e}"),
