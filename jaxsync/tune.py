@@ -45,7 +45,7 @@ from jaxsync import sim
 from jaxsync._tree import pytree_dataclass, replace, static_field
 from jaxsync.control import group_torques
 from jaxsync.errors import JaxsyncError
-from jaxsync.graphs import Graph, split_spectrum
+from jaxsync.graphs import split_spectrum
 
 OBJECTIVES = ("spectral", "rollout")
 
@@ -606,6 +606,21 @@ def main(args):
             cost_held_out_scenario=float(evaluate_own(x_te, d_te)), cost_held_out_tuned=float(evaluate(theta, x_te, d_te)),
             weights=dict(sync=args.w_sync, track=args.w_track, effort=args.w_effort), chunk=chunk, truncate=trunc, clip=args.clip,
         )
+        # Step-halving check: stiff gains can leave the integrator's stability region (RK4 on the
+        # four-robot scenario at dt = 5 ms is within a few percent of it at the paper's gains), and a
+        # design must not exploit integration error.  Re-evaluate the tuned gains at dt / 2.
+        cfg_half = replace(cfg, dt=cfg.dt / 2, steps=2 * cfg.steps)
+        half = jax.jit(lambda th, x, d: rollout_cost(th, boxes, net, cfg_half, x, d, weights, chunk, 0, False))
+        c_half = float(half(theta, x_te, d_te))
+        rel = abs(extra["cost_held_out_tuned"] - c_half) / max(abs(c_half), 1e-30)
+        extra.update(cost_held_out_tuned_half_dt=c_half, half_dt_rel_change=rel)
+        if not rel <= 0.02:
+            _warn(f"the tuned gains are not resolved by sim.dt = {float(cfg.dt):g}: the held-out cost changes by {100 * rel:.1f}% at dt/2; "
+                  f"rerun with --set sim.dt={float(cfg.dt) / 2:g}")
+        spikes = [h["step"] for h in hist if h["objective"] > 10 * hist[0]["objective"]]
+        if spikes:
+            _warn(f"the cost rose above 10x its start at steps {spikes[:5]} (integrator instability or a blow-up); the clipped, "
+                  f"bounded steps recovered, but consider --set sim.dt={float(cfg.dt) / 2:g} or a lower --k-max/--lam-max")
     wall = time.perf_counter() - t0
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

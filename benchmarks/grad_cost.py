@@ -1,0 +1,117 @@
+"""Cost of the rollout gradient (jaxsync.tune.rollout_cost) relative to the forward rollout, in one run.
+
+On the four-robot scenario (float32, RK4, dt = 5 ms) with B seeds over a horizon H, this times
+(compile and run separately, best of ``--repeats`` interleaved rounds, blocking on the outputs):
+
+* ``sim_rollout``: the plain simulator sim.rollout (log_every = 10, no states logged) — baseline;
+* ``cost_forward``: the Monte-Carlo cost (tune.rollout_cost) alone, no gradient;
+* ``grad_checkpoint``: value and gradient, each chunk of ``--chunk`` steps jax.checkpoint-ed (the default);
+* ``grad_plain``: value and gradient without checkpoints;
+* ``grad_truncated``: checkpointed, gradient cut every ``--truncate`` steps;
+
+and reports ratios to ``cost_forward`` (the forward pass of the same cost).  The memory the
+compiled gradient needs (XLA's temp-buffer size, ``memory_analysis()``) is read for the
+horizons in ``--mem-horizons`` with and without checkpoints, without running them.
+Other programs sharing the machine change the timings: the load average is recorded.
+
+    PYTHONPATH=. python benchmarks/grad_cost.py [--seeds 8] [--horizon 10] [--repeats 3]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+
+
+def _compile(fn, *args):
+    t0 = time.perf_counter()
+    compiled = fn.lower(*args).compile()
+    return compiled, time.perf_counter() - t0
+
+
+def _run_s(compiled, args):
+    import jax
+
+    t0 = time.perf_counter()
+    jax.block_until_ready(compiled(*args))
+    return time.perf_counter() - t0
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=8)
+    ap.add_argument("--horizon", type=float, default=10.0)
+    ap.add_argument("--chunk", type=int, default=50)
+    ap.add_argument("--truncate", type=int, default=500)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--mem-horizons", default="5,20", help="comma-separated horizons [s] for the memory read-out")
+    ap.add_argument("--skip-plain", action="store_true", help="skip timing the gradient without checkpoints")
+    args = ap.parse_args(argv)
+
+    import jax
+    import jax.numpy as jnp
+
+    from jaxsync import scenario as S
+    from jaxsync import sim
+    from jaxsync import tune as T
+    from jaxsync._tree import replace
+
+    load0 = os.getloadavg()
+    sc = S.build(S.load("four-robot", [f"sim.seeds={args.seeds}", f"sim.duration={args.horizon}"]))
+    net, dtype = sc.network, sc.dtype
+    g = net.groups[0]
+    box = T.make_box(g.graph.W, g.dof, dtype=dtype)
+    th = (T.theta_from_gains(g.gains.k1, g.gains.k2, g.gains.lam, box, g.graph.W),)
+    w = T.CostWeights(*(jnp.asarray(v, dtype) for v in (1.0, 1.0, 1e-4)))
+    cfg = replace(sc.cfg, steps=(sc.cfg.steps // args.chunk) * args.chunk)
+
+    def cost(theta, cfg, checkpoint, truncate):
+        return T.rollout_cost(theta, (box,), net, cfg, sc.x0, sc.dist, w, args.chunk, truncate, checkpoint)
+
+    sim_cfg = replace(cfg, log_every=10, log_states=False)
+    fns = {
+        "sim_rollout": (jax.jit(lambda: sim.rollout(net, sim_cfg, sc.x0, sc.dist).sync_error), ()),
+        "cost_forward": (jax.jit(lambda th: cost(th, cfg, False, 0)), (th,)),
+        "grad_checkpoint": (jax.jit(jax.value_and_grad(lambda th: cost(th, cfg, True, 0))), (th,)),
+        "grad_truncated": (jax.jit(jax.value_and_grad(lambda th: cost(th, cfg, True, args.truncate))), (th,)),
+    }
+    if not args.skip_plain:
+        fns["grad_plain"] = (jax.jit(jax.value_and_grad(lambda th: cost(th, cfg, False, 0))), (th,))
+    res, compiled = {}, {}
+    for name, (fn, a) in fns.items():
+        compiled[name], c = _compile(fn, *a)
+        res[name] = dict(compile_s=round(c, 3), runs_s=[])
+        print(f"{name:16s} compile {c:7.2f} s", file=sys.stderr)
+    for _ in range(args.repeats):  # interleaved rounds: a load change on the shared machine hits every variant
+        for name, (fn, a) in fns.items():
+            res[name]["runs_s"].append(_run_s(compiled[name], a))
+    for name, r in res.items():
+        r["run_s"] = round(min(r.pop("runs_s")), 5)
+        print(f"{name:16s} run {r['run_s'] * 1e3:9.2f} ms (best of {args.repeats})", file=sys.stderr)
+    fwd = res["cost_forward"]["run_s"]
+    ratios = {f"{k}_over_cost_forward": round(v["run_s"] / fwd, 3) for k, v in res.items()}
+
+    memory = {}
+    for h in (float(x) for x in args.mem_horizons.split(",") if x):
+        steps = int(round(h / float(cfg.dt))) // args.chunk * args.chunk
+        cfg_h = replace(cfg, steps=steps)
+        for ck in (True, False):
+            lowered = jax.jit(jax.grad(lambda th: cost(th, cfg_h, ck, 0))).lower(th)
+            m = lowered.compile().memory_analysis()
+            memory[f"H={h:g}s,checkpoint={ck}"] = None if m is None else int(m.temp_size_in_bytes)
+    out = dict(
+        benchmark="grad_cost", scenario="four-robot", dtype=str(jnp.dtype(dtype)), seeds=args.seeds, horizon_s=args.horizon,
+        steps=cfg.steps, chunk=args.chunk, truncate=args.truncate, results=res, ratios=ratios,
+        grad_temp_bytes=memory, device=str(jax.devices()[0]), platform=platform.platform(),
+        jax=jax.__version__, python=platform.python_version(),
+        loadavg_before=[round(x, 2) for x in load0], loadavg_after=[round(x, 2) for x in os.getloadavg()],
+    )
+    print(json.dumps(out))
+    return out
+
+
+if __name__ == "__main__":
+    main()
