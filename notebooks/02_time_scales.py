@@ -32,6 +32,9 @@ from jaxsync import analysis, experiment, scenario
 
 import nbtools as nb
 
+# float64 (opt-in, as in any jaxsync program): the errors fall through seven decades here, and in
+# float32 the slow tracking error levels off on rounding noise near 1e-5, bending the fitted rate.
+jax.config.update("jax_enable_x64", True)
 OUT = nb.out_dir("02_time_scales")
 m, K1, K2, LAM = 1.0, 6.0, 5.0, 20.0  # p = 2: D1 = K1 − K2 = 1, D2 = K1 + K2 = 11; Λ above both
 SEEDS = nb.pick(16, 4)
@@ -45,7 +48,7 @@ description = "Two point masses, D1 = 1, D2 = 11: synchronize in ~0.1 s, track i
 dt = 0.005
 duration = {DURATION}
 integrator = "rk4"
-dtype = "float32"
+dtype = "float64"
 seeds = {SEEDS}
 log_every = 2
 
@@ -118,9 +121,9 @@ for e, color, label, rate in (
     (res.traj.tracking_error, "tab:red", "tracking error", s["tracking_rate_theory"]),
 ):
     med = np.median(e, axis=0)
-    ax.semilogy(t, np.maximum(med, 1e-12), color=color, lw=1.8, label=f"{label} (median of {SEEDS} seeds)")
+    ax.semilogy(t, np.maximum(med, 1e-14), color=color, lw=1.8, label=f"{label} (median of {SEEDS} seeds)")
     ax.semilogy(t, med[0] * np.exp(-rate * t), ":", color=color, lw=1.2, label=f"exact rate {rate:.3g} /s")
-ax.set_ylim(1e-7, 10)
+ax.set_ylim(1e-10, 10)
 ax.set_xlabel("time [s]")
 ax.set_ylabel("error")
 ax.set_title("(c) two exponential rates")
@@ -138,8 +141,8 @@ fit_sync = np.median(analysis.fit_rate(t, res.traj.sync_error))
 fit_track = np.median(analysis.fit_rate(t, res.traj.tracking_error))
 th = analysis.theory_rates(sc.network)
 assert th["theory_exact"]
-assert abs(fit_sync / th["sync_rate_theory"] - 1) < 0.05, (fit_sync, th)
-assert abs(fit_track / th["tracking_rate_theory"] - 1) < 0.05, (fit_track, th)
+assert abs(fit_sync / th["sync_rate_theory"] - 1) < 0.02, (fit_sync, th)
+assert abs(fit_track / th["tracking_rate_theory"] - 1) < 0.02, (fit_track, th)
 assert fit_sync > 5 * fit_track  # the two time scales are well separated
 
 # time for each error to fall to 1 % of its start
@@ -153,7 +156,7 @@ t1 = {name: float(t[np.argmax(np.median(e, 0) < 0.01 * np.median(e, 0)[0])]) for
 nb.table([
     ("D1 = K1 − K2 (tracking gain)", K1 - K2, s["D1"][0]),
     ("D2 = K1 + K2 (sync gain)", K1 + K2, s["D2"][0][0]),
-    ("sync rate min(Λ, D2/m) [1/s]", min(LAM, (K1 + K2) / m), fit_sync),
-    ("tracking rate min(Λ, D1/m) [1/s]", min(LAM, (K1 - K2) / m), fit_track),
+    ("sync rate min(Λ, D2/m) [1/s]", min(LAM, (K1 + K2) / m), f"{fit_sync:.6g}"),
+    ("tracking rate min(Λ, D1/m) [1/s]", min(LAM, (K1 - K2) / m), f"{fit_track:.6g}"),
     ("synchronization faster than tracking", "yes (D2 > D1)", f"yes: 1 % in {t1['sync']:.2f} s vs {t1['track']:.2f} s"),
 ])

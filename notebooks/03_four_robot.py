@@ -22,7 +22,8 @@
 #
 # The inertia M(q) of these robots varies, so theory gives the rates only as bounds:
 # the s-modes decay at least as fast as D/λmax(M) (contraction in the metric M) and at most
-# as D/λmin(M).  Same as `jaxsync run four-robot --out DIR`; try `--set`-style overrides below.
+# as D/λmin(M).  Same as `jaxsync run four-robot --set sim.dt=0.0025 --set sim.dtype='"float64"' --out DIR`;
+# try more `--set`-style overrides below.
 
 # %%
 import numpy as np
@@ -34,9 +35,15 @@ from jaxsync import experiment, scenario
 
 import nbtools as nb
 
+# Numerics (not physics): with λmin(M) ≈ 0.015 the fastest sync mode, (K1 + 2K2)/λmin(M) ≈ 590 /s,
+# is just beyond RK4's stability limit 2.785/dt = 557 /s at the scenario's dt = 5 ms.  Identical,
+# undisturbed robots never excite it (their sync error becomes exactly 0), but any disturbance
+# does, so we halve the step.  float64, because over 12 000 steps float32 rounding leaves the
+# slow tracking error on a floor near 1e-4 that bends its fitted rate.
+jax.config.update("jax_enable_x64", True)
 OUT = nb.out_dir("03_four_robot")
 SEEDS = nb.pick(64, 4)
-overrides = [f"sim.seeds={SEEDS}"]  # e.g. add "gains.k2=1.0" or "graph.kind='complete'"
+overrides = [f"sim.seeds={SEEDS}", "sim.dt=0.0025", "sim.dtype='float64'"]  # try also "gains.k2=1.0", "graph.kind='complete'"
 
 sc = scenario.build(scenario.load("four-robot", overrides))
 res = experiment.simulate(sc)
@@ -103,7 +110,7 @@ def error_plot(ax, res, title):
         fit = s[f"{key}_rate_fit"]
         if np.isfinite(fit):
             ax.semilogy(t, med[0] * np.exp(-fit * t), "--", color=color, lw=1.0, label=f"fitted {fit:.3g} /s")
-    ax.set_ylim(1e-7, 20)
+    ax.set_ylim(1e-10, 20)
     ax.set_xlabel("time [s]")
     ax.set_ylabel("error")
     ax.set_title(title)
@@ -117,8 +124,8 @@ nb.save(fig, OUT / "errors.png")
 
 assert s["diverged_seeds"] == 0
 assert s["sync_rate_fit"] > 2 * s["tracking_rate_fit"]  # two time scales (D2 > D1)
-assert 0.9 * s["tracking_rate_theory"] <= s["tracking_rate_fit"] <= 1.1 * s["tracking_rate_theory_upper"]
-assert 0.9 * s["sync_rate_theory"] <= s["sync_rate_fit"] <= 1.1 * s["sync_rate_theory_upper"]
+assert 0.98 * s["tracking_rate_theory"] <= s["tracking_rate_fit"] <= 1.02 * s["tracking_rate_theory_upper"]
+assert 0.98 * s["sync_rate_theory"] <= s["sync_rate_fit"] <= 1.02 * s["sync_rate_theory_upper"]
 assert s["tracking_error_final"] < 1e-2 * s["tracking_error_initial"]
 
 # %% [markdown]
@@ -152,7 +159,7 @@ track_late0 = float(np.median(res0.traj.tracking_error[:, late].min(axis=1)))
 assert s0["groups"][0]["theorem"] == "tracking_sync_unstable"
 assert s0["sync_error_final"] < 1e-3 * s0["sync_error_initial"]  # synchronizes
 assert track_late0 > 0.2 * s0["tracking_error_initial"]  # does not track
-assert s0["sync_rate_fit"] >= 0.9 * s0["sync_rate_theory"]
+assert s0["sync_rate_fit"] >= 0.98 * s0["sync_rate_theory"]
 
 # %% [markdown]
 # ## What the paper says / what we measured

@@ -37,9 +37,13 @@ from jaxsync import analysis, experiment, scenario, sim
 
 import nbtools as nb
 
+# Numerics, as in notebook 3: robots 1–4 are the four-robot ring, whose fastest sync mode is just
+# beyond RK4's stability limit at the scenario's dt = 5 ms, so we halve the step; float64 keeps
+# float32 rounding (a floor near 1e-4 on the leader error of robots 1–4) out of the picture.
+jax.config.update("jax_enable_x64", True)
 OUT = nb.out_dir("04_ten_robot")
 SEEDS = nb.pick(16, 4)
-sc = scenario.build(scenario.load("ten-robot-concurrent", [f"sim.seeds={SEEDS}"]))
+sc = scenario.build(scenario.load("ten-robot-concurrent", [f"sim.seeds={SEEDS}", "sim.dt=0.0025", "sim.dtype='float64'"]))
 res = experiment.simulate(sc)
 s, tr = res.summary, res.traj
 print(f"{s['seeds']} seeds × {s['robots']} robots × {s['steps']} steps: compiled in {s['compile_s']:.1f} s, ran in {s['wall_s']:.2f} s")
@@ -118,9 +122,7 @@ nb.save(fig, OUT / "ten_robot_sim.png")
 # Per group: the sync error ‖V_syncᵀ q‖ within the group and the error against the
 # leader's q_d, medians over seeds.  The theory bound on each group's sync rate is its own
 # D2/λmax(M) (λ over that group's states); a lower group cannot settle before its senders
-# do, since until then its robots receive different references.  The error of robots 1–4
-# levels off near 1e-4 after ~35 s: float32 rounding of the growing cart position (with
-# `sim.dtype = "float64"` and dt = 2.5 ms it keeps falling, to ~1e-7 at 60 s).
+# do, since until then its robots receive different references.
 
 # %%
 sync_g = tr.extras["sync_error_groups"]  # (seeds, T, groups)
@@ -129,8 +131,8 @@ fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(13, 4.2), sharey=True)
 rows, per_group = [], []
 for gi, g in enumerate(groups):
     med_s, med_l = np.median(sync_g[..., gi], 0), np.median(lead_g[..., gi], 0)
-    ax0.semilogy(t, np.maximum(med_s, 1e-12), color=colors[gi], lw=1.6, label=g.name)
-    ax1.semilogy(t, np.maximum(med_l, 1e-12), color=colors[gi], lw=1.6, label=g.name)
+    ax0.semilogy(t, np.maximum(med_s, 1e-14), color=colors[gi], lw=1.6, label=g.name)
+    ax1.semilogy(t, np.maximum(med_l, 1e-14), color=colors[gi], lw=1.6, label=g.name)
     net_g = sim.Network(groups=(g,), reference=sc.network.reference)
     bounds = analysis.inertia_bounds(net_g, types.SimpleNamespace(q=(tr.q[gi],)))
     th = analysis.theory_rates(net_g, bounds)
@@ -138,7 +140,7 @@ for gi, g in enumerate(groups):
     per_group.append(dict(name=g.name, sync0=float(med_s[0]), sync1=float(med_s[-1]), lead0=float(med_l[0]),
                           lead1=float(med_l[-1]), fit=fit, theory=th["sync_rate_theory"], m_max=bounds[1]))
 for ax, title in ((ax0, "sync error within each group"), (ax1, "error against the leader's $q_d$")):
-    ax.set_ylim(1e-7, 10)
+    ax.set_ylim(1e-12, 10)
     ax.set_xlabel("time [s]")
     ax.set_title(title)
     ax.grid(alpha=0.3, which="both")
@@ -150,6 +152,7 @@ assert s["diverged_seeds"] == 0
 for r in per_group:
     assert r["sync1"] < 1e-3 * r["sync0"], r  # each group synchronizes
     assert r["lead1"] < 1e-2 * r["lead0"], r  # and follows the leader
+    assert r["fit"] >= 0.95 * r["theory"], r  # at least as fast as its own D2 guarantees
 
 # %% [markdown]
 # ## What the paper says / what we measured
