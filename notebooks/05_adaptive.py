@@ -36,12 +36,13 @@ from jaxsync import adaptive, experiment, scenario
 
 import nbtools as nb
 
+jax.config.update("jax_enable_x64", True)  # float64: V(t) is checked to round-off, not to float32's 1e-6
 OUT = nb.out_dir("05_adaptive")
 SEEDS = nb.pick(16, 4)
 cases = {"a": "adaptive-pair", "b": "adaptive-pair-indifferent"}
 runs = {}
 for key, name in cases.items():
-    sc = scenario.build(scenario.load(name, [f"sim.seeds={SEEDS}"]))
+    sc = scenario.build(scenario.load(name, [f"sim.seeds={SEEDS}", "sim.dtype='float64'"]))
     res = experiment.simulate(sc)
     runs[key] = (sc, res)
     s = res.summary
@@ -73,7 +74,7 @@ V = {k: lyapunov(*runs[k]) for k in runs}
 V_rise = {k: float(np.max(np.diff(V[k], axis=1) / V[k][:, :1])) for k in V}  # largest step up, relative to V(0)
 print("largest increase of V between log points, relative to V(0):", V_rise)
 for k in V:
-    assert V_rise[k] < 1e-4, (k, V_rise[k])
+    assert V_rise[k] < 1e-8, (k, V_rise[k])
 
 # %% [markdown]
 # ## Fig. `adaptive_sim`: tracking errors of both robots and the parameter estimates
