@@ -18,23 +18,35 @@ def spd_solve(M, b):
     n = M.shape[-1]
     if n > _UNROLL_MAX:
         return jnp.linalg.solve(M, b)
+    return jnp.stack(spd_solve_entries([[M[i, j] for j in range(n)] for i in range(n)], [b[i] for i in range(n)]))
+
+
+def spd_solve_entries(M, b):
+    """``M x = b`` entry-wise: M a nested list [[M_ij]] and b a list [b_i] of same-shape arrays.
+
+    Every entry may carry any batch shape (one robot's scalars, or a joint-major (p, B) slab);
+    returns the list [x_i].  n = 1, 2 in closed form, up to _UNROLL_MAX by unrolled Cholesky.
+    """
+    n = len(b)
+    if n > _UNROLL_MAX:
+        raise ValueError(f"spd_solve_entries unrolls at most {_UNROLL_MAX} joints; got {n}")
     if n == 1:
-        return b / M[0, 0]
+        return [b[0] / M[0][0]]
     if n == 2:
-        a, c, d = M[0, 0], M[0, 1], M[1, 1]
+        a, c, d = M[0][0], M[0][1], M[1][1]
         inv_det = 1.0 / (a * d - c * c)
-        return jnp.stack([(d * b[0] - c * b[1]) * inv_det, (a * b[1] - c * b[0]) * inv_det])
+        return [(d * b[0] - c * b[1]) * inv_det, (a * b[1] - c * b[0]) * inv_det]
     # Unrolled Cholesky M = L L^T (lower), then two triangular solves.
     Lm = [[None] * n for _ in range(n)]
     for j in range(n):
-        acc = M[j, j]
+        acc = M[j][j]
         for k in range(j):
             acc = acc - Lm[j][k] * Lm[j][k]
         Ljj = jnp.sqrt(acc)
         Lm[j][j] = Ljj
         inv = 1.0 / Ljj
         for i in range(j + 1, n):
-            acc = M[i, j]
+            acc = M[i][j]
             for k in range(j):
                 acc = acc - Lm[i][k] * Lm[j][k]
             Lm[i][j] = acc * inv
@@ -50,4 +62,4 @@ def spd_solve(M, b):
         for k in range(i + 1, n):
             acc = acc - Lm[k][i] * x[k]
         x[i] = acc / Lm[i][i]
-    return jnp.stack(x)
+    return x

@@ -227,6 +227,10 @@ def rollout_one(network, cfg, x0, dist=None, k0=0):
 
 
 def _rollout_batch(network, cfg, x0, dist, k0=0):
+    from jaxsync import _joint_major  # seeds on the minor axis for closed-form robots (≈3-10× faster)
+
+    if _joint_major.supported(network, cfg, x0, dist):
+        return _joint_major.rollout(network, cfg, x0, dist, k0)
     traj = jax.vmap(rollout_one, in_axes=(None, None, 0, 0, None))(network, cfg, x0, dist, k0)
     return Trajectory(t=traj.t[0], q=traj.q, qd=traj.qd, sync_error=traj.sync_error,
                       tracking_error=traj.tracking_error, diverged_at=traj.diverged_at, extras=traj.extras)

@@ -19,6 +19,11 @@ class AbstractRobot(abc.ABC):
     """
 
     dof: int  # static, set by each model
+    # True when mass_entries / coriolis_entries / gravity_entries also accept *joint-major batched*
+    # arrays — q of shape (dof, *batch), every parameter broadcastable against batch — using only
+    # q[i] indexing and elementwise ops.  sim.rollout then keeps the seed batch on the minor axis
+    # (jaxsync/_joint_major.py); False (the default) keeps the generic vmap path.
+    joint_major = False
 
     @abc.abstractmethod
     def mass(self, q):
@@ -31,6 +36,24 @@ class AbstractRobot(abc.ABC):
     @abc.abstractmethod
     def gravity(self, q):
         """g(q) = ∂V/∂q, shape (dof,)."""
+
+    # Entry-wise forms (lists of arrays, no stacking): the hot path of the rollout solves the
+    # closed loop from these, so XLA keeps each entry in registers instead of materializing
+    # stacked matrices.  Defaults read them off the array methods; closed-form models override.
+    def mass_entries(self, q):
+        """M(q) as a nested list [[M_ij]] of arrays."""
+        M = self.mass(q)
+        return [[M[i, j] for j in range(self.dof)] for i in range(self.dof)]
+
+    def coriolis_entries(self, q, qd, v):
+        """C(q, q̇) v as a list [(C v)_i] of arrays."""
+        cv = self.coriolis(q, qd, v)
+        return [cv[i] for i in range(self.dof)]
+
+    def gravity_entries(self, q):
+        """g(q) as a list [g_i] of arrays."""
+        g = self.gravity(q)
+        return [g[i] for i in range(self.dof)]
 
     def potential(self, q):
         """Potential energy V(q) (scalar); zero for robots without gravity."""

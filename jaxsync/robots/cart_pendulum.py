@@ -35,6 +35,7 @@ class CartDoublePendulum(AbstractRobot):
     grav: jnp.ndarray
 
     dof = 3
+    joint_major = True  # the *_entries methods below broadcast over trailing batch axes
 
     @classmethod
     def create(cls, dtype=jnp.float32, **overrides):
@@ -54,37 +55,42 @@ class CartDoublePendulum(AbstractRobot):
         j22 = I1 + self.m1 * lc1**2 + j33 + self.m2 * self.l1**2
         return b1, b2, b3, j22, j33
 
-    def mass(self, q):
+    def mass_entries(self, q):
         b1, b2, b3, j22, j33 = self._consts()
         c1, c2, c12 = jnp.cos(q[1]), jnp.cos(q[2]), jnp.cos(q[1] + q[2])
-        m11 = self.m0 + self.m1 + self.m2
+        m11 = jnp.broadcast_to(self.m0 + self.m1 + self.m2, c1.shape)
         m12 = b1 * c1 + b2 * c12
         m13 = b2 * c12
         m22 = j22 + 2 * b3 * c2
         m23 = j33 + b3 * c2
-        return jnp.stack([
-            jnp.stack([m11, m12, m13]),
-            jnp.stack([m12, m22, m23]),
-            jnp.stack([m13, m23, j33]),
-        ])
+        return [[m11, m12, m13], [m12, m22, m23], [m13, m23, jnp.broadcast_to(j33, c1.shape)]]
 
-    def coriolis(self, q, qd, v):
+    def coriolis_entries(self, q, qd, v):
         b1, b2, b3, _, _ = self._consts()
         A = b1 * jnp.sin(q[1])
         B = b2 * jnp.sin(q[1] + q[2])
         Cc = b3 * jnp.sin(q[2])
         w = qd[1] + qd[2]
         z = v[1] + v[2]
-        return jnp.stack([
+        return [
             -A * qd[1] * v[1] - B * w * z,
             -Cc * (qd[2] * v[1] + qd[1] * v[2] + qd[2] * v[2]),
             Cc * qd[1] * v[1],
-        ])
+        ]
 
-    def gravity(self, q):
+    def gravity_entries(self, q):
         b1, b2, _, _, _ = self._consts()
         s12 = b2 * jnp.sin(q[1] + q[2])
-        return -self.grav * jnp.stack([jnp.zeros_like(s12), b1 * jnp.sin(q[1]) + s12, s12])
+        return [jnp.zeros_like(s12), -self.grav * (b1 * jnp.sin(q[1]) + s12), -self.grav * s12]
+
+    def mass(self, q):
+        return jnp.stack([jnp.stack(row) for row in self.mass_entries(q)])
+
+    def coriolis(self, q, qd, v):
+        return jnp.stack(self.coriolis_entries(q, qd, v))
+
+    def gravity(self, q):
+        return jnp.stack(self.gravity_entries(q))
 
     def potential(self, q):
         b1, b2, _, _, _ = self._consts()

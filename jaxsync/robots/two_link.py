@@ -33,6 +33,7 @@ class TwoLinkArm(AbstractRobot):
     lce: jnp.ndarray
 
     dof = 2
+    joint_major = True  # the *_entries methods below broadcast over trailing batch axes
 
     @classmethod
     def create(cls, dtype=jnp.float32, **overrides):
@@ -51,16 +52,25 @@ class TwoLinkArm(AbstractRobot):
         a4 = self.me * self.l1 * self.lce * jnp.sin(self.delta_e)
         return jnp.stack([a1, a2, a3, a4])
 
-    def mass(self, q):
+    def mass_entries(self, q):
         a1, a2, a3, a4 = self.parameters()
         c2, s2 = jnp.cos(q[1]), jnp.sin(q[1])
         m12 = a2 + a3 * c2 + a4 * s2
-        return jnp.stack([jnp.stack([a1 + 2 * a3 * c2 + 2 * a4 * s2, m12]), jnp.stack([m12, a2])])
+        return [[a1 + 2 * a3 * c2 + 2 * a4 * s2, m12], [m12, jnp.broadcast_to(a2, m12.shape)]]
 
-    def coriolis(self, q, qd, v):
+    def coriolis_entries(self, q, qd, v):
         _, _, a3, a4 = self.parameters()
         h = a3 * jnp.sin(q[1]) - a4 * jnp.cos(q[1])
-        return jnp.stack([-h * (qd[1] * v[0] + (qd[0] + qd[1]) * v[1]), h * qd[0] * v[0]])
+        return [-h * (qd[1] * v[0] + (qd[0] + qd[1]) * v[1]), h * qd[0] * v[0]]
+
+    def gravity_entries(self, q):
+        return [jnp.zeros_like(q[0]), jnp.zeros_like(q[1])]
+
+    def mass(self, q):
+        return jnp.stack([jnp.stack(row) for row in self.mass_entries(q)])
+
+    def coriolis(self, q, qd, v):
+        return jnp.stack(self.coriolis_entries(q, qd, v))
 
     def gravity(self, q):
         return jnp.zeros_like(q)
