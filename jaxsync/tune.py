@@ -388,6 +388,30 @@ def design_spectral(Ws, dof, k1, k2, lam, steps=300, lr=0.1, temperature=0.01, d
     return theta[0], box, hist
 
 
+def resolve_dt(network, cfg, x0, dist=None, max_halvings=4, tol=1e-2):
+    """The fewest halvings h ≤ max_halvings of cfg.dt after which a rollout agrees with one at half the step.
+
+    Agreement: no seed diverges and the logged sync and tracking errors differ by at most ``tol``
+    times their peak.  Designed gains can be stiffer than the scenario's step (the fastest s-mode
+    rate is about λmax(L)/λmin(M)); this finds a step that resolves them.  Returns (h or None, checks).
+    """
+    checks = []
+    for h in range(max_halvings + 1):
+        half = replace(cfg, dt=cfg.dt / 2, steps=2 * cfg.steps, log_every=2 * cfg.log_every)
+        a, b = sim.rollout(network, cfg, x0, dist), sim.rollout(network, half, x0, dist)
+        diverged = bool(np.any(np.asarray(a.diverged_at) >= 0) or np.any(np.asarray(b.diverged_at) >= 0))
+        dev = 0.0
+        for ea, eb in ((a.sync_error, b.sync_error), (a.tracking_error, b.tracking_error)):
+            ea, eb = np.asarray(ea, np.float64), np.asarray(eb, np.float64)
+            dev = max(dev, float(np.nanmax(np.abs(ea - eb)) / max(np.nanmax(np.abs(eb)), 1e-30)))
+        ok = not diverged and dev <= tol
+        checks.append(dict(dt=float(cfg.dt), diverged=diverged, rel_diff_vs_half_dt=dev, ok=ok))
+        if ok:
+            return h, checks
+        cfg = half
+    return None, checks
+
+
 # ----------------------------------------------------------------------------- TOML writer
 
 
@@ -627,6 +651,18 @@ def main(args):
     final = hist[-1]
     note = f"Gains tuned by `jaxsync tune --objective {args.objective}` (objective {final['objective']:.6g})."
     tuned = tuned_spec(spec, net, theta, boxes, note, keep_lam=not rollout)
+    # `jaxsync run DIR/tuned.toml` must work as written: check that the scenario's step resolves the
+    # tuned gains over its full duration (a few seeds), and halve sim.dt where it does not.
+    sc_chk = S.build(dict(tuned, sim=dict(tuned.get("sim", {}), seeds=min(4, int(tuned.get("sim", {}).get("seeds", 16))))))
+    halvings, dt_checks = resolve_dt(sc_chk.network, sc_chk.cfg, sc_chk.x0, sc_chk.dist)
+    dt0 = float(tuned.get("sim", {}).get("dt", 0.01))
+    dt_ok = None if halvings is None else dt0 / 2**halvings
+    if dt_ok is None:
+        _warn(f"the tuned gains are not resolved even at sim.dt = {dt0 / 16:g} (checks: {dt_checks[-1]}); tuned.toml keeps sim.dt = {dt0:g}")
+    elif halvings:
+        tuned.setdefault("sim", {})["dt"] = dt_ok
+        _warn(f"the tuned gains are too stiff for sim.dt = {dt0:g} (the rollout changes at dt/2); tuned.toml uses sim.dt = {dt_ok:g}")
+    extra["dt_check"] = dict(dt_written=dt_ok if dt_ok is not None else dt0, checks=dt_checks)
     (out / "tuned.toml").write_text(to_toml(tuned))
     record = dict(objective=args.objective, scenario=str(args.scenario), steps=steps, lr=lr, d1_min=args.d1_min,
                   k_max=k_max, lam_max=lam_max, tune_edges=args.tune_edges, temperature=args.temperature,
@@ -634,7 +670,7 @@ def main(args):
     (out / "history.json").write_text(json.dumps(record, indent=1) + "\n")
     if not args.no_figures:
         plot_history(hist, out / "tune.png", args.objective)
-    summary = dict(objective_start=hist[0]["objective"], objective_final=final["objective"],
+    summary = dict(objective_start=hist[0]["objective"], objective_final=final["objective"], dt=extra["dt_check"]["dt_written"],
                    ratio_start=[g["ratio"] for g in hist[0]["groups"]], ratio_final=[g["ratio"] for g in final["groups"]],
                    gains=[{k: g[k] for k in ("k1", "k2", "lam")} for g in final["groups"]], wall_s=round(wall, 3),
                    **{k: v for k, v in extra.items() if k.startswith("cost_")}, tuned=str(out / "tuned.toml"))

@@ -326,6 +326,13 @@ def test_tune_command_spectral(tmp_path, capsys):
     np.testing.assert_allclose(k1 - 2 * k2, np.full(3, 1.0), atol=0.05)  # D1 = K1 − 2K2 pushed to d1_min on the ring
     assert d["gains"]["lam"] == 5.0  # the spectral design leaves Λ alone
     hist = json.loads((out / "history.json").read_text())
+    # The separation-optimal gains are too stiff for RK4 at the scenario's 5 ms: the command halves sim.dt.
+    chk = hist["dt_check"]
+    assert chk["checks"][-1]["ok"] and d["sim"]["dt"] == chk["dt_written"] == summary["dt"] < 0.005
+    from jaxsync import sim
+
+    tr = sim.rollout(sc.network, sc.cfg, jax.tree_util.tree_map(lambda a: a[:2], sc.x0), None)
+    assert np.all(np.asarray(tr.diverged_at) < 0) and float(np.asarray(tr.sync_error)[:, -1].max()) < 1e-3
     assert len(hist["history"]) == 41
     _check_feasible(hist["history"], 1.0, 10.0)
     assert (out / "tune.png").stat().st_size > 1000
@@ -360,7 +367,7 @@ def test_rollout_design_beats_paper_gains_on_held_out_seeds(tmp_path, capsys):
     print(f"\nrollout design: train {hist['cost_train_scenario']:.5g} -> {hist['cost_train_tuned']:.5g}; "
           f"held-out {hist['cost_held_out_scenario']:.5g} -> {hist['cost_held_out_tuned']:.5g}; {time.perf_counter() - t0:.0f}s")
     start = hist["start"]["groups"][0]
-    np.testing.assert_allclose(start["k1"], 5.0, rtol=1e-3)  # the paper's gains are the start
+    np.testing.assert_allclose(start["k1"], 5.0, atol=0.01)  # the paper's gains are the start (D1 = 1 moved just inside the box)
     np.testing.assert_allclose(start["k2"], 2.0, rtol=1e-2)
     np.testing.assert_allclose(start["lam"], 5.0, rtol=1e-3)
     assert hist["cost_held_out_tuned"] < hist["cost_held_out_scenario"]
