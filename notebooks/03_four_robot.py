@@ -22,7 +22,7 @@
 #
 # The inertia M(q) of these robots varies, so theory gives the rates only as bounds:
 # the s-modes decay at least as fast as D/λmax(M) (contraction in the metric M) and at most
-# as D/λmin(M).  Same as `jaxsync run four-robot --set sim.dt=0.0025 --set sim.dtype='"float64"' --out DIR`;
+# as D/λmin(M).  Same as `jaxsync run four-robot --set sim.dt=0.0025 --set sim.dtype=float64 --out DIR`;
 # try more `--set`-style overrides below.
 
 # %%
@@ -36,9 +36,10 @@ from jaxsync import experiment, scenario
 import nbtools as nb
 
 # Numerics (not physics): with λmin(M) ≈ 0.015 the fastest sync mode, (K1 + 2K2)/λmin(M) ≈ 590 /s,
-# is just beyond RK4's stability limit 2.785/dt = 557 /s at the scenario's dt = 5 ms.  Identical,
-# undisturbed robots never excite it (their sync error becomes exactly 0), but any disturbance
-# does, so we halve the step.  float64, because over 12 000 steps float32 rounding leaves the
+# is just beyond RK4's stability limit 2.785/dt = 557 /s at the scenario's dt = 5 ms.  In float32
+# identical, undisturbed robots escape it (their sync error rounds to exactly 0 first); in float64,
+# or with any disturbance, the run blows up near t ≈ 23 s, as λmin(M) along q_d(t) dips to 0.0153.
+# So we halve the step.  float64, because over 12 000 steps float32 rounding leaves the
 # slow tracking error on a floor near 1e-4 that bends its fitted rate.
 jax.config.update("jax_enable_x64", True)
 OUT = nb.out_dir("03_four_robot")
