@@ -1,6 +1,6 @@
 """Cost of the rollout gradient (jaxsync.tune.rollout_cost) relative to the forward rollout, in one run.
 
-On the four-robot scenario (float32, RK4, dt = 5 ms) with B seeds over a horizon H, this times
+On the four-robot scenario as shipped (RK4; its dt and dtype unless --set) with B seeds over a horizon H, this times
 (compile and run separately, best of ``--repeats`` interleaved rounds, blocking on the outputs):
 
 * ``sim_rollout``: the plain simulator sim.rollout (log_every = 10, no states logged) — baseline;
@@ -48,6 +48,7 @@ def main(argv=None):
     ap.add_argument("--truncate", type=int, default=500)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--mem-horizons", default="5,20", help="comma-separated horizons [s] for the memory read-out")
+    ap.add_argument("--set", action="append", metavar="KEY=VALUE", help="scenario override, e.g. sim.dtype=\"float32\" (repeatable)")
     ap.add_argument("--skip-plain", action="store_true", help="skip timing the gradient without checkpoints")
     args = ap.parse_args(argv)
 
@@ -60,7 +61,10 @@ def main(argv=None):
     from jaxsync._tree import replace
 
     load0 = os.getloadavg()
-    sc = S.build(S.load("four-robot", [f"sim.seeds={args.seeds}", f"sim.duration={args.horizon}"]))
+    spec = S.load("four-robot", [f"sim.seeds={args.seeds}", f"sim.duration={args.horizon}"] + list(args.set or []))
+    if spec.get("sim", {}).get("dtype") == "float64":  # a script's choice, as the command makes it
+        jax.config.update("jax_enable_x64", True)
+    sc = S.build(spec)
     net, dtype = sc.network, sc.dtype
     g = net.groups[0]
     box = T.make_box(g.graph.W, g.dof, dtype=dtype)
@@ -103,7 +107,7 @@ def main(argv=None):
             m = lowered.compile().memory_analysis()
             memory[f"H={h:g}s,checkpoint={ck}"] = None if m is None else int(m.temp_size_in_bytes)
     out = dict(
-        benchmark="grad_cost", scenario="four-robot", dtype=str(jnp.dtype(dtype)), seeds=args.seeds, horizon_s=args.horizon,
+        benchmark="grad_cost", scenario="four-robot", dt=float(cfg.dt), overrides=list(args.set or []), dtype=str(jnp.dtype(dtype)), seeds=args.seeds, horizon_s=args.horizon,
         steps=cfg.steps, chunk=args.chunk, truncate=args.truncate, results=res, ratios=ratios,
         grad_temp_bytes=memory, device=str(jax.devices()[0]), platform=platform.platform(),
         jax=jax.__version__, python=platform.python_version(),

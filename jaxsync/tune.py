@@ -258,16 +258,30 @@ def cost_one(network, cfg, x0, dist, weights, chunk=50, truncate=0, checkpoint=T
     if checkpoint:
         one_chunk = jax.checkpoint(one_chunk)
 
-    def outer(carry, j):
-        state, acc = carry
-        if per_window:
-            cut = (j % per_window) == 0
-            state = jax.tree_util.tree_map(lambda x: jnp.where(cut, jax.lax.stop_gradient(x), x), state)
-        state, a = one_chunk(state, j)
-        return (state, acc + a), None
+    def chunks(carry, js):
+        def body(carry, j):
+            state, acc = carry
+            state, a = one_chunk(state, j)
+            return (state, acc + a), None
 
-    (_, acc), _ = jax.lax.scan(outer, (x0, jnp.zeros((), dtype)), jnp.arange(n_chunks, dtype=jnp.int32))
-    return acc / jnp.asarray(n_chunks * chunk, dtype)
+        return jax.lax.scan(body, carry, js)[0]
+
+    carry = (x0, jnp.zeros((), dtype))
+    if not per_window:
+        carry = chunks(carry, jnp.arange(n_chunks, dtype=jnp.int32))
+    else:
+        # Truncated back-propagation: windows of per_window chunks, the state entering each one a constant.
+        n_win, rest = divmod(n_chunks, per_window)
+
+        def window(carry, js):
+            state, acc = carry
+            return chunks((jax.lax.stop_gradient(state), acc), js), None
+
+        js = jnp.arange(n_win * per_window, dtype=jnp.int32).reshape(n_win, per_window)
+        carry, _ = jax.lax.scan(window, carry, js)
+        if rest:
+            carry, _ = window(carry, jnp.arange(n_win * per_window, n_chunks, dtype=jnp.int32))
+    return carry[1] / jnp.asarray(n_chunks * chunk, dtype)
 
 
 def rollout_cost(theta, boxes, network, cfg, x0, dist, weights, chunk=50, truncate=0, checkpoint=True):
