@@ -1,0 +1,1 @@
+"""jaxsync's benchmark suite: ``python -m benchmarks [--quick]`` (see benchmarks/README.md)."""

@@ -1,0 +1,69 @@
+"""The benchmark workloads, built through the public scenario API.
+
+* ``two-link-ring``: p two-link arms (Slotine & Li) on a two-way ring (or a complete graph),
+  the synchronization law with the four-robot gains K1 = 5I, K2 = 2I, Λ = 5I, reference
+  q_d = (sin πt, 2(1 − cos 0.6πt)), dt = 1 ms (our choice), seeds spread ±0.5 rad, ±0.1 rad/s.
+* ``four-robot``: the paper's four cart-double-pendulums (jaxsync/scenarios/four-robot.toml),
+  optionally through MJX (``four-robot-mjx``), at dt = 2 ms instead of the scenario's 5 ms:
+  semi-implicit Euler at 5 ms diverges on 43 of 64 seeds; at 2 ms both integrators are stable.
+
+Every workload runs T steps with logging out of the way (one log point at the end,
+no states logged) so the figures measure the simulation, not the logs.
+"""
+from __future__ import annotations
+
+from jaxsync import scenario as S
+from jaxsync import sim
+
+TWO_LINK_REF = ["sin(pi*t)", "2*(1-cos(0.6*pi*t))"]
+DT = {"two-link-ring": 0.001, "four-robot": 0.002, "four-robot-mjx": 0.002}
+
+
+def spec(name, B, T, dtype="float32", integrator="semi-implicit-euler", p=4, graph="ring", log_every=None):
+    """The scenario dict of a workload (see module docstring)."""
+    log_every = T if log_every is None else log_every
+    if name == "two-link-ring":
+        d = S.load("four-robot")
+        d["description"] = "benchmark: two-link ring"
+        d["robot"] = {"model": "two-link", "count": p}
+        d["graph"] = {"kind": graph}
+        d["reference"] = {"q": list(TWO_LINK_REF)}
+        d["initial"] = {"q_spread": 0.5, "qd_spread": 0.1}
+    elif name in ("four-robot", "four-robot-mjx"):
+        d = S.load(name)
+    else:
+        raise ValueError(f"unknown workload {name!r}")
+    dt = DT[name]
+    d["sim"].update(seeds=int(B), dt=dt, duration=T * dt, log_every=int(log_every), integrator=integrator, dtype=dtype)
+    return d
+
+
+def build(name, B, T, dtype="float32", integrator="semi-implicit-euler", p=4, graph="ring", log_states=False, log_every=None):
+    """(scenario, cfg) with exactly T steps; cfg logs once at the end unless told otherwise."""
+    sc = S.build(spec(name, B, T, dtype, integrator, p, graph, log_every))
+    cfg = sim.SimConfig(dt=sc.cfg.dt, steps=int(T), integrator=integrator,
+                        log_every=int(T if log_every is None else log_every), log_states=log_states)
+    assert cfg.steps == T and sc.cfg.steps == T, (cfg.steps, sc.cfg.steps, T)
+    return sc, cfg
+
+
+def robot_steps(sc, cfg):
+    """Robot-steps one rollout performs: seeds × robots × steps."""
+    return sc.seeds * sum(g.p for g in sc.network.groups) * cfg.steps
+
+
+def params_numpy(sc):
+    """Plain floats/arrays of the first group's robots, gains, graph and reference (for baselines)."""
+    import numpy as np
+
+    g = sc.network.groups[0]
+    robots = {k: np.asarray(v, np.float64) for k, v in vars(g.robots).items() if hasattr(v, "shape")}
+    return dict(
+        robots=robots,
+        W=np.asarray(g.graph.W[0], np.float64),
+        k1=np.asarray(g.gains.k1, np.float64), k2=np.asarray(g.gains.k2 * g.gains.mask, np.float64),
+        lam=np.asarray(g.gains.lam, np.float64),
+        dt=float(sc.cfg.dt),
+        ref=tuple(sc.network.reference.exprs),
+    )
+

@@ -1,0 +1,63 @@
+"""The ``jaxsync bench`` verb: run the benchmark suite of a source checkout (benchmarks/).
+
+``jaxsync bench [--quick] [--out DIR] [--only SECTIONS]`` forwards its arguments to
+``python -m benchmarks`` (benchmarks/suite.py), which writes a JSON record, a Markdown table
+and a throughput plot.  The suite lives beside the package in the repository, not inside
+the installed wheel; from an installed copy without it the verb says so and exits 2.
+"""
+from __future__ import annotations
+
+import argparse
+import pathlib
+import sys
+
+from jaxsync.errors import JaxsyncError
+
+
+def _suite():
+    root = pathlib.Path(__file__).resolve().parent.parent
+    if not (root / "benchmarks" / "suite.py").is_file():
+        raise JaxsyncError(f"jaxsync bench needs the benchmarks/ folder of a source checkout (looked in {root}); "
+                           "run it from a clone of the repository")
+    if str(root) not in sys.path:
+        sys.path.insert(0, str(root))
+    from benchmarks import suite
+
+    return suite
+
+
+def add_parser(subparsers):
+    p = subparsers.add_parser("bench", help="benchmark suite: speed vs NumPy/SciPy/MuJoCo, machine limit, scaling",
+                              description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true", help="CI-sized run (under a minute on 2 cores)")
+    p.add_argument("--out", default=None, help="folder for bench-<device>-<mode>.json/.md/.png (default benchmarks/results)")
+    p.add_argument("--only", default=None, help="comma-separated sections (env,throughput,paths,processes,baselines,mjx,limit,scaling,memory,gradient,helpers)")
+    p.add_argument("--skip", default=None, help="comma-separated sections to leave out")
+    p.add_argument("--batches", default=None, help="comma-separated seed counts for the throughput sweep")
+    p.add_argument("--repeats", type=int, default=None, help="timed runs per figure (median reported)")
+    p.add_argument("--tag", default=None, help="file-name tag (default: cpu or gpu)")
+    p.set_defaults(func=main)
+    return p
+
+
+def main(args):
+    suite = _suite()
+    argv = ["--quick"] if args.quick else []
+    for flag in ("out", "only", "skip", "batches", "repeats", "tag"):
+        v = getattr(args, flag)
+        if v is not None:
+            argv += [f"--{flag}", str(v)]
+    try:
+        return suite.main(argv)
+    except SystemExit as err:  # argparse inside the suite: one line, exit 2
+        if err.code not in (0, None):
+            raise JaxsyncError(str(err)) from None
+        return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    parser = argparse.ArgumentParser()
+    sub = parser.add_subparsers()
+    add_parser(sub)
+    a = parser.parse_args(["bench", *sys.argv[1:]])
+    sys.exit(main(a))
