@@ -26,6 +26,10 @@ the top eigenvector of W) and is checked and recorded at every iterate otherwise
   steps inside it (memory grows with horizon / chunk states, not with the per-step residuals);
   ``truncate`` steps cuts the gradient through the state (truncated back-propagation).  The
   optimizer clips the global gradient norm (optax.clip_by_global_norm) before Adam.
+
+Neither objective knows the integrator: gains with a large separation are stiff (the fastest
+s-mode decays at about λmax(L)/λmin(M)), so ``jaxsync tune`` checks the written scenario with
+``resolve_dt`` (a rollout at dt against one at dt/2) and halves sim.dt until they agree.
 """
 from __future__ import annotations
 
