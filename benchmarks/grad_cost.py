@@ -40,7 +40,8 @@ def _run_s(compiled, args):
     return time.perf_counter() - t0
 
 
-def main(argv=None):
+def main(argv=()):
+    """Run the benchmark; ``argv`` are its command-line options (none: the defaults). Returns the JSON dict."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=8)
     ap.add_argument("--horizon", type=float, default=10.0)
@@ -50,7 +51,7 @@ def main(argv=None):
     ap.add_argument("--mem-horizons", default="5,20", help="comma-separated horizons [s] for the memory read-out")
     ap.add_argument("--set", action="append", metavar="KEY=VALUE", help="scenario override, e.g. sim.dtype=\"float32\" (repeatable)")
     ap.add_argument("--skip-plain", action="store_true", help="skip timing the gradient without checkpoints")
-    args = ap.parse_args(argv)
+    args = ap.parse_args(list(argv))
 
     import jax
     import jax.numpy as jnp
@@ -118,4 +119,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])
