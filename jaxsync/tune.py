@@ -609,7 +609,9 @@ def main(args):
     net, dtype = sc.network, sc.dtype
     boxes, thetas, Ws = [], [], []
     for group in net.groups:
-        box = make_box(group.graph.W, group.dof, k_max=k_max, d1_min=args.d1_min, lam_max=lam_max,
+        # The spectral design leaves Λ alone: size its box so the scenario's Λ maps to itself.
+        lam_box = lam_max if rollout else np.maximum(np.broadcast_to(np.asarray(lam_max, np.float64), (group.dof,)), 2 * np.asarray(group.gains.lam, np.float64))
+        box = make_box(group.graph.W, group.dof, k_max=k_max, d1_min=args.d1_min, lam_max=lam_box,
                        w_max=args.w_max, tune_edges=args.tune_edges, dtype=dtype, key=f"tune (group '{group.name}')")
         th = theta_from_gains(group.gains.k1, group.gains.k2, group.gains.lam, box, group.graph.W)
         k1, k2, lam, _ = gains_from_theta(th, box, group.graph.W)
