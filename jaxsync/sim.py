@@ -132,8 +132,13 @@ def accelerations(network, t, state, dist, explicit_torque=False):
         q, qd = state.q[g], state.qd[g]
         W = group.graph.at(t)
         d = dist[g](t) if dist is not None and dist[g] is not None else jnp.zeros_like(q)
-        # Robots whose class sets explicit_dynamics (MJX) are advanced through their own forward dynamics.
-        if explicit_torque or getattr(type(group.robots), "explicit_dynamics", False):
+        if getattr(type(group.robots), "explicit_dynamics", False) and not explicit_torque:
+            # Robots that advance their own dynamics (MJX): τ = M q̈_r + C q̇_r + g + f goes through
+            # the robot's forward dynamics (robots/mjx.py, law_accel), not the closed-loop shortcut.
+            qr_d, qr_dd, s = composite(q, qd, q_des, qd_des, qdd_des, group.gains.lam)
+            f = coupling(W, s, group.gains.k2, group.gains.mask) - group.gains.k1 * s + d
+            qdd = jax.vmap(lambda r, *a: r.law_accel(*a))(group.robots, q, qd, qr_d, qr_dd, f)
+        elif explicit_torque:
             tau, _ = group_torques(group.robots, group.gains, W, q, qd, q_des, qd_des, qdd_des)
             qdd = jax.vmap(lambda r, a, b, c: r.forward_dynamics(a, b, c))(group.robots, q, qd, tau + d)
         else:
@@ -163,6 +168,20 @@ def _step(network, cfg, t, state, dist):
             q=tuple(x + a * v for x, v in zip(s.q, dx[0])),
             qd=tuple(x + a * v for x, v in zip(s.qd, dx[1])),
         )
+
+    if any(getattr(type(g.robots), "explicit_dynamics", False) for g in network.groups):
+        # Slow-to-compile robots (MJX): the four stages as one lax.scan, so the model is traced
+        # and compiled once per step instead of four times.  Same RK4 (weights 1, 2, 2, 1 / 6).
+        zero = jax.tree_util.tree_map(jnp.zeros_like, (state.qd, state.qd))
+        cw = jnp.asarray([[0.0, 1.0], [0.5, 2.0], [0.5, 2.0], [1.0, 1.0]], dt.dtype)
+
+        def stage(carry, cw_i):
+            acc, k_prev = carry
+            k = f(t + cw_i[0] * dt, axpy(cw_i[0] * dt, k_prev, state))
+            return (jax.tree_util.tree_map(lambda a, b: a + cw_i[1] * b, acc, k), k), None
+
+        (acc, _), _ = jax.lax.scan(stage, (zero, zero), cw)
+        return axpy(dt / 6, acc, state)
 
     k1 = f(t, state)
     k2 = f(t + 0.5 * dt, axpy(0.5 * dt, k1, state))

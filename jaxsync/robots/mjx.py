@@ -50,6 +50,14 @@ from jaxsync.robots.base import AbstractRobot
 with contextlib.redirect_stdout(io.StringIO()):
     from mujoco import mjx
 
+# Compiler options for TOP-LEVEL jits of MJX programs (jax.jit(f, compiler_options=...) or
+# .lower(...).compile(compiler_options=...); JAX refuses them on nested jits).  XLA:CPU's newer
+# fusion emitters turn MJX's unrolled body-tree code for a 7-link chain into a program ~50x
+# slower per call (Panda mass matrix: 6-12 ms instead of 0.13 ms) and slower to compile; the
+# classic emitters do not (and were not slower on the closed forms either).  The same effect
+# process-wide: XLA_FLAGS=--xla_cpu_use_fusion_emitters=false, set before JAX starts.
+XLA_CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+
 _JOINT_OK = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
 _DSBL = mujoco.mjtDisableBit
 
@@ -111,7 +119,7 @@ def _contact_pairs(m):
             w1, w2 = int(m.body_weldid[b1]), int(m.body_weldid[b2])
             if w1 == w2:
                 continue  # same rigid body (or both welded to the world)
-            if filterparent and ((w1 != 0 and int(m.body_weldid[m.body_parentid[w1]]) == w2) or (w2 != 0 and int(m.body_weldid[m.body_parentid[w2]]) == w1)):
+            if filterparent and w1 != 0 and w2 != 0 and (int(m.body_weldid[m.body_parentid[w1]]) == w2 or int(m.body_weldid[m.body_parentid[w2]]) == w1):
                 continue
             if ((min(b1, b2) << 16) + max(b1, b2)) in excluded:
                 continue
@@ -181,19 +189,53 @@ def _cast(tree, dtype):
     return jax.tree_util.tree_map(f, tree)
 
 
+class _Shared:
+    """The parts of an mjx.Model that every robot of a group shares, as static pytree metadata.
+
+    Hashed and compared by identity: robots built from one file (and their ``scaled`` copies)
+    share one instance, so they stack, and a rollout compiles once per built model.  Its
+    arrays enter the compiled program as constants.
+    """
+
+    __slots__ = ("model",)
+
+    def __init__(self, model):
+        self.model = model
+
+    def __hash__(self):
+        return id(self)
+
+    def __eq__(self, other):
+        return self is other
+
+    def __repr__(self):
+        return f"_Shared(nv={self.model.nv})"
+
+
+# The per-robot arrays: what ``scaled`` changes (data; a leading robot axis once stacked).
+_PER_ROBOT = ("body_mass", "body_subtreemass", "body_inertia", "dof_armature")
+
+
 @pytree_dataclass
 class MJXRobot(AbstractRobot):
     """A fully actuated MJCF robot simulated through MJX (see the module docstring).
 
-    ``model`` is the whole ``mjx.Model`` (its arrays gain a leading robot axis when stacked).
+    Data: the inertial arrays of ``_PER_ROBOT`` (mjx.Model field names), which gain a leading
+    robot axis when stacked.  Static: the rest of the mjx.Model, shared by the group.  (Batching
+    the whole mjx.Model over robots also works but made XLA's compile of a 7-DOF arm
+    pathologically slow on CPU; shared geometry is constant-folded instead.)
     """
 
-    model: mjx.Model
+    body_mass: jnp.ndarray  # (nbody,)
+    body_subtreemass: jnp.ndarray  # (nbody,)
+    body_inertia: jnp.ndarray  # (nbody, 3) principal moments about the COM
+    dof_armature: jnp.ndarray  # (nv,)
+    shared: _Shared = static_field()
     dof: int = static_field(default=1)
     name: str = static_field(default="mjcf")
 
-    # sim.accelerations advances groups of this class through forward_dynamics (MJX), not through
-    # the closed-loop shortcut that uses mass()/coriolis() only.
+    # sim.accelerations advances groups of this class through their own (MJX) dynamics,
+    # law_accel, not through the closed-loop shortcut that uses mass()/coriolis() only.
     explicit_dynamics = True
 
     @classmethod
@@ -215,7 +257,8 @@ class MJXRobot(AbstractRobot):
             mx = mjx.put_model(m, impl="jax")
         except NotImplementedError as err:
             raise JaxsyncError(f"{key}: MJX cannot simulate this model ({err})") from None
-        return cls(model=_cast(mx, dtype), dof=int(m.nv), name=name)
+        mx = _cast(mx, dtype)
+        return cls(**{k: getattr(mx, k) for k in _PER_ROBOT}, shared=_Shared(mx), dof=int(m.nv), name=name)
 
     @classmethod
     def from_file(cls, file, dtype=jnp.float32, key="robot.file", **kwargs):
@@ -223,11 +266,16 @@ class MJXRobot(AbstractRobot):
         kwargs.setdefault("name", pathlib.Path(str(file)).stem)
         return cls.from_mjmodel(load_mjmodel(file, key), dtype, key, **kwargs)
 
+    @property
+    def model(self):
+        """This robot's mjx.Model: the shared one with its own inertial arrays."""
+        return self.shared.model.replace(**{k: getattr(self, k) for k in _PER_ROBOT})
+
     # --------------------------------------------------------------- MJX plumbing
 
     @property
     def dtype(self):
-        return self.model.body_mass.dtype
+        return self.body_mass.dtype
 
     def _data(self, q, qd=None, tau=None):
         d = _cast(mjx.make_data(self.model), self.dtype)
@@ -307,14 +355,8 @@ class MJXRobot(AbstractRobot):
 
     def scaled(self, factor):
         """Masses, rotational inertias and armature multiplied by ``factor`` (M, C, g_gravity scale exactly)."""
-        m = self.model
         f = jnp.asarray(factor, self.dtype)
-        return replace(self, model=m.replace(
-            body_mass=m.body_mass * f,
-            body_subtreemass=m.body_subtreemass * f,
-            body_inertia=m.body_inertia * f,
-            dof_armature=m.dof_armature * f,
-        ))
+        return replace(self, **{k: getattr(self, k) * f for k in _PER_ROBOT})
 
 
 @jax.jit
