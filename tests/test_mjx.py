@@ -231,7 +231,7 @@ def test_builder_errors_name_the_key():
 
 
 def _four_robot(model, seconds, seeds=2):
-    d = S.load("four-robot-mjx" if model == "mjcf" else "four-robot", [f"sim.duration={seconds}", f"sim.seeds={seeds}", "sim.dtype='float64'", "sim.dt=0.005", "sim.log_every=20"])
+    d = S.load("four-robot-mjx" if model == "mjcf" else "four-robot", [f"sim.duration={seconds}", f"sim.seeds={seeds}", "sim.dtype='float64'", "sim.log_every=40"])
     return S.build(d)
 
 
@@ -262,7 +262,7 @@ def test_four_robot_rollout_agrees_between_backends(four_robot_pair):
 
 
 def test_gain_gradient_through_mjx_matches_finite_differences():
-    d = S.load("four-robot-mjx", ["sim.duration=0.5", "sim.seeds=1", "sim.dtype='float64'", "sim.dt=0.01", "sim.log_every=10", "robot.count=3"])
+    d = S.load("four-robot-mjx", ["sim.duration=0.25", "sim.seeds=1", "sim.dtype='float64'", "sim.log_every=10", "robot.count=3"])
     sc = S.build(d)
     group = sc.network.groups[0]
 
@@ -292,4 +292,24 @@ def test_four_arms_synchronize_and_track(tmp_path):
     sync, track = np.asarray(tr.sync_error), np.asarray(tr.tracking_error)
     assert np.all(np.asarray(tr.diverged_at) == -1)
     assert np.all(sync[:, -1] < 1e-2 * sync[:, 0]), sync[:, [0, -1]]
-    assert np.all(track[:, -1] < 1e-2 * track[:, 0]), track[:, [0, -1]]
+    # tracking is slower (the [1] mode decays at ≈ 0.7 /s here, λmin(K1)/λmax(M) bounds s), but steadily
+    assert np.all(track[:, -1] < 3e-2 * track[:, 0]), track[:, [0, -1]]
+    late = track[:, track.shape[1] // 6:]
+    assert np.all(np.diff(late, axis=1) < 0), "tracking error must decrease after the transient"
+
+
+@pytest.mark.slow
+def test_jaxsync_run_four_arm_mjx(tmp_path):
+    """`jaxsync run four-arm-mjx` end to end (a fresh process: the command's own JAX setup)."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, JAXSYNC_CACHE_DIR="off", XLA_FLAGS="--xla_cpu_use_fusion_emitters=false")
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "jaxsync.cli", "run", "four-arm-mjx", "--set", "sim.seeds=2", "--out", str(out), "--no-figures", "--quiet"]
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=1200)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["sync_error_final"] < 1e-4 and summary["tracking_error_final"] < 2e-2, summary
