@@ -654,6 +654,7 @@ def parse(argv):
     ap.add_argument("--tag", default=None, help="file name tag (default: device kind)")
     ap.add_argument("--batches", default=None, help="comma-separated seed counts for the throughput sweep")
     ap.add_argument("--repeats", type=int, default=None)
+    ap.add_argument("--mjx-batch", type=int, default=None, help="seeds for the MJX rows (default 64; 4 in quick mode)")
     return ap.parse_args(argv)
 
 
@@ -667,6 +668,7 @@ def configure(a):
     a.T_baseline = 50 if q else 300
     a.baseline_repeats = 1 if q else 3
     a.B_mjx, a.T_mjx = (4, 20) if q else (64, 1000)
+    a.B_mjx = a.mjx_batch or a.B_mjx
     a.ps = [4, 16] if q else [4, 16, 64, 256]
     a.B_scale, a.T_scale = (64, 50) if q else (256, 500)
     a.Ts = [50, 100] if q else [250, 500, 1000, 2000]
@@ -694,6 +696,9 @@ def main(argv=None):
     tag = a.tag or ("gpu" if jax.default_backend() == "gpu" else "cpu")
     res = dict(args={k: v for k, v in vars(a).items()}, mode=mode, started=time.strftime("%Y-%m-%dT%H:%M:%S%z"), loadavg={})
     t_all = time.perf_counter()
+    out = pathlib.Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    stem = out / f"bench-{tag}-{mode}"
     for sec in ("env", "throughput", "paths", "processes", "baselines", "mjx", "limit", "scaling", "memory", "gradient", "helpers"):
         if sec not in a.sections:
             continue
@@ -706,12 +711,11 @@ def main(argv=None):
         res[sec] = fn(a, res) if sec in ("baselines", "limit") else fn(a)
         res["loadavg"][sec] = (l0, os.getloadavg())
         res.setdefault("section_s", {})[sec] = time.perf_counter() - t_sec
+        stem.with_suffix(".partial.json").write_text(json.dumps(res, indent=1, default=str))  # survives a cut-off run
     res["total_s"] = time.perf_counter() - t_all
     res["verdicts"] = {k: dict(measured=x, target=t, met=bool(ok)) for k, (x, t, ok) in verdicts(res).items()}
-    out = pathlib.Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
-    stem = out / f"bench-{tag}-{mode}"
     stem.with_suffix(".json").write_text(json.dumps(res, indent=1, default=str))
+    stem.with_suffix(".partial.json").unlink(missing_ok=True)
     md = markdown(res, mode)
     stem.with_suffix(".md").write_text(md)
     if res.get("throughput"):
