@@ -198,7 +198,7 @@ def step(network, cfg, t, state, dist):
 
 def _sqrt0(x):
     pos = x > 0
-    return jnp.where(pos, jnp.sqrt(jnp.where(pos, x, 1.0)), 0.0)
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, x, 1.0)), jnp.where(x == 0, 0.0, jnp.nan))  # NaN stays NaN
 
 
 def errors(network, t, state, log_states=True):

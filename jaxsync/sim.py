@@ -116,7 +116,8 @@ def errors(network, t, state):
         track_sq = track_sq + q.shape[0] * jnp.sum(err * err)
     both = jnp.stack([sync_sq, track_sq])
     pos = both > 0
-    out = jnp.where(pos, jnp.sqrt(jnp.where(pos, both, 1.0)), 0.0)
+    # exactly 0 stays 0 with a finite gradient; a NaN state reports NaN, not 0
+    out = jnp.where(pos, jnp.sqrt(jnp.where(pos, both, 1.0)), jnp.where(both == 0, 0.0, jnp.nan))
     return out[0], out[1]
 
 

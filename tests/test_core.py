@@ -358,3 +358,15 @@ def test_spectrum_command(capsys):
     assert main(["spectrum", "four-robot"]) == 0
     out = json.loads(capsys.readouterr().out)
     np.testing.assert_allclose(out["D1"], [1.0, 1.0, 1.0], atol=1e-6)
+
+
+def test_errors_of_a_nan_state_are_nan_not_zero():
+    net = _point_network()
+    st = sim.State(q=(jnp.full((4, 2), jnp.nan, F64),), qd=(jnp.zeros((4, 2), F64),))
+    e_sync, e_track = sim.errors(net, jnp.asarray(0.0, F64), st)
+    assert np.isnan(float(e_sync)) and np.isnan(float(e_track))
+    st = sim.State(q=(jnp.zeros((4, 2), F64),), qd=(jnp.zeros((4, 2), F64),))
+    e_sync, _ = sim.errors(net, jnp.asarray(0.0, F64), st)
+    assert float(e_sync) == 0.0
+    g = jax.grad(lambda q: sim.errors(net, jnp.asarray(0.0, F64), sim.State(q=(q,), qd=st.qd))[0])(st.q[0])
+    assert np.all(np.isfinite(np.asarray(g)))
