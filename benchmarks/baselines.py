@@ -171,6 +171,12 @@ def mujoco_rollout(sc, seed, T, xml_name, ref_fn=None):
 
         ts = jnp.arange(T, dtype=jnp.float64 if sc.cfg.dt.dtype == jnp.float64 else jnp.float32) * sc.cfg.dt
         tab = [np.asarray(a, np.float64) for a in jax.vmap(sc.network.reference)(ts)]
+    def full_m(m, d, M):  # MuJoCo 4 takes (m, d, dst); 3.x took (m, dst, d.qM)
+        try:
+            mujoco.mj_fullM(m, d, M)
+        except TypeError:
+            mujoco.mj_fullM(m, M, d.qM)
+
     M = np.zeros((n, n))
     bp, bm, g0 = np.zeros(n), np.zeros(n), np.zeros(n)
     s = np.zeros((p, n))
@@ -190,7 +196,7 @@ def mujoco_rollout(sc, seed, T, xml_name, ref_fn=None):
         for i, d in enumerate(datas):
             u = k2 * (W[i] @ s)
             mujoco.mj_fwdPosition(m, d)
-            mujoco.mj_fullM(m, d, M)
+            full_m(m, d, M)
             qd_now = d.qvel.copy()
             d.qvel[:] = qd_now + qr_d[i]
             mujoco.mj_comVel(m, d)  # mj_rne reads the body velocities of d.qvel
