@@ -12,7 +12,6 @@ second JVP), for comparison; the paper's q̈_d came from a filter or a nonlinear
 """
 from __future__ import annotations
 
-import ast
 import math
 
 import jax
@@ -21,6 +20,7 @@ import numpy as np
 
 from jaxsync._tree import pytree_dataclass, static_field
 from jaxsync.errors import JaxsyncError
+from jaxsync.reference import compile_expression
 
 QDD_MODES = ("filter", "exact")
 # Default filter cut-off ω_c [rad/s] (the paper does not state its filter constant).  50 rad/s
@@ -29,51 +29,9 @@ QDD_MODES = ("filter", "exact")
 # ω_c·dt ≤ 0.5 for dt ≤ 10 ms, well inside RK4's stability region.
 DEFAULT_OMEGA = 50.0
 
-_FUNCS = {
-    "sin": jnp.sin, "cos": jnp.cos, "tan": jnp.tan, "exp": jnp.exp, "log": jnp.log,
-    "sqrt": jnp.sqrt, "tanh": jnp.tanh, "arctan": jnp.arctan, "abs": jnp.abs,
-}
-_BINOPS = {ast.Add: jnp.add, ast.Sub: jnp.subtract, ast.Mult: jnp.multiply, ast.Div: jnp.divide, ast.Pow: jnp.power}
-
-
 def compile_map(expr, m, key):
     """Parse one map expression of the sender's joints ``q[0] … q[m-1]`` and ``t`` → fn(q, t)."""
-    try:
-        tree = ast.parse(str(expr), mode="eval")
-    except SyntaxError as err:
-        raise JaxsyncError(f"{key}: map expression {expr!r} does not parse ({err.msg})") from None
-
-    def build(node):
-        if isinstance(node, ast.Expression):
-            return build(node.body)
-        if isinstance(node, ast.Constant) and isinstance(node.value, (int, float)) and not isinstance(node.value, bool):
-            v = float(node.value)
-            return lambda q, t: jnp.asarray(v, q.dtype)
-        if isinstance(node, ast.Name):
-            if node.id == "t":
-                return lambda q, t: t
-            if node.id in ("pi", "e"):
-                v = math.pi if node.id == "pi" else math.e
-                return lambda q, t: jnp.asarray(v, q.dtype)
-            raise JaxsyncError(f"{key}: unknown name {node.id!r} in map {expr!r}; use q[k], t, pi, e")
-        if isinstance(node, ast.Subscript) and isinstance(node.value, ast.Name) and node.value.id == "q":
-            idx = node.slice
-            if not (isinstance(idx, ast.Constant) and isinstance(idx.value, int) and 0 <= idx.value < m):
-                raise JaxsyncError(f"{key}: map {expr!r} indexes the sender's q with {ast.unparse(idx)!r}; the sender has joints q[0] … q[{m - 1}]")
-            k = idx.value
-            return lambda q, t: q[k]
-        if isinstance(node, ast.BinOp) and type(node.op) in _BINOPS:
-            f, a, b = _BINOPS[type(node.op)], build(node.left), build(node.right)
-            return lambda q, t: f(a(q, t), b(q, t))
-        if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
-            a = build(node.operand)
-            return (lambda q, t: -a(q, t)) if isinstance(node.op, ast.USub) else a
-        if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id in _FUNCS and len(node.args) == 1 and not node.keywords:
-            f, a = _FUNCS[node.func.id], build(node.args[0])
-            return lambda q, t: f(a(q, t))
-        raise JaxsyncError(f"{key}: map {expr!r} may use only numbers, q[k], t, pi, e, + - * / ** and {', '.join(sorted(_FUNCS))}")
-
-    return build(tree)
+    return compile_expression(expr, key, what="map", m=m)
 
 
 @pytree_dataclass

@@ -227,7 +227,6 @@ def analyze(W, k1, k2, tol=1e-9):
     balanced = is_balanced(W)
     scale = max(1.0, float(np.abs(Ls).max()))
     L_pos = bool(eig_L.min() > tol * scale)
-    D1_pos = bool(D1.min() > tol * scale)
     D1_zero = bool(np.abs(D1).max() <= tol * scale)
     D2_pos = bool(D2.min() > tol * scale)
     LU_pos = bool(eig_LU.min() > tol * scale)

@@ -19,38 +19,56 @@ _CONSTS = {"pi": math.pi, "e": math.e}
 _BINOPS = {ast.Add: jnp.add, ast.Sub: jnp.subtract, ast.Mult: jnp.multiply, ast.Div: jnp.divide, ast.Pow: jnp.power}
 
 
-def _compile(expr: str, key: str):
-    """Parse an arithmetic expression of ``t`` into a function t -> value; refuses anything else."""
+def compile_expression(expr, key, what="reference", m=0):
+    """Parse an arithmetic expression of ``t`` (and, with m > 0, of ``q[0]`` … ``q[m-1]``).
+
+    Returns fn(q, t); anything but numbers, the names, + - * / ** and the functions above is
+    refused with a JaxsyncError naming ``key``.  Shared by references and the pre-conditioning
+    maps of concurrent synchronization (jaxsync/concurrent.py).
+    """
+    names = ("q[k], " if m else "") + "t, pi, e"
     try:
         tree = ast.parse(str(expr), mode="eval")
     except SyntaxError as err:
-        raise JaxsyncError(f"{key}: reference expression {expr!r} does not parse ({err.msg})") from None
+        raise JaxsyncError(f"{key}: {what} expression {expr!r} does not parse ({err.msg})") from None
 
     def build(node):
         if isinstance(node, ast.Expression):
             return build(node.body)
-        if isinstance(node, ast.Constant) and isinstance(node.value, (int, float)):
+        if isinstance(node, ast.Constant) and isinstance(node.value, (int, float)) and not isinstance(node.value, bool):
             v = float(node.value)
-            return lambda t: jnp.asarray(v, t.dtype)
+            return lambda q, t: jnp.asarray(v, t.dtype)
         if isinstance(node, ast.Name):
             if node.id == "t":
-                return lambda t: t
+                return lambda q, t: t
             if node.id in _CONSTS:
                 v = _CONSTS[node.id]
-                return lambda t: jnp.asarray(v, t.dtype)
-            raise JaxsyncError(f"{key}: unknown name {node.id!r} in reference {expr!r}; use t, pi, e")
+                return lambda q, t: jnp.asarray(v, t.dtype)
+            raise JaxsyncError(f"{key}: unknown name {node.id!r} in {what} {expr!r}; use {names}")
+        if m and isinstance(node, ast.Subscript) and isinstance(node.value, ast.Name) and node.value.id == "q":
+            idx = node.slice
+            if not (isinstance(idx, ast.Constant) and isinstance(idx.value, int) and 0 <= idx.value < m):
+                raise JaxsyncError(f"{key}: {what} {expr!r} indexes the sender's q with {ast.unparse(idx)!r}; the sender has joints q[0] … q[{m - 1}]")
+            k = idx.value
+            return lambda q, t: q[k]
         if isinstance(node, ast.BinOp) and type(node.op) in _BINOPS:
             f, a, b = _BINOPS[type(node.op)], build(node.left), build(node.right)
-            return lambda t: f(a(t), b(t))
+            return lambda q, t: f(a(q, t), b(q, t))
         if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
             a = build(node.operand)
-            return (lambda t: -a(t)) if isinstance(node.op, ast.USub) else a
+            return (lambda q, t: -a(q, t)) if isinstance(node.op, ast.USub) else a
         if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id in _FUNCS and len(node.args) == 1 and not node.keywords:
             f, a = _FUNCS[node.func.id], build(node.args[0])
-            return lambda t: f(a(t))
-        raise JaxsyncError(f"{key}: reference {expr!r} may use only numbers, t, pi, e, + - * / ** and {', '.join(sorted(_FUNCS))}")
+            return lambda q, t: f(a(q, t))
+        raise JaxsyncError(f"{key}: {what} {expr!r} may use only numbers, {names}, + - * / ** and {', '.join(sorted(_FUNCS))}")
 
     return build(tree)
+
+
+def _compile(expr: str, key: str):
+    """A reference expression of t alone → fn(t)."""
+    f = compile_expression(expr, key)
+    return lambda t: f(None, t)
 
 
 @pytree_dataclass
