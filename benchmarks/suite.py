@@ -39,6 +39,15 @@ TARGETS = {
 }
 
 
+def _steal_ticks():
+    """The machine's CPU steal time so far (clock ticks, /proc/stat), or None off Linux."""
+    try:
+        with open("/proc/stat") as f:
+            return int(f.readline().split()[8])
+    except (OSError, IndexError, ValueError):
+        return None
+
+
 def _log(*a):
     print(*a, file=sys.stderr, flush=True)
 
@@ -178,7 +187,13 @@ def run_worker(argv):
     ap.add_argument("--repeats", type=int)
     ap.add_argument("--go")
     ap.add_argument("--seed-offset", type=int, default=0)
+    ap.add_argument("--core", type=int, default=None, help="pin this process to one CPU core before JAX starts")
     w = ap.parse_args(argv)
+    if w.core is not None:
+        # XLA:CPU sizes its thread pool from the process's CPU affinity, so a pinned process
+        # runs one compute thread.  (XLA_FLAGS have no switch that does this: measured, a process
+        # with --xla_cpu_multi_thread_eigen=false still used 1.9 cores.)
+        os.sched_setaffinity(0, {w.core})
     jax = _jax()
     from benchmarks import workloads as W
 
@@ -197,17 +212,22 @@ def run_worker(argv):
     return 0
 
 
-def multi_process(nproc, B_total, T, integrator, repeats):
-    """Total robot-steps/s of ``nproc`` processes sharing B_total seeds, each rep timed start→last end."""
-    from jaxsync._sweep_launch import CPU_XLA_FLAGS
+def multi_process(nproc, B_total, T, integrator, repeats, pin=True):
+    """Total robot-steps/s of ``nproc`` processes sharing B_total seeds, each rep timed start→last end.
 
+    ``pin``: worker i is pinned to core i (one XLA compute thread each); otherwise the worker
+    keeps every core and XLA's intra-op thread pool spreads one program over them.
+    """
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " " + CPU_XLA_FLAGS).strip()  # one XLA thread per process
+    cores = sorted(os.sched_getaffinity(0))
     with tempfile.TemporaryDirectory() as tmp:
         go = os.path.join(tmp, "go")
-        procs = [subprocess.Popen(_worker_cmd(["--B", str(B_total // nproc), "--T", str(T), "--integrator", integrator,
-                                               "--repeats", str(repeats), "--go", go]),
-                                  stdout=subprocess.PIPE, text=True, env=env, cwd=str(ROOT)) for _ in range(nproc)]
+        procs = []
+        for i in range(nproc):
+            extra = ["--core", str(cores[i % len(cores)])] if pin else []
+            procs.append(subprocess.Popen(_worker_cmd(["--B", str(B_total // nproc), "--T", str(T), "--integrator", integrator,
+                                                       "--repeats", str(repeats), "--go", go, *extra]),
+                                          stdout=subprocess.PIPE, text=True, env=env, cwd=str(ROOT)))
         for pr in procs:
             line = pr.stdout.readline()
             if not line.startswith("READY"):
@@ -217,21 +237,44 @@ def multi_process(nproc, B_total, T, integrator, repeats):
         for pr in procs:
             out, _ = pr.communicate()
             res.append(json.loads(next(ln for ln in out.splitlines() if ln.startswith("SPANS "))[6:]))
-    per_rep = []
-    for r in range(repeats):
-        start = min(x["spans"][r][0] for x in res)
-        end = max(x["spans"][r][1] for x in res)
-        per_rep.append(sum(x["robot_steps"] for x in res) / (end - start))
-    rec = dict(processes=nproc, B_total=B_total, T=T, integrator=integrator, robot_steps_per_s=float(np.median(per_rep)), per_rep=per_rep)
-    _log(f"  {nproc} process(es) B={B_total} {integrator:19s} {rec['robot_steps_per_s']:.3e} robot-steps/s")
+    # Whole window: all repeats of all processes, from the first start to the last end (the
+    # tail where a faster process has finished and a slower one still runs counts against it).
+    # Per-repeat windows (first start to last end of repeat r) drift apart when the processes run
+    # at slightly different speeds, so they are recorded but not used.
+    start = min(x["spans"][0][0] for x in res)
+    end = max(x["spans"][-1][1] for x in res)
+    total = sum(x["robot_steps"] * len(x["spans"]) for x in res)
+    per_process = [x["robot_steps"] * len(x["spans"]) / (x["spans"][-1][1] - x["spans"][0][0]) for x in res]
+    per_rep = [sum(x["robot_steps"] for x in res) / (max(x["spans"][r][1] for x in res) - min(x["spans"][r][0] for x in res))
+               for r in range(repeats)]
+    rec = dict(processes=nproc, pinned=pin, cores_used=min(nproc, len(cores)) if pin else len(cores), B_total=B_total, T=T,
+               integrator=integrator, robot_steps_per_s=total / (end - start), per_process=per_process,
+               sum_of_process_rates=float(sum(per_process)), per_rep_windows=per_rep)
+    how = "pinned, one core each" if pin else "unpinned, XLA threads on every core"
+    _log(f"  {nproc} process(es) {how:36s} B={B_total} {integrator:19s} {rec['robot_steps_per_s']:.3e} robot-steps/s")
     return rec
 
 
+def best_all_cores(results, integ):
+    """The fastest processes row for ``integ`` that had every core: N pinned processes or one unpinned."""
+    rows = [r for r in results.get("processes", []) if r["integrator"] == integ and r["cores_used"] == len(os.sched_getaffinity(0))]
+    return max(rows, key=lambda r: r["robot_steps_per_s"], default=None)
+
+
+def one_core(results, integ):
+    """The one-process-pinned-to-one-core row for ``integ``."""
+    return next((r for r in results.get("processes", []) if r["integrator"] == integ and r["processes"] == 1 and r["pinned"]), None)
+
+
 def section_processes(a):
+    """One pinned process (one core), one unpinned process (XLA's threads on all cores), N pinned processes."""
+    n = len(os.sched_getaffinity(0))
     rows = []
     for integ in ("semi-implicit-euler", "rk4"):
-        for nproc in (1, 2):
-            rows.append(multi_process(nproc, a.B_big, a.T, integ, a.repeats))
+        rows.append(multi_process(1, a.B_big, a.T, integ, a.repeats, pin=True))
+        rows.append(multi_process(1, a.B_big, a.T, integ, a.repeats, pin=False))
+        if n > 1:
+            rows.append(multi_process(n, a.B_big, a.T, integ, a.repeats, pin=True))
     return rows
 
 
@@ -283,14 +326,13 @@ def section_baselines(a, results):
              f"{chosen['robot_steps_per_s']:.3e} equivalent robot-steps/s")
     # Ratios against jaxsync measured in this run (throughput at B_big, float32, and processes).
     thr = {(r["workload"], r["dtype"], r["integrator"], r["B"]): r for r in results.get("throughput", [])}
-    proc = {(r["integrator"], r["processes"]): r for r in results.get("processes", [])}
     ratios = {}
     for integ, base in (("semi-implicit-euler", "numpy/semi-implicit-euler"), ("rk4", "numpy/rk4"),
                         ("semi-implicit-euler", "mujoco/two-link-ring"), ("rk4", "scipy_rk45/match_float32")):
         if base not in out:
             continue
         one = thr.get(("two-link-ring", "float32", integ, a.B_big))
-        two = proc.get((integ, 2))
+        two = best_all_cores(results, integ)
         ratios[f"{base} vs jaxsync {integ}"] = dict(
             one_process=None if one is None else one["robot_steps_per_s"] / out[base]["robot_steps_per_s"],
             two_processes=None if two is None else two["robot_steps_per_s"] / out[base]["robot_steps_per_s"])
@@ -360,14 +402,18 @@ def section_limit(a, results):
             trans = float(ca.get("transcendentals", float("nan"))) / (B * p)
             thr = next((r for r in results.get("throughput", []) if r["workload"] == "two-link-ring" and r["dtype"] == dtype
                         and r["integrator"] == integ and r["B"] == B), None)
-            two = next((r for r in results.get("processes", []) if r["integrator"] == integ and r["processes"] == 2), None) if dtype == "float32" else None
+            allc = best_all_cores(results, integ) if dtype == "float32" else None
+            onec = one_core(results, integ) if dtype == "float32" else None
             peak = cpu["peak_flops_f32" if dtype == "float32" else "peak_flops_f64"]
             rec = dict(flops_per_robot_step=flops, transcendentals_per_robot_step=trans, peak_flops=peak)
-            if thr is not None:
+            if thr is not None:  # one unpinned process: every core available to XLA's threads
                 rate = thr["robot_steps_per_s"]
-                rec.update(achieved_flops_1proc=flops * rate, fraction_of_peak_1proc=flops * rate / peak * cpu["cores"])
-            if two is not None:
-                rec.update(achieved_flops_2proc=flops * two["robot_steps_per_s"], fraction_of_peak_2proc=flops * two["robot_steps_per_s"] / peak)
+                rec.update(achieved_flops_1proc=flops * rate, fraction_of_peak_1proc=flops * rate / peak)
+            if onec is not None:  # one process pinned to one core: against one core's peak
+                rec.update(achieved_flops_one_core=flops * onec["robot_steps_per_s"],
+                           fraction_of_one_core_peak=flops * onec["robot_steps_per_s"] / peak * cpu["cores"])
+            if allc is not None:
+                rec.update(achieved_flops_2proc=flops * allc["robot_steps_per_s"], fraction_of_peak_2proc=flops * allc["robot_steps_per_s"] / peak)
             out[f"{integ}/{dtype}"] = rec
             _log(f"  {integ} {dtype}: {flops:.1f} flops, {trans:.2f} transcendentals per robot-step; {rec}")
     # The transcendentals' share of a step's time: sin+cos of the same slabs, alone, same count per step.
@@ -511,11 +557,12 @@ def _fmt(x, digits=3):
 def verdicts(res):
     """Each target of the issue: measured value, target, met or missed."""
     v = {}
-    proc = {(r["integrator"], r["processes"]): r for r in res.get("processes", [])}
     for integ in ("semi-implicit-euler", "rk4"):
-        r = proc.get((integ, 2))
+        r = best_all_cores(res, integ)
         if r:
-            v[f"closed form 2 processes {integ} ≥ 1e8 robot-steps/s"] = (r["robot_steps_per_s"], TARGETS["closed_form_2proc_rsps"], r["robot_steps_per_s"] >= TARGETS["closed_form_2proc_rsps"])
+            how = f"{r['processes']} pinned processes" if r["pinned"] else "1 process, XLA threads"
+            v[f"closed form, all cores ({how}) {integ} ≥ 1e8 robot-steps/s"] = (
+                r["robot_steps_per_s"], TARGETS["closed_form_2proc_rsps"], r["robot_steps_per_s"] >= TARGETS["closed_form_2proc_rsps"])
     for key, val in res.get("baselines", {}).get("ratios", {}).items():
         if key.startswith(("numpy", "mujoco")):
             x = val.get("two_processes") or val.get("one_process")
@@ -558,10 +605,10 @@ def markdown(res, mode):
         for r in res["paths"]:
             L.append(f"| {r['integrator']} | {r['path']} | {r['B']} | {r['T']} | {r['run_s']:.4f} | {r['robot_steps_per_s']:.3e} |")
     if res.get("processes"):
-        L += ["", "## Processes (two-link ring, float32, seeds split over processes, one XLA thread each)", "",
-              "| integrator | processes | B total | robot-steps/s |", "|---|---|---|---|"]
+        L += ["", "## Processes (two-link ring, float32, seeds split over processes; pinned = one core, one XLA thread each)", "",
+              "| integrator | processes | pinned | cores used | B total | robot-steps/s |", "|---|---|---|---|---|---|"]
         for r in res["processes"]:
-            L.append(f"| {r['integrator']} | {r['processes']} | {r['B_total']} | {r['robot_steps_per_s']:.3e} |")
+            L.append(f"| {r['integrator']} | {r['processes']} | {'yes' if r['pinned'] else 'no'} | {r['cores_used']} | {r['B_total']} | {r['robot_steps_per_s']:.3e} |")
     b = res.get("baselines")
     if b:
         L += ["", "## Baselines (same workload and dt, this run)", "", "| baseline | robot-steps/s | notes |", "|---|---|---|"]
@@ -570,7 +617,7 @@ def markdown(res, mode):
                 continue
             note = f"rtol=atol={r['rtol']:.0e}, nfev {r['nfev']}, error {r['err']:.1e} ≤ jaxsync RK4 {r['err_jaxsync_rk4']:.1e}" if "rtol" in r else f"T={r['T']}"
             L.append(f"| {k} | {r['robot_steps_per_s']:.3e} | {note} |")
-        L += ["", "| ratio: jaxsync / baseline | 1 process | 2 processes |", "|---|---|---|"]
+        L += ["", "| ratio: jaxsync / baseline | 1 process | all cores (best of Processes) |", "|---|---|---|"]
         for k, r in b.get("ratios", {}).items():
             L.append(f"| {k} | {_fmt(r['one_process'])} | {_fmt(r['two_processes'])} |")
     m = res.get("mjx")
@@ -586,12 +633,15 @@ def markdown(res, mode):
     lim = res.get("limit")
     if lim:
         L += ["", "## Machine limit (two-link ring, B = %d)" % res.get("args", {}).get("B_big", 0), "",
-              "| integrator/dtype | FLOPs per robot-step | transcendentals per robot-step | achieved GFLOP/s (1 proc) | of 1-core peak | achieved (2 proc) | of 2-core peak |",
-              "|---|---|---|---|---|---|---|"]
+              "| integrator/dtype | FLOPs per robot-step | transcendentals per robot-step | GFLOP/s, one pinned core | of 1-core peak "
+              "| GFLOP/s, 1 unpinned process | of all-core peak | GFLOP/s, all cores (best) | of all-core peak |",
+              "|---|---|---|---|---|---|---|---|---|"]
+        gf = lambda r, k: _fmt((r.get(k) or 0) / 1e9) if r.get(k) is not None else "—"
         for k, r in lim.items():
             if "/" in k and "flops_per_robot_step" in r:
-                L.append(f"| {k} | {r['flops_per_robot_step']:.1f} | {r['transcendentals_per_robot_step']:.2f} | {_fmt((r.get('achieved_flops_1proc') or 0) / 1e9)} | "
-                         f"{_fmt(r.get('fraction_of_peak_1proc'))} | {_fmt((r.get('achieved_flops_2proc') or 0) / 1e9)} | {_fmt(r.get('fraction_of_peak_2proc'))} |")
+                L.append(f"| {k} | {r['flops_per_robot_step']:.1f} | {r['transcendentals_per_robot_step']:.2f} | {gf(r, 'achieved_flops_one_core')} | "
+                         f"{_fmt(r.get('fraction_of_one_core_peak'))} | {gf(r, 'achieved_flops_1proc')} | {_fmt(r.get('fraction_of_peak_1proc'))} | "
+                         f"{gf(r, 'achieved_flops_2proc')} | {_fmt(r.get('fraction_of_peak_2proc'))} |")
         for k, r in lim.items():
             if k.startswith("transcendental_time_share"):
                 L.append(f"\n{k}: sin+cos alone take {_fmt(r['share'])} of the step loop's time.")
@@ -613,9 +663,10 @@ def markdown(res, mode):
             L.append(f"| {r['workload']} | {r['B']} | {r['T']} | {r['forward_run_s']:.4f} | {r['plain']['over_forward']:.2f}×, {r['plain']['temp_bytes']} | "
                      f"{r['checkpointed']['over_forward']:.2f}×, {r['checkpointed']['temp_bytes']} | {r['grad_rel_diff']:.1e} |")
     if res.get("loadavg"):
-        L += ["", "## Load average per section", "", "| section | before | after |", "|---|---|---|"]
+        L += ["", "## Load average and CPU steal per section", "", "| section | before | after | steal s |", "|---|---|---|---|"]
         for k, (b0, b1) in res["loadavg"].items():
-            L.append(f"| {k} | {', '.join(f'{x:.2f}' for x in b0)} | {', '.join(f'{x:.2f}' for x in b1)} |")
+            st = res.get("steal_s", {}).get(k)
+            L.append(f"| {k} | {', '.join(f'{x:.2f}' for x in b0)} | {', '.join(f'{x:.2f}' for x in b1)} | {_fmt(st)} |")
     return "\n".join(L) + "\n"
 
 
@@ -705,11 +756,14 @@ def main(argv=None):
         if sec == "processes" and jax.default_backend() != "cpu":
             continue  # the two-process measurement is about CPU cores
         _log(f"[{sec}]")
-        l0 = os.getloadavg()
+        l0, st0 = os.getloadavg(), _steal_ticks()
         t_sec = time.perf_counter()
         fn = globals()[f"section_{sec}"]
         res[sec] = fn(a, res) if sec in ("baselines", "limit") else fn(a)
         res["loadavg"][sec] = (l0, os.getloadavg())
+        st1 = _steal_ticks()
+        if st0 is not None and st1 is not None:  # time the hypervisor gave our vCPUs to others
+            res.setdefault("steal_s", {})[sec] = (st1 - st0) / os.sysconf("SC_CLK_TCK")
         res.setdefault("section_s", {})[sec] = time.perf_counter() - t_sec
         stem.with_suffix(".partial.json").write_text(json.dumps(res, indent=1, default=str))  # survives a cut-off run
     res["total_s"] = time.perf_counter() - t_all

@@ -1,7 +1,7 @@
 """Sweep throughput with 1 and 2 worker processes on the CPU, measured in one run.
 
 Runs the same four-robot (K1, K2) sweep with ``jaxsync sweep --processes 1`` (one JAX process)
-and ``--processes 2`` (two jax.distributed workers on 127.0.0.1, one XLA thread each),
+and ``--processes 2`` (two jax.distributed workers on 127.0.0.1, each pinned to a core),
 alternating, each into a fresh output folder, and reports for each:
 
 * ``wall_s`` / ``robot_steps_per_s_wall``: the whole command, start-up and compiles included;
@@ -10,8 +10,8 @@ alternating, each into a fresh output folder, and reports for each:
   over the time from that first chunk's completion to the process's last, summed over processes;
 
 and the speed-ups of 2 processes over 1 (ratios of runs in this same benchmark).  An extra
-two-process variants compare one XLA thread per worker (JAXSYNC_SWEEP_CPU_PIN=threads, the
-default), that plus pinning each worker to a core (=core), and neither (=0).
+two-process variants compare pinning each worker to its own core (JAXSYNC_SWEEP_CPU_PIN=core,
+the default) with leaving placement to the OS and XLA's thread pools (=0).
 The persistent compilation cache is off so every run compiles.  Other programs sharing the
 machine change the numbers: the load average before and after is recorded.
 
@@ -59,7 +59,7 @@ def _steady(recs, plan_steps_per_row):
     return total_rate, compile_s
 
 
-def run_one(sweep_file, out, processes, pin="threads"):
+def run_one(sweep_file, out, processes, pin="core"):
     from jaxsync import _sweep_store as store
 
     env = dict(os.environ, JAXSYNC_CACHE_DIR="off")
@@ -87,8 +87,8 @@ def main(argv=None):
     ap.add_argument("--seeds", type=int, default=64)
     ap.add_argument("--chunk", type=int, default=64)
     ap.add_argument("--duration", type=float, default=30.0)
-    ap.add_argument("--pins", default="threads,core,0",
-                    help="two-process variants (JAXSYNC_SWEEP_CPU_PIN): threads = one XLA thread (default), core = also pinned to a core, 0 = neither")
+    ap.add_argument("--pins", default="core,0",
+                    help="two-process variants (JAXSYNC_SWEEP_CPU_PIN): core = each worker pinned to its core (default), 0 = not pinned")
     args = ap.parse_args(argv)
     import jax
 
@@ -104,7 +104,7 @@ def main(argv=None):
             runs.append(run_one(f, tmp / f"p2-{pin}-{rep}", 2, pin=pin))
     load1 = os.getloadavg()
 
-    def best(n, pin="threads", key="robot_steps_per_s"):
+    def best(n, pin="core", key="robot_steps_per_s"):
         vals = [r[key] for r in runs if r["processes"] == n and (n == 1 or r["pin"] == pin)]
         return max(vals) if vals else float("nan")
 

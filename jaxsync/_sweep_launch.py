@@ -7,10 +7,12 @@ every worker has exited cleanly.  Each worker calls ``jax.distributed.initialize
 hosts the coordination service, bound to the loopback address only), takes the chunks k with
 k mod N = jax.process_index(), and waits at a barrier of the runtime before shutting down.
 
-On CPU each worker's XLA thread pools are limited to one thread
-(``--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1``), so N workers on N cores
-do not fight over them; JAXSYNC_SWEEP_CPU_PIN=core also pins worker i to core i
-(``os.sched_setaffinity``), which measured slower on a shared machine.  On GPU each worker gets its share of the
+On CPU worker i is pinned to core i (``os.sched_setaffinity`` before JAX starts; XLA:CPU
+sizes its thread pool from the affinity, so each worker computes on one thread and N workers
+on N cores do not fight over them).  Measured on the idle 2-core machine
+(benchmarks/sweep_bench.py, results/sweep-cpu-idle.json): pinned 1.80× one process in steady
+state, unpinned 1.45×.  On a machine shared with other jobs a pinned worker cannot leave a
+busy core; JAXSYNC_SWEEP_CPU_PIN=0 turns pinning off.  On GPU each worker gets its share of the
 local devices (``local_device_ids``).
 """
 from __future__ import annotations
@@ -26,7 +28,7 @@ import time
 from jaxsync import _sweep_store as store
 from jaxsync.errors import JaxsyncError
 
-CPU_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+CPU_PIN_MODES = ("core", "0")
 BARRIER_TIMEOUT_MS = 7 * 24 * 3600 * 1000
 
 
@@ -213,13 +215,11 @@ def launch(spec, sweep_file, out, n, platform, n_dev, figures=True, overrides=()
             env["JAXSYNC_SWEEP_PARENT"] = str(os.getpid())
             if platform == "cpu":
                 env["JAX_PLATFORMS"] = "cpu"
-                # JAXSYNC_SWEEP_CPU_PIN: "threads" (default) one XLA thread per worker, the OS
-                # places them; "core" also pins worker i to core i; "0" neither.  Measured on the
-                # shared 2-core machine (benchmarks/sweep_bench.py): "threads" was fastest, "core"
-                # slowest, since a pinned worker cannot leave a core that another job is using.
-                pin = os.environ.get("JAXSYNC_SWEEP_CPU_PIN", "threads")
-                if pin != "0":
-                    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " " + CPU_XLA_FLAGS).strip()
+                # JAXSYNC_SWEEP_CPU_PIN: "core" (default) pins worker i to core i, "0" leaves
+                # placement to the OS and XLA's thread pools (see the module docstring).
+                pin = os.environ.get("JAXSYNC_SWEEP_CPU_PIN", "core")
+                if pin not in CPU_PIN_MODES:
+                    raise JaxsyncError(f"JAXSYNC_SWEEP_CPU_PIN={pin!r}: expected one of {', '.join(CPU_PIN_MODES)}")
                 if pin == "core":
                     env["JAXSYNC_SWEEP_CORE"] = str(cpus[i % len(cpus)])
             elif n_dev:
