@@ -513,13 +513,23 @@ def section_gradient(a):
             ma = c.memory_analysis()
             rec[label] = dict(run_s=g["run_s"], compile_s=g["compile_s"], over_forward=g["run_s"] / fwd["run_s"],
                               temp_bytes=getattr(ma, "temp_size_in_bytes", None))
-        # check: both gradients agree
+        # Forward mode: one tangent per gain entry (here 3 gains × n joints) pushed with the
+        # primal in a single pass, no stored residuals; for a handful of gains it can beat
+        # reverse mode, whose cost does not grow with the number of parameters.
+        jf, _ = time_jax(jax.jacfwd(loss_plain), (k,), a.repeats)
+        n_par = sum(int(x.size) for x in k)
+        rec["forward_mode"] = dict(run_s=jf["run_s"], compile_s=jf["compile_s"], over_forward=jf["run_s"] / fwd["run_s"], parameters=n_par)
+        # check: the gradients agree
         ga = jax.grad(loss_plain)(k)
         gb = jax.grad(loss_ckpt)(k)
-        rec["grad_rel_diff"] = float(max(jnp.max(jnp.abs(x - y)) / (jnp.max(jnp.abs(x)) + 1e-30) for x, y in zip(ga, gb)))
+        gc = jax.jacfwd(loss_plain)(k)
+        rel = lambda u, v: float(max(jnp.max(jnp.abs(x - y)) / (jnp.max(jnp.abs(x)) + 1e-30) for x, y in zip(u, v)))
+        rec["grad_rel_diff"] = rel(ga, gb)
+        rec["forward_mode_rel_diff"] = rel(ga, gc)
         out.append(rec)
         _log(f"  grad {name}: plain {rec['plain']['over_forward']:.2f}x forward ({rec['plain']['temp_bytes']} B temp), "
-             f"checkpointed {rec['checkpointed']['over_forward']:.2f}x ({rec['checkpointed']['temp_bytes']} B), rel diff {rec['grad_rel_diff']:.1e}")
+             f"checkpointed {rec['checkpointed']['over_forward']:.2f}x ({rec['checkpointed']['temp_bytes']} B), "
+             f"forward mode ({n_par} tangents) {rec['forward_mode']['over_forward']:.2f}x, rel diffs {rec['grad_rel_diff']:.1e} / {rec['forward_mode_rel_diff']:.1e}")
     return out
 
 
@@ -580,6 +590,9 @@ def verdicts(res):
         x = r["checkpointed"]["over_forward"]
         v[f"gradient ≤ 5× forward ({r['workload']}, checkpointed)"] = (x, 5.0, x <= 5.0)
         v[f"gradient ≤ 5× forward ({r['workload']}, plain)"] = (r["plain"]["over_forward"], 5.0, r["plain"]["over_forward"] <= 5.0)
+        if "forward_mode" in r:
+            x = r["forward_mode"]["over_forward"]
+            v[f"gradient ≤ 5× forward ({r['workload']}, forward mode, {r['forward_mode']['parameters']} parameters)"] = (x, 5.0, x <= 5.0)
     return v
 
 
@@ -658,10 +671,14 @@ def markdown(res, mode):
             L.append(f"| {r['B']} | {r['T']} | {r['log_every']} | {r['n_logs']} | {r['state_log_bytes']} | {r['output_bytes']} | {r['temp_bytes']} |")
     if res.get("gradient"):
         L += ["", "## Rollout gradient (d loss / d (K1, K2, Λ), RK4, float32)", "",
-              "| workload | B | T | forward s | grad plain (× fwd, temp bytes) | grad checkpointed (× fwd, temp bytes) | rel. diff |", "|---|---|---|---|---|---|---|"]
+              "| workload | B | T | forward s | reverse plain (× fwd, temp bytes) | reverse checkpointed (× fwd, temp bytes) | forward mode (× fwd, tangents) | rel. diffs |",
+              "|---|---|---|---|---|---|---|---|"]
         for r in res["gradient"]:
+            fm = r.get("forward_mode")
+            fm_txt = f"{fm['over_forward']:.2f}×, {fm['parameters']}" if fm else "—"
             L.append(f"| {r['workload']} | {r['B']} | {r['T']} | {r['forward_run_s']:.4f} | {r['plain']['over_forward']:.2f}×, {r['plain']['temp_bytes']} | "
-                     f"{r['checkpointed']['over_forward']:.2f}×, {r['checkpointed']['temp_bytes']} | {r['grad_rel_diff']:.1e} |")
+                     f"{r['checkpointed']['over_forward']:.2f}×, {r['checkpointed']['temp_bytes']} | {fm_txt} | "
+                     f"{r['grad_rel_diff']:.1e} / {r.get('forward_mode_rel_diff', float('nan')):.1e} |")
     if res.get("loadavg"):
         L += ["", "## Load average and CPU steal per section", "", "| section | before | after | steal s |", "|---|---|---|---|"]
         for k, (b0, b1) in res["loadavg"].items():

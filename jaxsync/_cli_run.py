@@ -10,8 +10,30 @@ import sys
 from jaxsync.errors import JaxsyncError
 
 
+# XLA:CPU's fusion emitters make 6+-link MJX models ~50× slower per call (measured on the Panda:
+# 6–12 ms vs 0.13 ms for M(q)), so the command turns them off for scenarios with MJCF robots.
+# Not for the closed forms: there the flag measured 6 % (four-robot, float64, RK4) to 20 %
+# (two-link ring, float32, RK4) slower, interleaved A/B runs on the idle 2-core machine.
+_MJX_XLA_FLAG = "--xla_cpu_use_fusion_emitters=false"
+
+
+def _uses_mjcf(node):
+    """True if any robot table anywhere in the scenario dict has model = "mjcf"."""
+    if isinstance(node, dict):
+        return node.get("model") == "mjcf" or any(_uses_mjcf(v) for v in node.values())
+    if isinstance(node, list):
+        return any(_uses_mjcf(v) for v in node)
+    return False
+
+
 def _setup_jax(spec):
-    """Process-level JAX settings the *command* chooses (the library never does this on import)."""
+    """Process-level JAX settings the *command* chooses (the library never does this on import).
+
+    Runs before the first computation: XLA reads XLA_FLAGS when its CPU client starts.
+    """
+    flags = os.environ.get("XLA_FLAGS", "")
+    if _uses_mjcf(spec) and "xla_cpu_use_fusion_emitters" not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} {_MJX_XLA_FLAG}".strip()
     import jax
 
     if spec.get("sim", {}).get("dtype") == "float64":

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import os
 import sys
 
 from jaxsync.errors import JaxsyncError
@@ -45,18 +44,7 @@ def build_parser():
     return parser
 
 
-def _xla_flags():
-    """XLA:CPU's fusion emitters make 6+-link MJX models ~50× slower per call (measured on the
-    Panda: 6–12 ms vs 0.13 ms for M(q)); the command turns them off before JAX starts.  The
-    library itself sets nothing; users of the Python API can export the same XLA_FLAGS."""
-    flag = "--xla_cpu_use_fusion_emitters=false"
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_cpu_use_fusion_emitters" not in flags:
-        os.environ["XLA_FLAGS"] = f"{flags} {flag}".strip()
-
-
 def main(argv=None):
-    _xla_flags()
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from jaxsync._math import sincos
 from jaxsync._tree import pytree_dataclass, replace
 from jaxsync.robots.base import AbstractRobot
 
@@ -55,9 +56,16 @@ class CartDoublePendulum(AbstractRobot):
         j22 = I1 + self.m1 * lc1**2 + j33 + self.m2 * self.l1**2
         return b1, b2, b3, j22, j33
 
+    @staticmethod
+    def _trig(q):
+        """cos, sin of θ1, θ2 and θ1 + θ2: two sincos and the angle-addition formulas."""
+        c1, s1 = sincos(q[1])
+        c2, s2 = sincos(q[2])
+        return c1, s1, c2, s2, c1 * c2 - s1 * s2, s1 * c2 + c1 * s2
+
     def mass_entries(self, q):
         b1, b2, b3, j22, j33 = self._consts()
-        c1, c2, c12 = jnp.cos(q[1]), jnp.cos(q[2]), jnp.cos(q[1] + q[2])
+        c1, _, c2, _, c12, _ = self._trig(q)
         m11 = jnp.broadcast_to(self.m0 + self.m1 + self.m2, c1.shape)
         m12 = b1 * c1 + b2 * c12
         m13 = b2 * c12
@@ -67,9 +75,10 @@ class CartDoublePendulum(AbstractRobot):
 
     def coriolis_entries(self, q, qd, v):
         b1, b2, b3, _, _ = self._consts()
-        A = b1 * jnp.sin(q[1])
-        B = b2 * jnp.sin(q[1] + q[2])
-        Cc = b3 * jnp.sin(q[2])
+        _, s1, _, s2, _, s12 = self._trig(q)
+        A = b1 * s1
+        B = b2 * s12
+        Cc = b3 * s2
         w = qd[1] + qd[2]
         z = v[1] + v[2]
         return [
@@ -80,8 +89,9 @@ class CartDoublePendulum(AbstractRobot):
 
     def gravity_entries(self, q):
         b1, b2, _, _, _ = self._consts()
-        s12 = b2 * jnp.sin(q[1] + q[2])
-        return [jnp.zeros_like(s12), -self.grav * (b1 * jnp.sin(q[1]) + s12), -self.grav * s12]
+        _, s1, _, _, _, s12 = self._trig(q)
+        s12 = b2 * s12
+        return [jnp.zeros_like(s12), -self.grav * (b1 * s1 + s12), -self.grav * s12]
 
     def mass(self, q):
         return jnp.stack([jnp.stack(row) for row in self.mass_entries(q)])

@@ -55,7 +55,8 @@ with contextlib.redirect_stdout(io.StringIO()):
 # .lower(...).compile(compiler_options=...); JAX refuses them on nested jits).  XLA:CPU's newer
 # fusion emitters turn MJX's unrolled body-tree code for a 7-link chain into a program ~50x
 # slower per call (Panda mass matrix: 6-12 ms instead of 0.13 ms) and slower to compile; the
-# classic emitters do not (and were not slower on the closed forms either).  The same effect
+# classic emitters do not (on the closed forms they are 6-20 % slower with RK4, so the command
+# sets the flag only for MJCF scenarios: _cli_run._setup_jax).  The same effect
 # process-wide: XLA_FLAGS=--xla_cpu_use_fusion_emitters=false, set before JAX starts.
 XLA_CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 

@@ -15,6 +15,7 @@ import math
 
 import jax.numpy as jnp
 
+from jaxsync._math import sincos
 from jaxsync._tree import pytree_dataclass, replace
 from jaxsync.robots.base import AbstractRobot
 
@@ -54,13 +55,14 @@ class TwoLinkArm(AbstractRobot):
 
     def mass_entries(self, q):
         a1, a2, a3, a4 = self.parameters()
-        c2, s2 = jnp.cos(q[1]), jnp.sin(q[1])
+        c2, s2 = sincos(q[1])
         m12 = a2 + a3 * c2 + a4 * s2
         return [[a1 + 2 * a3 * c2 + 2 * a4 * s2, m12], [m12, jnp.broadcast_to(a2, m12.shape)]]
 
     def coriolis_entries(self, q, qd, v):
         _, _, a3, a4 = self.parameters()
-        h = a3 * jnp.sin(q[1]) - a4 * jnp.cos(q[1])
+        c2, s2 = sincos(q[1])
+        h = a3 * s2 - a4 * c2
         return [-h * (qd[1] * v[0] + (qd[0] + qd[1]) * v[1]), h * qd[0] * v[0]]
 
     def gravity_entries(self, q):
@@ -77,7 +79,7 @@ class TwoLinkArm(AbstractRobot):
 
     def regressor(self, q, qd, v, a):
         """Y with M(q) a + C(q, q̇) v = Y (a1, a2, a3, a4)ᵀ (Slotine & Li, eq. 9.23 form)."""
-        c2, s2 = jnp.cos(q[1]), jnp.sin(q[1])
+        c2, s2 = sincos(q[1])
         w1 = qd[1] * v[0] + (qd[0] + qd[1]) * v[1]
         z = jnp.zeros_like(a[0])
         row1 = jnp.stack([a[0], a[1], (2 * a[0] + a[1]) * c2 - w1 * s2, (2 * a[0] + a[1]) * s2 + w1 * c2])
