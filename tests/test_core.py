@@ -370,3 +370,24 @@ def test_errors_of_a_nan_state_are_nan_not_zero():
     assert float(e_sync) == 0.0
     g = jax.grad(lambda q: sim.errors(net, jnp.asarray(0.0, F64), sim.State(q=(q,), qd=st.qd))[0])(st.q[0])
     assert np.all(np.isfinite(np.asarray(g)))
+
+
+def test_sincos_derivatives_match_jax_sin_cos():
+    """The sincos primitive's reusing JVP gives the same first and second derivatives as jnp.sin/cos."""
+    from jaxsync._math import sincos
+
+    x = jnp.linspace(-3.0, 3.0, 7)
+    f = lambda x: jnp.sum(sincos(x)[0] * 0.3 + sincos(x)[1] ** 2)
+    g = lambda x: jnp.sum(jnp.cos(x) * 0.3 + jnp.sin(x) ** 2)
+    np.testing.assert_allclose(f(x), g(x), rtol=1e-14)
+    np.testing.assert_allclose(jax.grad(f)(x), jax.grad(g)(x), rtol=1e-13, atol=1e-15)
+    np.testing.assert_allclose(jax.hessian(f)(x), jax.hessian(g)(x), rtol=1e-12, atol=1e-14)
+    # and a gradient evaluates no transcendental beyond the forward pair (jnp.sin/cos: two of each)
+    def one_pair(x):
+        c, s = sincos(x)
+        return jnp.sum(c * s)
+
+    ours = str(jax.make_jaxpr(jax.grad(one_pair))(x))
+    plain = str(jax.make_jaxpr(jax.grad(lambda x: jnp.sum(jnp.cos(x) * jnp.sin(x))))(x))
+    assert (ours.count(" sin "), ours.count(" cos ")) == (1, 1), ours
+    assert (plain.count(" sin "), plain.count(" cos ")) == (2, 2), plain  # what the primitive avoids
