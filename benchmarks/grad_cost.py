@@ -8,6 +8,7 @@ On the four-robot scenario as shipped (RK4; its dt and dtype unless --set) with 
 * ``grad_checkpoint``: value and gradient, each chunk of ``--chunk`` steps jax.checkpoint-ed (the default);
 * ``grad_plain``: value and gradient without checkpoints;
 * ``grad_truncated``: checkpointed, gradient cut every ``--truncate`` steps;
+* ``grad_forward_mode``: the gradient by forward mode (``jax.jacfwd``, one tangent per entry of θ);
 
 and reports ratios to ``cost_forward`` (the forward pass of the same cost).  The memory the
 compiled gradient needs (XLA's temp-buffer size, ``memory_analysis()``) is read for the
@@ -83,6 +84,8 @@ def main(argv=()):
         "grad_checkpoint": (jax.jit(jax.value_and_grad(lambda th: cost(th, cfg, True, 0))), (th,)),
         "grad_truncated": (jax.jit(jax.value_and_grad(lambda th: cost(th, cfg, True, args.truncate))), (th,)),
     }
+    # forward mode: one tangent per entry of θ, no residuals stored, no checkpoints needed
+    fns["grad_forward_mode"] = (jax.jit(jax.jacfwd(lambda th: cost(th, cfg, False, 0))), (th,))
     if not args.skip_plain:
         fns["grad_plain"] = (jax.jit(jax.value_and_grad(lambda th: cost(th, cfg, False, 0))), (th,))
     res, compiled = {}, {}
