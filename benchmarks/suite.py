@@ -574,7 +574,9 @@ def verdicts(res):
             v[f"closed form, all cores ({how}) {integ} ≥ 1e8 robot-steps/s"] = (
                 r["robot_steps_per_s"], TARGETS["closed_form_2proc_rsps"], r["robot_steps_per_s"] >= TARGETS["closed_form_2proc_rsps"])
     for key, val in res.get("baselines", {}).get("ratios", {}).items():
-        if key.startswith(("numpy", "mujoco")):
+        # The ratio targets are for the p = 4 two-link ring; the cart row is reported
+        # in the baselines table, not judged.
+        if key.startswith(("numpy", "mujoco")) and "four-robot" not in key:
             x = val.get("two_processes") or val.get("one_process")
             if x is not None:
                 v[f"{key} ≥ 1000×"] = (x, 1000.0, x >= 1000.0)
