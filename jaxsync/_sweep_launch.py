@@ -10,8 +10,8 @@ k mod N = jax.process_index(), and waits at a barrier of the runtime before shut
 On CPU worker i is pinned to core i (``os.sched_setaffinity`` before JAX starts; XLA:CPU
 sizes its thread pool from the affinity, so each worker computes on one thread and N workers
 on N cores do not fight over them).  Measured on the idle 2-core machine
-(benchmarks/sweep_bench.py, results/sweep-cpu-idle.json): pinned 1.80× one process in steady
-state, unpinned 1.45×.  On a machine shared with other jobs a pinned worker cannot leave a
+(benchmarks/sweep_bench.py, results/sweep-cpu-idle.json): pinned 1.95× one process in steady
+state; unpinned as fast in that run but 1.45× in an earlier one.  On a machine shared with other jobs a pinned worker cannot leave a
 busy core; JAXSYNC_SWEEP_CPU_PIN=0 turns pinning off.  On GPU each worker gets its share of the
 local devices (``local_device_ids``).
 """
@@ -188,6 +188,9 @@ def _package_root():
 
 def launch(spec, sweep_file, out, n, platform, n_dev, figures=True, overrides=()):
     """Start n local workers of this sweep, wait for them, then consolidate (the parent side)."""
+    pin = os.environ.get("JAXSYNC_SWEEP_CPU_PIN", "core")
+    if platform == "cpu" and pin not in CPU_PIN_MODES:  # before anything is planned or written
+        raise JaxsyncError(f"JAXSYNC_SWEEP_CPU_PIN={pin!r}: expected one of {', '.join(CPU_PIN_MODES)}")
     import jax
 
     # Plan on the CPU: this process must not take accelerator memory from the workers.
@@ -217,9 +220,6 @@ def launch(spec, sweep_file, out, n, platform, n_dev, figures=True, overrides=()
                 env["JAX_PLATFORMS"] = "cpu"
                 # JAXSYNC_SWEEP_CPU_PIN: "core" (default) pins worker i to core i, "0" leaves
                 # placement to the OS and XLA's thread pools (see the module docstring).
-                pin = os.environ.get("JAXSYNC_SWEEP_CPU_PIN", "core")
-                if pin not in CPU_PIN_MODES:
-                    raise JaxsyncError(f"JAXSYNC_SWEEP_CPU_PIN={pin!r}: expected one of {', '.join(CPU_PIN_MODES)}")
                 if pin == "core":
                     env["JAXSYNC_SWEEP_CORE"] = str(cpus[i % len(cpus)])
             elif n_dev:

@@ -101,7 +101,8 @@ def clean_temporaries(out):
 
 def log_computed(out, k, process, rows, seconds, device=""):
     """Append one line to log/computed.log (O_APPEND: lines of concurrent writers never interleave)."""
-    line = json.dumps({"chunk": k, "process": process, "pid": os.getpid(), "rows": rows, "device": str(device),
+    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None  # a pinned CPU worker: one
+    line = json.dumps({"chunk": k, "process": process, "pid": os.getpid(), "cpus": cpus, "rows": rows, "device": str(device),
                        "seconds": round(seconds, 4), "time": time.time()}) + "\n"
     fd = os.open(pathlib.Path(out) / LOG_DIR / "computed.log", os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
     try:

@@ -1,6 +1,7 @@
 """Core simulator: robot identities, spectra against the paper, exact rates, batching, recompiles."""
 import json
 import math
+import os
 
 import jax
 import jax.numpy as jnp
@@ -391,3 +392,19 @@ def test_sincos_derivatives_match_jax_sin_cos():
     plain = str(jax.make_jaxpr(jax.grad(lambda x: jnp.sum(jnp.cos(x) * jnp.sin(x))))(x))
     assert (ours.count(" sin "), ours.count(" cos ")) == (1, 1), ours
     assert (plain.count(" sin "), plain.count(" cos ")) == (2, 2), plain  # what the primitive avoids
+
+
+def test_command_turns_off_fusion_emitters_only_for_mjcf_scenarios(monkeypatch):
+    """_setup_jax adds the XLA flag for scenarios with an MJCF robot and leaves closed forms alone."""
+    from jaxsync._cli_run import _MJX_XLA_FLAG, _setup_jax, _uses_mjcf
+
+    monkeypatch.setenv("JAXSYNC_CACHE_DIR", "off")
+    assert _uses_mjcf(S.load("four-arm-mjx")) and _uses_mjcf(S.load("four-robot-mjx"))
+    assert not any(_uses_mjcf(S.load(n)) for n in ("four-robot", "ten-robot-concurrent", "heterogeneous-ring"))
+    monkeypatch.setenv("XLA_FLAGS", "--xla_dump_to=/nowhere")
+    _setup_jax(S.load("four-robot"))
+    assert os.environ["XLA_FLAGS"] == "--xla_dump_to=/nowhere"
+    _setup_jax(S.load("four-arm-mjx"))
+    assert os.environ["XLA_FLAGS"] == f"--xla_dump_to=/nowhere {_MJX_XLA_FLAG}"
+    _setup_jax(S.load("four-arm-mjx"))  # not added twice
+    assert os.environ["XLA_FLAGS"].count("fusion_emitters") == 1

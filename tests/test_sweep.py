@@ -228,7 +228,22 @@ def test_two_processes_equal_one_process(mp_sweep, tmp_path):
     # Chunks were striped over both jax.distributed processes: chunk k by process k mod 2.
     assert sorted(r["chunk"] for r in recs) == list(range(12))
     assert all(r["process"] == r["chunk"] % 2 for r in recs) and len({r["pid"] for r in recs}) == 2
+    # Each CPU worker ran pinned to one core, and (with two cores to give) to different ones.
+    assert all(len(r["cpus"]) == 1 for r in recs), {r["pid"]: r["cpus"] for r in recs}
+    if len(os.sched_getaffinity(0)) >= 2:
+        assert len({r["cpus"][0] for r in recs}) == 2
     _assert_same(_results(ref), _results(out), exact=False)
+
+
+def test_unknown_cpu_pin_mode_is_refused_before_anything_is_written(mp_sweep, tmp_path):
+    f, _ = mp_sweep
+    out = tmp_path / "bad-pin"
+    env = dict(_env(), JAXSYNC_SWEEP_CPU_PIN="threads")
+    res = subprocess.run(_cmd(f, out, 2), env=env, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip() and "warp" not in ln]
+    assert len(lines) == 1 and "JAXSYNC_SWEEP_CPU_PIN='threads'" in lines[0], res.stderr
+    assert not out.exists()
 
 
 def test_sigkill_mid_run_then_resume_equals_uninterrupted(mp_sweep, tmp_path):
