@@ -60,7 +60,7 @@ def _steady(recs, plan_steps_per_row):
 
 
 def run_one(sweep_file, out, processes, pin="core"):
-    from jaxsync import _sweep_store as store
+    from jaxsync.sweep import store
 
     env = dict(os.environ, JAXSYNC_CACHE_DIR="off")
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + [x for x in env.get("PYTHONPATH", "").split(os.pathsep) if x])

@@ -28,6 +28,10 @@ import pathlib
 import pickle
 import sys
 import tempfile
+from importlib import metadata
+
+import jax
+import numpy as np
 
 _FORMAT = 1
 _DIR = None  # set by configure(); None = off
@@ -66,8 +70,6 @@ def _source_hash():
 
 @functools.cache
 def _versions():
-    from importlib import metadata
-
     out = []
     for dist in ("jax", "jaxlib", "numpy", "mujoco", "mujoco-mjx", "ml_dtypes"):
         try:
@@ -105,17 +107,12 @@ def _static_bytes(static, treedef):
 
 
 def _spec(x):
-    import jax
-    import numpy as np
-
     if isinstance(x, (bool, int, float, complex)) and not isinstance(x, np.generic):
         return jax.ShapeDtypeStruct((), jax.dtypes.canonicalize_dtype(np.asarray(x).dtype), weak_type=True)
     return jax.ShapeDtypeStruct(np.shape(x), jax.dtypes.canonicalize_dtype(x.dtype), weak_type=bool(getattr(x, "weak_type", False)))
 
 
 def _key(fn, static_b, specs):
-    import jax
-
     dev = jax.devices()[0]
     flags = tuple((f, str(getattr(jax.config, f, None))) for f in (
         "jax_enable_x64", "jax_default_matmul_precision", "jax_numpy_dtype_promotion", "jax_numpy_rank_promotion",
@@ -146,8 +143,6 @@ def _write(path, payload):
 
 
 def _load(path):
-    import jax
-
     with open(path, "rb") as f:
         entry = pickle.load(f)
     if not isinstance(entry, dict) or entry.get("format") != _FORMAT:
@@ -165,8 +160,6 @@ class Program:
         self.origin, self.note = origin, note  # origin: "loaded" | "traced"
 
     def _leaves(self, args):
-        import jax
-
         leaves, tree = jax.tree_util.tree_flatten(args)
         if tree != self._in_tree:
             raise ValueError(f"program built for arguments {self._in_tree}, called with {tree}")
@@ -178,8 +171,6 @@ class Program:
         return Program(exe, self._in_tree, self._out_box, self.origin, self.note)
 
     def __call__(self, *args):
-        import jax
-
         out = self._fn(*self._leaves(args))  # first: a program traced at its first call fills _out_box
         return jax.tree_util.tree_unflatten(self._out_box[-1], out)
 
@@ -192,8 +183,6 @@ def program(fn, args, static=()):
     this is a plain trace with ``jax.jit``.  Returns a :class:`Program`; its ``origin`` says
     which happened and ``note`` why nothing was stored.
     """
-    import jax
-
     leaves, in_tree = jax.tree_util.tree_flatten(args)
     specs = [_spec(x) for x in leaves]
     out_box = []

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsync import _program_cache
-from jaxsync.graphs import split_spectrum
+from jaxsync.graphs import analyze, split_spectrum
 from jaxsync.robots.point_mass import PointMass
 
 
@@ -50,6 +50,19 @@ def fit_rate(t, e, hi=0.3, lo=1e-7, floor=None, min_points=5, tail=0.5):
         slope = np.polyfit(tt, yy, 1)[0]
         out[b] = -slope
     return out.reshape(e.shape[:-1])
+
+
+def group_spectra(group):
+    """graphs.analyze (D1, D2, the paper's conditions) of each graph of a group's schedule: a list of dicts."""
+    W = np.asarray(group.graph.W, np.float64)
+    return [analyze(W[k], np.asarray(group.gains.k1), np.asarray(group.gains.k2)) for k in range(W.shape[0])]
+
+
+def spectra(network):
+    """``group_spectra`` of every group, one dict per (group, schedule graph) with ``group``, ``graph``
+    (its name) and ``schedule_index`` beside the keys of graphs.analyze."""
+    return [{"group": group.name, "graph": group.graph.name, "schedule_index": k, **a}
+            for group in network.groups for k, a in enumerate(group_spectra(group))]
 
 
 def _masses(robots, qf):

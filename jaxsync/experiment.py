@@ -1,13 +1,15 @@
-"""Run a built scenario end to end: compile, roll out (in segments, for progress), analyse, save.
+"""Run a scenario end to end: build, warn, compile, roll out (in segments, for progress), analyse, save.
 
-``simulate`` is the library entry point behind ``jaxsync run``; it returns the trajectory as
-NumPy arrays and the summary dict of DESIGN.md's contract.
+``run`` is the library function behind ``jaxsync run`` and ``spectrum`` the one behind
+``jaxsync spectrum SCENARIO``; ``simulate`` rolls out a built scenario for all its seeds and
+returns the trajectory as NumPy arrays and the summary dict of DESIGN.md's contract, ``save``
+writes summary.json, trajectory.npz and the figures.
 """
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
-import math
 import pathlib
 import sys
 import time
@@ -16,7 +18,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsync import _program_cache, analysis, graphs, sim
+from jaxsync import _program_cache, analysis, scenario, sim
+from jaxsync import figures as figs
+from jaxsync._console import Progress, warn
+from jaxsync._records import json_default, json_safe, versions
+from jaxsync.robots import CartDoublePendulum, TwoLinkArm
 
 
 @dataclasses.dataclass
@@ -24,24 +30,6 @@ class Result:
     traj: sim.Trajectory  # NumPy leaves, seed axis first
     summary: dict
     scenario: object
-
-
-def _versions():
-    out = {"jax": jax.__version__}
-    try:
-        import jaxlib
-
-        out["jaxlib"] = jaxlib.__version__
-    except ImportError:  # pragma: no cover
-        out["jaxlib"] = None
-    try:
-        import mujoco
-
-        out["mujoco"] = mujoco.__version__
-    except ImportError:
-        out["mujoco"] = None
-    out["numpy"] = np.__version__
-    return out
 
 
 def _segments(n_chunks, target=20):
@@ -52,22 +40,7 @@ def _segments(n_chunks, target=20):
     return 1
 
 
-class _Progress:
-    def __init__(self, total, enabled, label="simulating"):
-        self.total, self.enabled, self.label, self.t0 = total, enabled, label, time.perf_counter()
-
-    def update(self, done):
-        if not self.enabled:
-            return
-        frac = done / self.total
-        el = time.perf_counter() - self.t0
-        eta = el / frac - el if frac > 0 else float("nan")
-        bar = "#" * int(30 * frac) + "-" * (30 - int(30 * frac))
-        line = f"{self.label} [{bar}] {100 * frac:5.1f}%  {el:6.1f}s elapsed, ETA {eta:5.1f}s"
-        if sys.stderr.isatty():
-            print(f"\r{line}", end="\n" if done >= self.total else "", file=sys.stderr, flush=True)
-        elif done == self.total or int(4 * done / self.total) != int(4 * (done - 1) / self.total):
-            print(line, file=sys.stderr, flush=True)  # a log file gets a few lines, not carriage returns
+_Progress = functools.partial(Progress, label="simulating")  # the progress line of rollout_segmented
 
 
 def rollout_segmented(network, cfg, x0, dist, progress=False, info=None):
@@ -134,8 +107,7 @@ def summarize(sc, traj, compile_s, run_s):
     """The summary.json dict (DESIGN.md contract 3) for a finished run."""
     groups = []
     for group in sc.network.groups:
-        W = np.asarray(group.graph.W, np.float64)
-        specs = [graphs.analyze(W[k], np.asarray(group.gains.k1), np.asarray(group.gains.k2)) for k in range(W.shape[0])]
+        specs = analysis.group_spectra(group)
         groups.append({"name": group.name, "p": group.p, "dof": group.dof, "model": type(group.robots).__name__,
                        "graph": group.graph.name, **{k: specs[0][k] for k in ("D1", "D2", "conditions", "theorem", "regular", "balanced")},
                        "schedule_spectra": specs if len(specs) > 1 else None})
@@ -179,7 +151,7 @@ def summarize(sc, traj, compile_s, run_s):
         "wall_s": run_s,
         "robot_steps_per_s": total_robot_steps / run_s if run_s > 0 else float("nan"),
         "device": str(jax.devices()[0]),
-        "versions": _versions(),
+        "versions": versions(),
     }
 
 
@@ -192,29 +164,8 @@ def simulate(sc, progress=False):
     return Result(traj=traj, summary=summary, scenario=sc)
 
 
-def _json_default(x):
-    if isinstance(x, (np.floating, np.integer)):
-        return x.item()
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    raise TypeError(type(x))
-
-
-def _clean(obj):
-    """JSON has no NaN: write null for non-finite numbers."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    return obj
-
-
 def save(result, out, figures=True):
     """Write summary.json, trajectory.npz and the PNG figures into directory ``out``; returns paths."""
-    from jaxsync import figures as figs
-
     out = pathlib.Path(out)
     out.mkdir(parents=True, exist_ok=True)
     sc, traj, summary = result.scenario, result.traj, result.summary
@@ -234,29 +185,46 @@ def save(result, out, figures=True):
         arrays[f"extra_{name}"] = np.asarray(value)
     paths = {"summary": out / "summary.json", "trajectory": out / "trajectory.npz"}
     np.savez_compressed(paths["trajectory"], **arrays)
-    paths["summary"].write_text(json.dumps(_clean(summary), indent=2, default=_json_default) + "\n")
+    paths["summary"].write_text(json.dumps(json_safe(summary), indent=2, default=json_default) + "\n")
     if figures:
         names = [g.name for g in sc.network.groups]
         labels = _joint_labels(sc)
         paths["fig_tracking"] = figs.tracking_errors(t, traj.q, q_des, names, out / "tracking_errors.png", joint_labels=labels)
         paths["fig_errors"] = figs.error_decay(t, traj.sync_error[traj.diverged_at < 0], traj.tracking_error[traj.diverged_at < 0], summary, out / "errors.png")
         paths["fig_trajectories"] = figs.trajectories(t, traj.q, q_des, names, out / "trajectories.png", joint_labels=labels)
-        try:
-            from jaxsync.figures_ext import extra_figures
-        except ImportError:
-            extra_figures = None
-        if extra_figures is not None:
-            for k, p in enumerate(extra_figures(sc, traj, out) or []):
-                paths[f"fig_extra_{k}"] = p
+        for k, p in enumerate(figs.extra_figures(sc, traj, out)):
+            paths[f"fig_extra_{k}"] = p
     return paths
 
 
 def _joint_labels(sc):
-    from jaxsync.robots import CartDoublePendulum, TwoLinkArm
-
     r = sc.network.groups[0].robots
     if isinstance(r, CartDoublePendulum):
         return ["cart x − x_d [m]", "θ1 − θ1d [rad]", "θ2 − θ2d [rad]"]
     if isinstance(r, TwoLinkArm):
         return ["q1 − q1d [rad]", "q2 − q2d [rad]"]
     return None
+
+
+def run(spec, out, name=None, figures=True, progress=True):
+    """``jaxsync run``: build a scenario dict, warn, simulate every seed, save into ``out``.
+
+    Prints the warnings of scenario.warnings and a line saying what runs on stderr (and the
+    progress line unless ``progress`` is False); ``name`` labels that line when the dict has no
+    ``name``.  Returns (Result, paths of the files written); the summary holds the warnings.
+    """
+    sc = scenario.build(spec)
+    found = scenario.warnings(sc)
+    for w in found:
+        warn(w)
+    n_robots = sum(g.p for g in sc.network.groups)
+    print(f"jaxsync run {spec.get('name', name)}: {sc.seeds} seeds × {n_robots} robots × {sc.cfg.steps} steps "
+          f"({sc.cfg.integrator}, dt = {float(sc.cfg.dt):g} s, {spec.get('sim', {}).get('dtype', 'float32')})", file=sys.stderr)
+    result = simulate(sc, progress=progress)
+    result.summary["warnings"] = found
+    return result, save(result, out, figures=figures)
+
+
+def spectrum(spec):
+    """``jaxsync spectrum SCENARIO``: analysis.spectra of the scenario's network (built with one seed)."""
+    return analysis.spectra(scenario.build(scenario.with_sim(spec, seeds=1)).network)

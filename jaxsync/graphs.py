@@ -265,6 +265,11 @@ def analyze(W, k1, k2, tol=1e-9):
     }
 
 
+def spectrum(kind, p, k1, k2, edges=None):
+    """``analyze`` of the graph ``make_graph(kind, p, edges)`` under gains k1, k2 (n,), named by its kind."""
+    return {"graph": kind, **analyze(np.asarray(make_graph(kind, p, edges=edges).W[0], np.float64), k1, k2)}
+
+
 def ring_spectrum(p, k1, k2):
     """Closed form for the two-way ring: eig = k1 − 2 k2 cos(2πj/p), j = 0 … p − 1 (j = 0 is D1)."""
     if p == 2:

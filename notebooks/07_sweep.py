@@ -38,6 +38,9 @@ from jaxsync.robots import CartDoublePendulum
 
 import nbtools as nb
 
+# The sweep runs in float64 (sim.dtype below); 64-bit mode is this script's choice, as it is for
+# any Python caller (the `jaxsync sweep` command turns it on for float64 scenarios itself).
+jax.config.update("jax_enable_x64", True)
 OUT = nb.out_dir("07_sweep")
 N1, N2, SEEDS, DURATION = nb.pick((10, 10, 8, 20.0), (5, 5, 2, 10.0))
 sweep_file = OUT / "k1k2.toml"

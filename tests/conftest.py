@@ -23,7 +23,7 @@ def _private_cache_dir(tmp_path_factory):
 
 @pytest.fixture(autouse=True)
 def _program_cache_off_between_tests():
-    """An in-process `jaxsync` entry turns the program cache on (_cli_run._setup_jax); undo it, so
+    """An in-process `jaxsync` entry turns the program cache on (jaxsync.cli.setup.setup_jax); undo it, so
     every test starts with the library default (off) whatever ran before it."""
     from jaxsync import _program_cache
 

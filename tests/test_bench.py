@@ -101,4 +101,4 @@ def test_bench_verb_is_registered():
     from jaxsync import cli
 
     args = cli.build_parser().parse_args(["bench", "--quick", "--only", "env"])
-    assert args.func.__module__ == "jaxsync.bench"
+    assert args.func.__module__ == "jaxsync.cli.bench"

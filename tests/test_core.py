@@ -395,8 +395,10 @@ def test_sincos_derivatives_match_jax_sin_cos():
 
 
 def test_command_turns_off_fusion_emitters_only_for_mjcf_scenarios(monkeypatch):
-    """_setup_jax adds the XLA flag for scenarios with an MJCF robot and leaves closed forms alone."""
-    from jaxsync._cli_run import _MJX_XLA_FLAG, _setup_jax, _uses_mjcf
+    """setup_jax adds the XLA flag for scenarios with an MJCF robot and leaves closed forms alone."""
+    from jaxsync.cli.setup import MJX_XLA_FLAG as _MJX_XLA_FLAG
+    from jaxsync.cli.setup import setup_jax as _setup_jax
+    from jaxsync.cli.setup import uses_mjcf as _uses_mjcf
 
     monkeypatch.setenv("JAXSYNC_CACHE_DIR", "off")
     assert _uses_mjcf(S.load("four-arm-mjx")) and _uses_mjcf(S.load("four-robot-mjx"))

@@ -94,7 +94,7 @@ def test_schedule_bad_graph_size_refused():
 
 
 def test_heterogeneous_ring_synchronizes_and_tracks_and_warns_when_indifferent():
-    from jaxsync.checks import warnings
+    from jaxsync.scenario.checks import warnings
 
     sc, tr = run("heterogeneous-ring")
     assert np.all(tr.sync_error[:, -1] < 0.02 * tr.sync_error[:, 0])
@@ -384,8 +384,8 @@ def test_plain_path_unchanged_and_inert_extension_matches_it():
 
 
 def test_extra_figures_and_warnings_for_adaptive_pair(tmp_path):
-    from jaxsync.checks import warnings
-    from jaxsync.figures_ext import extra_figures
+    from jaxsync.scenario.checks import warnings
+    from jaxsync.figures import extra_figures
 
     sc, tr = run("adaptive-pair", ["sim.duration=0.5"])
     paths = extra_figures(sc, tr, tmp_path)

@@ -15,11 +15,12 @@ import time
 import numpy as np
 import pytest
 
-from jaxsync import _sweep_store as store
-from jaxsync import cli
+import jaxsync
+from jaxsync import _program_cache, cli
 from jaxsync import scenario as S
 from jaxsync import sim
 from jaxsync import sweep as sw
+from jaxsync.sweep import store
 from jaxsync.errors import JaxsyncError
 from jaxsync.graphs import ring_spectrum
 
@@ -84,7 +85,7 @@ def _sweep_file(tmp, axes, seeds=4, chunk=8, duration=3.0, extra=""):
 def test_bad_sweep_files_are_one_line_errors(tmp_path, capsys, body, fragment):
     f = _write(tmp_path, "bad.toml", body)
     with pytest.raises(JaxsyncError) as err:
-        sw.plan(sw._sweep_spec.load(f))
+        sw.plan(sw.load(f))
     msg = str(err.value)
     assert fragment in msg and "\n" not in msg
     assert cli.main(["sweep", str(f), "--out", str(tmp_path / "o"), "--processes", "1"]) == 2
@@ -93,14 +94,14 @@ def test_bad_sweep_files_are_one_line_errors(tmp_path, capsys, body, fragment):
 
 def test_command_line_overrides_of_the_sweep_file(tmp_path):
     f = _write(tmp_path, "s.toml", 'scenario = "four-robot"\nseeds = 2\n[axes]\n"gains.k1" = [1.0]\n')
-    spec = sw._sweep_spec.load(f, ["seeds=8", "chunk=4", "set.sim.duration=2.0"])
+    spec = sw.load(f, ["seeds=8", "chunk=4", "set.sim.duration=2.0"])
     assert (spec.seeds, spec.chunk, spec.fixed) == (8, 4, (("sim.duration", 2.0),))
 
 
 def test_ranges_and_nested_keys(tmp_path):
     f = _write(tmp_path, "s.toml", 'scenario = "four-robot"\n[axes]\ngains.k1 = {start = 1.0, stop = 2.0, step = 0.5}\n'
                                    'gains.k2 = {start = 0.1, stop = 10.0, num = 3, log = true}\n')
-    spec = sw._sweep_spec.load(f)
+    spec = sw.load(f)
     assert spec.axes == (("gains.k1", (1.0, 1.5, 2.0)), ("gains.k2", (0.1, 1.0, 10.0)))
     assert spec.plot == ("gains.k2", "gains.k1")
 
@@ -108,9 +109,9 @@ def test_ranges_and_nested_keys(tmp_path):
 # ----------------------------------------------------------------------------- in-process
 
 
-def test_second_sweep_loads_its_program_and_writes_the_same_results(tmp_path, monkeypatch):
+def test_second_sweep_loads_its_program_and_writes_the_same_results(tmp_path):
     """With the program cache on, a repeated sweep loads the traced program: no trace, same numbers."""
-    monkeypatch.setenv("JAXSYNC_CACHE_DIR", str(tmp_path / "cache"))
+    jaxsync.use_program_cache(tmp_path / "cache")  # the caller's choice: sweep.run never turns it on
     f = _sweep_file(tmp_path, '"gains.k1" = [3.0, 6.0]\n', chunk=4)
     before = sum(sw.TRACES.values())
     sw.run(f, tmp_path / "a", processes=1, figures=False)
@@ -126,11 +127,11 @@ def test_second_sweep_loads_its_program_and_writes_the_same_results(tmp_path, mo
             np.testing.assert_array_equal(ra[k], rb[k])
 
 
-def test_gain_grid_shares_one_program_and_matches_direct_rollouts(tmp_path, monkeypatch):
+def test_gain_grid_shares_one_program_and_matches_direct_rollouts(tmp_path):
     """6 gain points × 4 seeds in 3 chunks: one trace; every row equals sim.rollout of that point."""
-    monkeypatch.setenv("JAXSYNC_CACHE_DIR", "off")  # count traces of plain jit, not program-cache hits
+    # The program cache is off (the library default), so this counts traces of plain jit.
     f = _sweep_file(tmp_path, '"gains.k1" = [3.0, 6.0]\n"gains.k2" = [0.5, 1.0, 1.5]\n', chunk=8)
-    spec = sw._sweep_spec.load(f)
+    spec = sw.load(f)
     p = sw.plan(spec)
     assert len(p.programs) == 1 and len(p.chunks) == 3
     before = sum(sw.TRACES.values())
@@ -158,7 +159,7 @@ def test_gain_grid_shares_one_program_and_matches_direct_rollouts(tmp_path, monk
 
 def test_structural_axis_gets_its_own_program(tmp_path):
     f = _sweep_file(tmp_path, '"sim.dt" = [0.01, 0.02]\n"gains.k1" = [3.0, 6.0]\n', seeds=2, chunk=4)
-    p = sw.plan(sw._sweep_spec.load(f))
+    p = sw.plan(sw.load(f))
     assert len(p.programs) == 2 and sorted(pr.steps for pr in p.programs) == [150, 300]
     assert all(len(pr.points) == 2 for pr in p.programs)
 
@@ -180,7 +181,7 @@ def test_unstable_gains_are_recorded_and_the_sweep_finishes(tmp_path):
     assert np.all(np.isnan(res["sync_error_final"][unstable])) and np.all(np.isfinite(res["sync_error_final"][~unstable]))
     sc = S.build(S.load(str(tmp_path / "pm.toml"), ["gains.k1=1.0", "gains.k2=5.0", "sim.seeds=3", "sim.duration=4.0"]))
     tr = sim.rollout(sc.network, sc.cfg, sc.x0, sc.dist)
-    g = [i for i, pt in enumerate(sw.plan(sw._sweep_spec.load(f)).points) if pt == (1.0, 5.0)][0]
+    g = [i for i, pt in enumerate(sw.plan(sw.load(f)).points) if pt == (1.0, 5.0)][0]
     np.testing.assert_array_equal(res["diverged_step"][res["point"] == g], np.asarray(tr.diverged_at) * sc.cfg.log_every)
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     # D1 = k1 − 2 k2 on the ring: −9 and −4 diverge; 5 and exactly 0 (indifferent tracking) do not.
@@ -191,11 +192,11 @@ def test_unstable_gains_are_recorded_and_the_sweep_finishes(tmp_path):
 
 def test_out_folder_of_another_sweep_is_refused(tmp_path):
     f = _sweep_file(tmp_path, '"gains.k1" = [3.0]\n', seeds=1, chunk=1, duration=0.2)
-    sw.prepare_out(sw.plan(sw._sweep_spec.load(f)), tmp_path / "out")
-    sw.prepare_out(sw.plan(sw._sweep_spec.load(f)), tmp_path / "out")  # the same sweep: fine (resume)
+    sw.prepare_out(sw.plan(sw.load(f)), tmp_path / "out")
+    sw.prepare_out(sw.plan(sw.load(f)), tmp_path / "out")  # the same sweep: fine (resume)
     _sweep_file(tmp_path, '"gains.k1" = [4.0]\n', seeds=1, chunk=1, duration=0.2)
     with pytest.raises(JaxsyncError, match="holds a different sweep"):
-        sw.prepare_out(sw.plan(sw._sweep_spec.load(f)), tmp_path / "out")
+        sw.prepare_out(sw.plan(sw.load(f)), tmp_path / "out")
 
 
 # ----------------------------------------------------------------------------- processes

@@ -34,7 +34,6 @@ import contextlib
 import copy
 import importlib.resources
 import io
-import math
 import pathlib
 
 import jax
@@ -428,42 +427,3 @@ def _register():
 
 
 _register()
-
-
-# ----------------------------------------------------------------------------- measurement
-
-
-def compare_backends(scenario="four-robot", mjx_scenario="four-robot-mjx", overrides=(), repeats=3, options=XLA_CPU_OPTIONS):
-    """Compile time and robot-steps/s of a closed-form scenario and its MJX twin, measured in one run.
-
-    For benchmarks/: returns {"closed": {...}, "mjx": {...}, "ratio": {...}} with compile_s (lower +
-    compile of the batched rollout), run_s (best of ``repeats``, blocked on the outputs) and
-    robot_steps_per_s; ``options`` are the XLA compiler options of both top-level jits.  Persistent
-    compilation caching, if wanted, is the caller's choice (jax.config compilation_cache_dir).
-    """
-    import time
-
-    from jaxsync import scenario as S
-    from jaxsync import sim
-
-    out = {}
-    for label, name in (("closed", scenario), ("mjx", mjx_scenario)):
-        sc = S.build(S.load(name, list(overrides)))
-        args = (sc.network, sc.cfg, sc.x0, sc.dist)
-        t0 = time.perf_counter()
-        compiled = jax.jit(sim._rollout_batch).lower(*args).compile(compiler_options=dict(options or {}))
-        compile_s = time.perf_counter() - t0
-        jax.block_until_ready(compiled(*args))
-        best = math.inf
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            jax.block_until_ready(compiled(*args))
-            best = min(best, time.perf_counter() - t0)
-        robots = sum(g.p for g in sc.network.groups)
-        out[label] = dict(scenario=name, compile_s=compile_s, run_s=best, seeds=sc.seeds, robots=robots, steps=sc.cfg.steps,
-                          robot_steps_per_s=sc.seeds * robots * sc.cfg.steps / best)
-    out["ratio"] = dict(
-        compile_mjx_over_closed=out["mjx"]["compile_s"] / out["closed"]["compile_s"],
-        speed_closed_over_mjx=out["closed"]["robot_steps_per_s"] / out["mjx"]["robot_steps_per_s"],
-    )
-    return out

@@ -1,17 +1,14 @@
-"""Scenario files: one TOML file describes a simulation completely (README documents each key).
+"""A scenario dict → arrays: validate every key, build the Network and SimConfig, draw the seeds.
 
-``load`` reads a shipped name or a path and applies ``--set`` overrides; ``build`` validates
-every key and turns the dict into arrays: a Network, a SimConfig, the sampled initial
-states and disturbances of every seed.
+``build`` turns the dict into a Network, a SimConfig and the sampled initial states and
+disturbances of every seed (``sample``: seed k of a scenario always draws the same state).
 """
 from __future__ import annotations
 
 import copy
 import dataclasses
-import importlib.resources
+import importlib
 import math
-import pathlib
-import tomllib
 
 import jax
 import jax.numpy as jnp
@@ -25,119 +22,6 @@ from jaxsync.graphs import GRAPH_KINDS, make_graph, schedule
 from jaxsync.reference import Reference
 from jaxsync.robots import MODELS, stack
 from jaxsync.sim import INTEGRATORS, Disturbance, Group, Network, SimConfig, State
-
-# Every key a scenario may hold; a dict value is a sub-table, None a leaf.
-_GROUP_KEYS = {
-    "name": None,
-    "robot": {"model": None, "count": None, "params": "any", "scale": None, "file": None},
-    "graph": {"kind": None, "edges": None, "weights": None, "directed": None, "schedule": None},
-    "gains": {"k1": None, "k2": None, "lam": None, "mask": None},
-    "initial": {"q": None, "qd": None, "q_spread": None, "qd_spread": None},
-    "disturbance": {"amplitude": None, "omega_min": None, "omega_max": None},
-    # extensions (jaxsync/extensions.py documents each): law variants, adaptation, inhibition, delay,
-    # and references taken from a group above (concurrent synchronization)
-    "law": None,
-    "adaptive": {"gamma": None, "a0": None},
-    "inhibition": {"a": None, "b": None, "k": None},
-    "delay": {"T": None},
-    "follow": {"group": None, "robots": None, "map": None, "qdd": None, "omega": None},
-}
-SCHEMA = {
-    "name": None,
-    "description": None,
-    "sim": {"dt": None, "duration": None, "integrator": None, "dtype": None, "seeds": None, "seed": None, "log_every": None},
-    "reference": {"q": None},
-    "groups": "groups",
-    **{k: v for k, v in _GROUP_KEYS.items() if k != "name"},
-}
-SHIPPED = ("four-robot",)  # extended as scenarios ship; see list_scenarios()
-
-
-def list_scenarios():
-    """Names of the scenarios shipped with the package."""
-    root = importlib.resources.files("jaxsync") / "scenarios"
-    return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
-
-
-def _check_keys(d, schema, where):
-    if not isinstance(d, dict):
-        raise JaxsyncError(f"scenario key '{where}' must be a table; got {d!r}")
-    for k, v in d.items():
-        path = f"{where}.{k}" if where else k
-        if k not in schema:
-            known = ", ".join(sorted(schema))
-            raise JaxsyncError(f"unknown scenario key '{path}' (known here: {known})")
-        sub = schema[k]
-        if isinstance(sub, dict):
-            _check_keys(v, sub, path)
-        elif sub == "groups":
-            if not isinstance(v, list) or not v:
-                raise JaxsyncError(f"scenario key '{path}' must be a non-empty array of tables [[groups]]")
-            for i, g in enumerate(v):
-                _check_keys(g, _GROUP_KEYS, f"{path}.{i}")
-
-
-def parse_value(text):
-    """A --set VALUE: a TOML value (numbers, arrays, quoted strings, booleans); a bare word is a string."""
-    try:
-        return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
-        return text
-
-
-def set_key(d, dotted, value):
-    """Set a dotted path (numeric parts index arrays) in a nested dict, creating tables as needed."""
-    parts = dotted.split(".")
-    node = d
-    for i, part in enumerate(parts[:-1]):
-        nxt = parts[i + 1]
-        if isinstance(node, list):
-            try:
-                node = node[int(part)]
-            except (ValueError, IndexError):
-                raise JaxsyncError(f"--set {dotted}: '{part}' is not an index into the {len(node)} entries there") from None
-            continue
-        if part not in node:
-            node[part] = [] if nxt.isdigit() else {}
-        node = node[part]
-    last = parts[-1]
-    if isinstance(node, list):
-        try:
-            node[int(last)] = value
-        except (ValueError, IndexError):
-            raise JaxsyncError(f"--set {dotted}: '{last}' is not an index into the {len(node)} entries there") from None
-    else:
-        node[last] = value
-
-
-def load(name_or_path, overrides=()):
-    """The scenario dict for a shipped name or a TOML path, with ``KEY=VALUE`` overrides applied."""
-    path = pathlib.Path(str(name_or_path))
-    if path.suffix == ".toml" or path.exists():
-        if not path.exists():
-            raise JaxsyncError(f"scenario file {str(path)!r} does not exist")
-        text = path.read_text()
-        source = str(path)
-    else:
-        res = importlib.resources.files("jaxsync") / "scenarios" / f"{name_or_path}.toml"
-        if not res.is_file():
-            raise JaxsyncError(f"unknown scenario {name_or_path!r}; shipped: {', '.join(list_scenarios())}, or give a .toml path")
-        text = res.read_text()
-        source = f"jaxsync/scenarios/{name_or_path}.toml"
-    try:
-        d = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise JaxsyncError(f"scenario {source}: not valid TOML ({err})") from None
-    for item in overrides:
-        if "=" not in item:
-            raise JaxsyncError(f"--set expects KEY=VALUE; got {item!r}")
-        key, text_value = item.split("=", 1)
-        set_key(d, key.strip(), parse_value(text_value.strip()))
-    _check_keys(d, SCHEMA, "")
-    return d
-
-
-# ----------------------------------------------------------------------------- build
 
 
 @dataclasses.dataclass(frozen=True)
@@ -201,9 +85,7 @@ _LAZY_BACKENDS = {"mjcf": "jaxsync.robots.mjx"}  # model name -> module that reg
 def _build_robot(spec, dtype, where):
     model = spec.get("model")
     if model in _LAZY_BACKENDS and model not in ROBOT_BUILDERS:
-        import importlib
-
-        importlib.import_module(_LAZY_BACKENDS[model])
+        importlib.import_module(_LAZY_BACKENDS[model])  # mujoco is optional: import its backend on first use
     if model in ROBOT_BUILDERS:
         return ROBOT_BUILDERS[model](spec, dtype, where)
     if model not in MODELS:

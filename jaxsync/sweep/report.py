@@ -20,8 +20,11 @@ import time
 
 import numpy as np
 
-from jaxsync import _sweep_store as store
+from jaxsync._records import json_safe, versions
 from jaxsync.errors import JaxsyncError
+from jaxsync.figures import sweep_heatmap
+from jaxsync.sweep import store
+from jaxsync.sweep.grid import METRICS
 
 QUANTILES = (("q10", 0.10), ("q25", 0.25), ("median", 0.50), ("q75", 0.75), ("q90", 0.90))
 
@@ -39,8 +42,6 @@ def _axis_column(values):
 
 def collect(plan, out):
     """The consolidated table (dict of column arrays, rows ordered by grid point then seed)."""
-    from jaxsync.sweep import METRICS
-
     G, S = len(plan.points), plan.seeds
     done = store.done_chunks(out)
     missing = sorted(set(range(len(plan.chunks))) - done)
@@ -76,8 +77,6 @@ def collect(plan, out):
 
 def summarize(plan, table):
     """Per grid point: failures and quantiles of every metric over the non-diverged seeds."""
-    from jaxsync.sweep import METRICS
-
     G, S = len(plan.points), plan.seeds
     rows = []
     div = table["diverged"].reshape(G, S)
@@ -128,8 +127,6 @@ def _npz_bytes(table):
 
 def consolidate(plan, out, figures=True, run_info=None):
     """Write results.*, summary.*, heatmap.png and run.json; returns the run description."""
-    from jaxsync import sweep as sw
-
     out = pathlib.Path(out)
     table = collect(plan, out)
     n = len(table["point"])
@@ -138,7 +135,7 @@ def consolidate(plan, out, figures=True, run_info=None):
     summary = summarize(plan, table)
     sum_cols = {k: [r[k] for r in summary] for k in summary[0]}
     store.atomic_write(out / "summary.csv", _csv_text(sum_cols, len(summary)).encode())
-    store.write_json(out / "summary.json", _clean(summary))
+    store.write_json(out / "summary.json", json_safe(summary))
     info = dict(run_info or {})
     recs = store.read_compute_log(out)
     t_start = time.time() - float(info.get("wall_s", 0.0))
@@ -152,116 +149,16 @@ def consolidate(plan, out, figures=True, run_info=None):
     info["failures"] = int(table["diverged"].sum())
     info["rows"] = n
     info["plan_hash"] = plan.hash
-    info["versions"] = _versions()
+    info["versions"] = versions()
     if figures and plan.spec.plot:
         try:
-            path = heatmap(plan, table, out / "heatmap.png")
-            info["heatmap"] = str(path) if path else None
+            path = out / "heatmap.png"
+            store.atomic_write(path, sweep_heatmap(plan, table))
+            info["heatmap"] = str(path)
         except JaxsyncError as err:
             info["heatmap"] = f"skipped: {err}"
-    store.write_json(out / "run.json", _clean(info))
+    store.write_json(out / "run.json", json_safe(info))
     print(f"sweep {plan.spec.name}: {n} rows ({len(plan.points)} grid points × {plan.seeds} seeds), "
           f"{info['failures']} diverged; results in {out}/results.npz, results.csv, summary.csv"
           + (", heatmap.png" if info.get("heatmap", "").endswith("png") else ""), flush=True)
     return info
-
-
-def _versions():
-    import jax
-    import jaxlib
-
-    return {"jax": jax.__version__, "jaxlib": jaxlib.__version__}
-
-
-def _clean(obj):
-    if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, (float, np.floating)):
-        return None if not np.isfinite(obj) else float(obj)
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
-
-
-def _edges(v):
-    """Cell edges around sorted centres v (midpoints; geometric for positive log-spaced axes)."""
-    v = np.asarray(v, np.float64)
-    if v.size == 1:
-        return np.array([v[0] - 0.5, v[0] + 0.5])
-    mid = 0.5 * (v[1:] + v[:-1])
-    return np.concatenate([[v[0] - (mid[0] - v[0])], mid, [v[-1] + (v[-1] - mid[-1])]])
-
-
-def heatmap(plan, table, path):
-    """Median fitted rates and failure fraction over (plot.x, plot.y), with D1 = 0 and D2 = 0."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.lines import Line2D
-
-    xk, yk = plan.spec.plot
-    keys = [k for k, _ in plan.spec.axes]
-    xi, yi = keys.index(xk), keys.index(yk)
-    xs = np.asarray(plan.spec.axes[xi][1], dtype=object)
-    ys = np.asarray(plan.spec.axes[yi][1], dtype=object)
-    try:
-        xv, yv = np.asarray(xs, np.float64), np.asarray(ys, np.float64)
-    except (TypeError, ValueError):
-        raise JaxsyncError(f"heat map needs numeric scalar values on plot axes '{xk}' and '{yk}'") from None
-    if xv.ndim != 1 or yv.ndim != 1:
-        raise JaxsyncError(f"heat map needs scalar values on plot axes '{xk}' and '{yk}' (got per-joint lists)")
-    G, S = len(plan.points), plan.seeds
-    gx = np.array([list(xs).index(p[xi]) for p in plan.points])
-    gy = np.array([list(ys).index(p[yi]) for p in plan.points])
-    div = table["diverged"].reshape(G, S)
-
-    def field(values_per_point, reduce):
-        F = np.full((len(yv), len(xv)), np.nan)
-        for iy in range(len(yv)):
-            for ix in range(len(xv)):
-                sel = (gx == ix) & (gy == iy)
-                F[iy, ix] = reduce(values_per_point[sel])
-        return F
-
-    def median_ok(m):
-        v = table[m].reshape(G, S).astype(np.float64)
-        v = np.where(div, np.nan, v)
-        return field(v, lambda a: np.nanmedian(a) if np.isfinite(a).any() else np.nan)
-
-    panels = [("median fitted sync rate [1/s]", median_ok("sync_rate_fit"), "viridis"),
-              ("median fitted tracking rate [1/s]", median_ok("tracking_rate_fit"), "viridis"),
-              ("diverged fraction", field(div.astype(np.float64), np.mean), "magma")]
-    D1 = field(plan.D1[:, None], np.min)
-    D2 = field(plan.D2[:, None], np.min)
-    order_x, order_y = np.argsort(xv), np.argsort(yv)
-    X, Y = np.meshgrid(xv[order_x], yv[order_y])
-    ex, ey = _edges(xv[order_x]), _edges(yv[order_y])
-    others = [k for k in keys if k not in (xk, yk)]
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.6), constrained_layout=True)
-    for ax, (title, F, cmap) in zip(axes, panels):
-        Fs = F[np.ix_(order_y, order_x)]
-        cm = matplotlib.colormaps[cmap].with_extremes(bad="0.8")
-        mesh = ax.pcolormesh(ex, ey, np.ma.masked_invalid(Fs), cmap=cm, shading="flat")
-        fig.colorbar(mesh, ax=ax)
-        handles = []
-        for Z, color, label in ((D1, "red", "D1 = 0 (tracking)"), (D2, "white", "D2 = 0 (sync)")):
-            Zs = Z[np.ix_(order_y, order_x)]
-            crosses = len(xv) > 1 and len(yv) > 1 and np.nanmin(Zs) < 0 < np.nanmax(Zs)
-            if crosses:
-                ax.contour(X, Y, Zs, levels=[0.0], colors=color, linewidths=2.0, linestyles="--")
-            handles.append(Line2D([], [], color=color, ls="--", lw=2,
-                                  label=label + ("" if crosses else " (not in grid)")))
-        ax.legend(handles=handles, loc="upper left", fontsize=8, framealpha=0.7)
-        ax.set_xlabel(xk)
-        ax.set_ylabel(yk)
-        ax.set_title(title + ("" if not others else f"\npooled over {', '.join(others)}"), fontsize=10)
-    fig.suptitle(f"sweep {plan.spec.name}: {plan.spec.scenario}, {S} seeds per point "
-                 "(grey: no exponential decay fitted, or every seed diverged)", fontsize=10)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    store.atomic_write(path, buf.getvalue())
-    return path

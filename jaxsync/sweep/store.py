@@ -15,6 +15,8 @@ import time
 
 import numpy as np
 
+from jaxsync._records import json_default
+
 CHUNK_DIR = "chunks"
 LOG_DIR = "log"
 
@@ -45,15 +47,7 @@ def atomic_write(path, data: bytes):
 
 
 def write_json(path, obj):
-    atomic_write(path, (json.dumps(obj, indent=2, sort_keys=False, default=_json_default) + "\n").encode())
-
-
-def _json_default(x):
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    raise TypeError(f"not JSON serialisable: {type(x)}")
+    atomic_write(path, (json.dumps(obj, indent=2, sort_keys=False, default=json_default) + "\n").encode())
 
 
 def chunk_path(out, k):

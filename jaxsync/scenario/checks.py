@@ -1,6 +1,7 @@
-"""Scenario-specific warnings for ``jaxsync run``: where a paper's guarantee does not cover the setup.
+"""Warnings for a built scenario: where a theorem of the paper does not cover the setup.
 
-``warnings(scenario) -> list[str]``; each line names the group and the paper's section.
+``warnings(scenario) -> list[str]``; each line names the group and the theorem or section.
+``jaxsync run`` prints them and records them in summary.json.
 """
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsync import graphs
+from jaxsync import analysis, graphs
 
 
 def heterogeneous(group):
@@ -30,6 +31,27 @@ def _d1(group):
 
 def warnings(scenario):
     """Warnings for a built Scenario (list of one-line strings, possibly empty)."""
+    return spectral_warnings(scenario.network) + _setup_warnings(scenario)
+
+
+def spectral_warnings(network):
+    """Where the spectra break a theorem's assumption (a graph that is not regular, L or D2 not positive)."""
+    out = []
+    for group in network.groups:
+        specs = analysis.group_spectra(group)
+        for k, a in enumerate(specs):
+            tag = f"group '{group.name}'" + (f" (schedule graph {k})" if len(specs) > 1 else "")
+            if not a["regular"]:
+                out.append(f"{tag}: graph is not regular, so [1] is not an eigenvector of L and the D1/D2 split of Theorem (tracking_sync) is only a projection")
+            if not a["conditions"]["tracking_sync_conv"] and not a["conditions"]["tracking_sync_unstable"]:
+                out.append(f"{tag}: L is not positive definite (min eig {min(map(min, a['eig_L_sym'])):.4g}); exponential tracking is not guaranteed (Theorem tracking_sync_conv)")
+            if min(map(min, a["D2"])) <= 0 if a["D2"] and a["D2"][0] else False:
+                out.append(f"{tag}: D2 is not positive (min {min(map(min, a['D2'])):.4g}); synchronization is not guaranteed (Theorem tracking_sync)")
+    return out
+
+
+def _setup_warnings(scenario):
+    """Where the law, the robots, the delay, the follow filter or the adaptation leave the theorems."""
     out = []
     net = scenario.network
     dt = float(scenario.cfg.dt)
@@ -67,7 +89,7 @@ def warnings(scenario):
         if ext is not None and ext.delay is not None:
             if group.p != 2:
                 out.append(f"{name}: delayed coupling: the paper proves synchronization for two robots "
-                           "(eq. two_robot_time_new2); for p = {group.p} it is not covered")
+                           f"(eq. two_robot_time_new2); for p = {group.p} it is not covered")
             out.append(f"{name}: delayed coupling synchronizes but with a moving reference the tracking error "
                        "keeps a bias of order K2 T (d/dt)(q̇_d + Λ q_d) / D1")
         if ext is not None and ext.follow is not None and ext.follow.qdd == "filter":

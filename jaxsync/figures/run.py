@@ -1,4 +1,8 @@
-"""Figures for the extension scenarios (PNG), called by ``jaxsync run`` after the core figures.
+"""Figures of ``jaxsync run`` (PNG).
+
+Every run: per-robot tracking errors (paper Fig. "four_robot_sim"(b)), joint trajectories
+(Fig. "four_robot_sim"(a)), and sync and tracking errors on a log scale with the theory's slopes
+beside the fitted ones.  Extension scenarios (``extra_figures``) add:
 
 - concurrent groups: the tracking error of each robot against the leader's q_d, one panel per
   group, and each group's sync error (like the paper's Fig. "ten_robot_sim"(b));
@@ -14,14 +18,83 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxsync.figures._plot import pyplot, save
 
-def _plt():
-    import matplotlib
 
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+def _joint_panels(n):
+    """A figure with one full-width panel per joint (n rows, shared time axis)."""
+    return pyplot().subplots(n, 1, figsize=(7, 1.9 * n + 0.6), sharex=True, squeeze=False)
 
-    return plt
+
+def tracking_errors(t, q, q_des, names, path, seed=0, joint_labels=None):
+    """Tracking error q_i − q_d of each robot and joint for one seed (one panel per joint)."""
+    n = q_des.shape[-1]
+    fig, axes = _joint_panels(n)
+    for k in range(n):
+        ax = axes[k, 0]
+        for (gname, qg) in zip(names, q):
+            err = qg[seed, :, :, k] - q_des[:, None, k] if q_des.ndim == 2 else qg[seed, :, :, k] - q_des[:, :, k]
+            for i in range(err.shape[1]):
+                ax.plot(t, err[:, i], lw=1.2, label=f"{gname} robot {i + 1}" if len(names) > 1 else f"robot {i + 1}")
+        ax.axhline(0.0, color="k", lw=0.5)
+        ax.set_ylabel(joint_labels[k] if joint_labels else f"joint {k + 1} error")
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=7, ncol=4, loc="upper right")
+    axes[-1, 0].set_xlabel("time [s]")
+    fig.suptitle(f"Tracking error of each robot (seed {seed})")
+    return save(fig, path, dpi=120)
+
+
+def error_decay(t, e_sync, e_track, summary, path):
+    """Median (and 10–90 % band) of the sync and tracking errors over seeds, log scale, with slopes."""
+    fig, ax = pyplot().subplots(figsize=(7, 4.2))
+    for e, color, label, kfit, kth in (
+        (e_sync, "tab:blue", "sync error ‖V_syncᵀ q‖", "sync_rate_fit", "sync_rate_theory"),
+        (e_track, "tab:red", "tracking error ‖q − q_d‖", "tracking_rate_fit", "tracking_rate_theory"),
+    ):
+        e = np.asarray(e, np.float64)
+        med = np.median(e, axis=0)
+        lo, hi = np.quantile(e, [0.1, 0.9], axis=0)
+        floor = 1e-12
+        ax.semilogy(t, np.maximum(med, floor), color=color, lw=1.6, label=f"{label} (median)")
+        ax.fill_between(t, np.maximum(lo, floor), np.maximum(hi, floor), color=color, alpha=0.15)
+        e0 = max(float(med[0]), floor)
+        for key, style, what in ((kth, ":", "theory bound"), (kfit, "--", "fitted")):
+            r = summary.get(key)
+            if r is not None and np.isfinite(r):
+                ax.semilogy(t, e0 * np.exp(-r * t), style, color=color, lw=1.0, label=f"{what} rate {r:.3g} /s")
+    positive = np.concatenate([np.ravel(e_sync), np.ravel(e_track)])
+    positive = positive[np.isfinite(positive) & (positive > 0)]
+    if positive.size:
+        ax.set_ylim(max(positive.min(), 1e-12) * 0.5, positive.max() * 3)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("error")
+    ax.set_title("Synchronization is faster than tracking (D2 > D1)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7)
+    return save(fig, path, dpi=120)
+
+
+def trajectories(t, q, q_des, names, path, seed=0, joint_labels=None):
+    """Joint trajectories of every robot with the desired one (paper Fig. "four_robot_sim"(a))."""
+    n = q_des.shape[-1]
+    fig, axes = _joint_panels(n)
+    for k in range(n):
+        ax = axes[k, 0]
+        for gname, qg in zip(names, q):
+            for i in range(qg.shape[2]):
+                ax.plot(t, qg[seed, :, i, k], lw=1.0)
+        if q_des.ndim == 2:
+            ax.plot(t, q_des[:, k], "k--", lw=1.2, label="desired")
+            ax.legend(fontsize=7, loc="upper right")
+        ax.set_ylabel(joint_labels[k] if joint_labels else f"q{k + 1}")
+        ax.grid(alpha=0.3)
+    axes[-1, 0].set_xlabel("time [s]")
+    fig.suptitle(f"Joint trajectories (seed {seed})")
+    return save(fig, path, dpi=120)
+
+
+# ----------------------------------------------------------------------------- extension scenarios
 
 
 def _seed0_ok(traj):
@@ -32,7 +105,7 @@ def _seed0_ok(traj):
 
 def concurrent_errors(sc, traj, path, seed=0):
     """Per group: ‖q_i − q_d(t)‖ of each robot against the leader's reference, and the group's sync error."""
-    plt = _plt()
+    plt = pyplot()
     t = np.asarray(traj.t)
     groups = sc.network.groups
     q_des = np.asarray(jax.vmap(sc.network.reference.position)(jnp.asarray(t, sc.dtype)))
@@ -59,15 +132,12 @@ def concurrent_errors(sc, traj, path, seed=0):
     axes[-1, 0].set_xlabel("t [s]")
     axes[-1, 1].set_xlabel("t [s]")
     fig.suptitle(f"{sc.spec.get('name', 'scenario')}: tracking error of each robot against the leader (seed {seed})", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return pathlib.Path(path)
+    return save(fig, path, dpi=110)
 
 
 def adaptive_estimates(sc, traj, g, path, seed=0):
     """Estimates â_i(t) of every robot of group g (solid) and the true parameters (dashed); q vs q_d."""
-    plt = _plt()
+    plt = pyplot()
     t = np.asarray(traj.t)
     group = sc.network.groups[g]
     a_hat = np.asarray(traj.extras[f"a_hat_{g}"])[seed]  # (T, p, n_a)
@@ -98,15 +168,12 @@ def adaptive_estimates(sc, traj, g, path, seed=0):
     ax.legend(fontsize=6, ncol=n_a, loc="upper right")
     ax.grid(alpha=0.3)
     fig.suptitle(f"{sc.spec.get('name', 'scenario')}: adaptive synchronization (seed {seed})", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return pathlib.Path(path)
+    return save(fig, path, dpi=110)
 
 
 def group_errors(sc, traj, path):
     """Median over seeds of each group's sync and tracking errors, log scale."""
-    plt = _plt()
+    plt = pyplot()
     t = np.asarray(traj.t)
     ok = np.asarray(traj.diverged_at) < 0
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.4))
@@ -119,10 +186,7 @@ def group_errors(sc, traj, path):
         ax.set_xlabel("t [s]")
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return pathlib.Path(path)
+    return save(fig, path, dpi=110)
 
 
 def extra_figures(scenario, traj, outdir):

@@ -1,4 +1,4 @@
-"""The ``jaxsync bench`` verb: run the benchmark suite of a source checkout (benchmarks/).
+"""``jaxsync bench``: run the benchmark suite of a source checkout (benchmarks/).
 
 ``jaxsync bench [--quick] [--out DIR] [--only SECTIONS]`` forwards its arguments to
 ``python -m benchmarks`` (benchmarks/suite.py), which writes a JSON record, a Markdown table
@@ -7,7 +7,6 @@ the installed wheel; from an installed copy without it the verb says so and exit
 """
 from __future__ import annotations
 
-import argparse
 import pathlib
 import sys
 
@@ -15,13 +14,13 @@ from jaxsync.errors import JaxsyncError
 
 
 def _suite():
-    root = pathlib.Path(__file__).resolve().parent.parent
+    root = pathlib.Path(__file__).resolve().parents[2]
     if not (root / "benchmarks" / "suite.py").is_file():
         raise JaxsyncError(f"jaxsync bench needs the benchmarks/ folder of a source checkout (looked in {root}); "
                            "run it from a clone of the repository")
     if str(root) not in sys.path:
         sys.path.insert(0, str(root))
-    from benchmarks import suite
+    from benchmarks import suite  # a folder of the checkout, found at run time
 
     return suite
 
@@ -53,11 +52,3 @@ def main(args):
         if err.code not in (0, None):
             raise JaxsyncError(str(err)) from None
         return 0
-
-
-if __name__ == "__main__":  # pragma: no cover
-    parser = argparse.ArgumentParser()
-    sub = parser.add_subparsers()
-    add_parser(sub)
-    a = parser.parse_args(["bench", *sys.argv[1:]])
-    sys.exit(main(a))

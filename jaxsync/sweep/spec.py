@@ -4,16 +4,19 @@ A sweep file names a base scenario, optional fixed overrides, grid axes (dotted 
 keys with lists or ranges) and the Monte-Carlo seeds per grid point.  Every bad entry is a
 JaxsyncError of one line naming the key; whether an axis key exists in the scenario schema
 is checked when the plan is built (jaxsync.sweep.plan), with the same one-line errors.
+``base_scenario`` is the base scenario dict with the fixed overrides applied.
 """
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import pathlib
 import tomllib
 
 import numpy as np
 
+from jaxsync import scenario
 from jaxsync.errors import JaxsyncError
 
 TOP_KEYS = ("name", "description", "scenario", "seeds", "chunk", "common_seeds", "set", "axes", "plot")
@@ -35,6 +38,7 @@ class SweepSpec:
     common_seeds: bool  # True: seed s draws the same initial state at every grid point
     plot: tuple  # (x key, y key) of the heat maps, or ()
     name: str = "sweep"
+    overrides: tuple = ()  # the KEY=VALUE items applied to the sweep file (a launcher passes them on to its workers)
 
     @property
     def grid_shape(self):
@@ -196,12 +200,18 @@ def load(path, overrides=()):
         d = tomllib.loads(p.read_text())
     except tomllib.TOMLDecodeError as err:
         raise JaxsyncError(f"sweep file {p}: not valid TOML ({err})") from None
-    if overrides:
-        from jaxsync.scenario import parse_value, set_key
+    scenario.apply_overrides(d, overrides)
+    return dataclasses.replace(parse(d, source=str(p), base_dir=p.parent), overrides=tuple(overrides))
 
-        for item in overrides:
-            if "=" not in item:
-                raise JaxsyncError(f"--set expects KEY=VALUE; got {item!r}")
-            key, text = item.split("=", 1)
-            set_key(d, key.strip(), parse_value(text.strip()))
-    return parse(d, source=str(p), base_dir=p.parent)
+
+def _toml_value(v):
+    """A --set VALUE text for a Python value read from TOML (JSON numbers/lists/strings are TOML)."""
+    return json.dumps(v)
+
+
+def base_scenario(spec):
+    """The base scenario dict of a SweepSpec, its fixed [set] overrides applied."""
+    try:
+        return scenario.load(spec.scenario, [f"{k}={_toml_value(v)}" for k, v in spec.fixed])
+    except JaxsyncError as err:
+        raise JaxsyncError(f"sweep file {spec.source}: base scenario: {err}") from None

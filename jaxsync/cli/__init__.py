@@ -1,24 +1,19 @@
 """The ``jaxsync`` command: ``run``, ``spectrum``, ``tune``, ``sweep``, ``bench``.
 
-Each verb lives in its own module exposing ``add_parser(subparsers)`` and ``main(args)``;
-this file only dispatches.  Bad input raises JaxsyncError, printed as one line with
-exit code 2 — never a traceback.
+One module per verb, each with ``add_parser(subparsers)`` and ``main(args)``: it parses and
+validates the flags, sets up JAX for the process (``setup.py``) and calls one library function.
+This file only dispatches.  Bad input raises JaxsyncError, printed as one line with exit code 2
+— never a traceback.
 """
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 
+from jaxsync.cli import bench, run, spectrum, sweep, tune
 from jaxsync.errors import JaxsyncError
 
-VERBS = {
-    "run": "jaxsync._cli_run",
-    "spectrum": "jaxsync._cli_run",
-    "tune": "jaxsync.tune",
-    "sweep": "jaxsync.sweep",
-    "bench": "jaxsync.bench",
-}
+VERBS = (run, spectrum, tune, sweep, bench)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -29,18 +24,8 @@ class _Parser(argparse.ArgumentParser):
 def build_parser():
     parser = _Parser(prog="jaxsync", description="Synchronization of Lagrangian robot networks (Chung & Slotine 2009).")
     sub = parser.add_subparsers(dest="verb", required=True, parser_class=_Parser)
-    seen = set()
-    for verb, modname in VERBS.items():
-        try:
-            mod = importlib.import_module(modname)
-        except ModuleNotFoundError as err:
-            if err.name == modname:
-                continue  # verb not built yet
-            raise
-        if modname in seen:
-            continue
-        seen.add(modname)
-        mod.add_parser(sub)
+    for verb in VERBS:
+        verb.add_parser(sub)
     return parser
 
 
@@ -55,7 +40,3 @@ def main(argv=None):
     except KeyboardInterrupt:
         print("jaxsync: interrupted", file=sys.stderr)
         return 130
-
-
-if __name__ == "__main__":
-    sys.exit(main())

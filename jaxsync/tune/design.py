@@ -1,0 +1,161 @@
+"""``jaxsync tune``: design a scenario's gains by gradient and write the tuned scenario.
+
+``run`` builds the scenario, puts every group's gains into its feasible set (box.py), runs the
+spectral design (spectral.py: maximize softmin(D2) / softmax(D1)) or the rollout design
+(rollout.py: minimize a Monte-Carlo closed-loop cost over training seeds, compared on held-out
+seeds) with optax (optimize.py), checks that the scenario's time step resolves the tuned gains
+(rollout.resolve_dt), and writes tuned.toml (toml.py), history.json and tune.png.
+"""
+from __future__ import annotations
+
+import json
+import pathlib
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsync import scenario
+from jaxsync._console import Progress, warn
+from jaxsync._tree import replace
+from jaxsync.errors import JaxsyncError
+from jaxsync.figures import tune_history
+from jaxsync.tune.box import gains_from_theta, make_box, theta_from_gains
+from jaxsync.tune.optimize import optimize
+from jaxsync.tune.rollout import CostWeights, gains_cost, resolve_dt, rollout_cost
+from jaxsync.tune.spectral import spectral_objective
+from jaxsync.tune.toml import to_toml, tuned_spec
+
+OBJECTIVES = ("spectral", "rollout")
+
+
+def design_spectral(Ws, dof, k1, k2, lam, steps=300, lr=0.1, temperature=0.01, dtype=jnp.float32, progress=None, **box_kw):
+    """Spectral design for one group: maximize softmin(D2)/softmax(D1) from starting gains (k1, k2, lam).
+
+    Ws (S, p, p); gains (n,).  Returns (theta, box, history); gains_from_theta(theta, box, Ws) are the result.
+    """
+    Ws = jnp.asarray(Ws, dtype)
+    box = make_box(Ws, dof, dtype=dtype, **box_kw)
+    theta0 = (theta_from_gains(k1, k2, lam, box, Ws),)
+    loss = lambda th, W: -spectral_objective(th, (box,), (W,), temperature)
+    theta, hist = optimize(loss, theta0, (Ws,), (box,), (Ws,), steps, lr, 0.0, progress, sign=-1.0)
+    return theta[0], box, hist
+
+
+def run(spec, out, objective="spectral", source=None, steps=None, lr=None, d1_min=1.0, k_max=10.0, lam_max=10.0,
+        tune_edges=False, w_max=2.0, temperature=0.01, seeds=8, held_out=16, horizon=None, chunk=50, truncate=0,
+        clip=1.0, w_sync=1.0, w_track=1.0, w_effort=1e-4, figures=True, progress=True):
+    """Design the gains of scenario dict ``spec`` and write tuned.toml, history.json (and tune.png) into ``out``.
+
+    ``objective``: "spectral" (``steps`` default 300) or "rollout" (default 60; ``seeds`` training
+    and ``held_out`` comparison seeds, over ``horizon`` seconds, default the scenario's duration).
+    The feasible set: K1, K2 ≤ ``k_max``, D1 ≥ ``d1_min``, Λ ≤ ``lam_max`` (numbers or per-joint
+    lists), edge weights ≤ ``w_max`` when ``tune_edges``.  ``source`` names the scenario in the
+    record.  Warnings go to stderr.  Returns the summary dict the command prints.
+    """
+    if objective not in OBJECTIVES:
+        raise JaxsyncError(f"--objective {objective!r}: expected one of {', '.join(OBJECTIVES)}")
+    rollout = objective == "rollout"
+    steps = steps if steps is not None else (60 if rollout else 300)
+    lr = lr if lr is not None else 0.1
+
+    if rollout:
+        spec = dict(spec)
+        sim_tab = dict(spec.get("sim", {}))
+        if horizon is not None:
+            sim_tab["duration"] = horizon
+        sim_tab["seeds"] = seeds + held_out
+        spec_run = dict(spec, sim=sim_tab)
+    else:
+        spec_run = spec
+    sc = scenario.build(spec_run)
+    net, dtype = sc.network, sc.dtype
+    boxes, thetas, Ws = [], [], []
+    for group in net.groups:
+        # The spectral design leaves Λ alone: size its box so the scenario's Λ maps to itself.
+        lam_box = lam_max if rollout else np.maximum(np.broadcast_to(np.asarray(lam_max, np.float64), (group.dof,)), 2 * np.asarray(group.gains.lam, np.float64))
+        box = make_box(group.graph.W, group.dof, k_max=k_max, d1_min=d1_min, lam_max=lam_box,
+                       w_max=w_max, tune_edges=tune_edges, dtype=dtype, key=f"tune (group '{group.name}')")
+        th = theta_from_gains(group.gains.k1, group.gains.k2, group.gains.lam, box, group.graph.W)
+        k1, k2, lam, _ = gains_from_theta(th, box, group.graph.W)
+        for name, a, b in (("k1", group.gains.k1, k1), ("k2", group.gains.k2, k2), ("lam", group.gains.lam, lam)):
+            if not np.allclose(np.asarray(a, np.float64), np.asarray(b, np.float64), rtol=1e-2, atol=1e-2) and (name != "lam" or rollout):
+                warn(f"group '{group.name}': starting {name} = {np.asarray(a).tolist()} lies outside the box (k-max, d1-min, lam-max); starting from {np.round(np.asarray(b, np.float64), 4).tolist()}")
+        boxes.append(box)
+        thetas.append(th)
+        Ws.append(group.graph.W)
+    boxes, theta0, Ws = tuple(boxes), tuple(thetas), tuple(Ws)
+    bar = Progress(steps, progress, f"tune {objective}")
+    t0 = time.perf_counter()
+    extra = {}
+    if not rollout:
+        loss = lambda th, W: -spectral_objective(th, boxes, W, temperature)
+        theta, hist = optimize(loss, theta0, (Ws,), boxes, Ws, steps, lr, 0.0, bar, sign=-1.0)
+    else:
+        B = seeds
+        weights = CostWeights(*(jnp.asarray(v, dtype) for v in (w_sync, w_track, w_effort)))
+        if sc.cfg.steps < chunk:
+            raise JaxsyncError(f"--chunk = {chunk} exceeds the horizon's {sc.cfg.steps} steps")
+        cfg = replace(sc.cfg, steps=(sc.cfg.steps // chunk) * chunk)
+        split = lambda tree, sl: jax.tree_util.tree_map(lambda x: x[sl], tree)
+        x_tr, x_te = split(sc.x0, slice(0, B)), split(sc.x0, slice(B, None))
+        d_tr, d_te = (None, None) if sc.dist is None else (split(sc.dist, slice(0, B)), split(sc.dist, slice(B, None)))
+        trunc = truncate
+        loss = lambda th, x, d: rollout_cost(th, boxes, net, cfg, x, d, weights, chunk, trunc, True)
+        theta, hist = optimize(loss, theta0, (x_tr, d_tr), boxes, Ws, steps, lr, clip, bar, sign=1.0)
+        # Compare with the scenario's own gains exactly (the paper's for four-robot), not their image in the box.
+        evaluate = jax.jit(lambda th, x, d: rollout_cost(th, boxes, net, cfg, x, d, weights, chunk, 0, False))
+        evaluate_own = jax.jit(lambda x, d: gains_cost(net, cfg, x, d, weights, chunk))
+        extra = dict(
+            train_seeds=B, held_out_seeds=held_out, horizon_s=float(cfg.steps * float(cfg.dt)), steps_per_rollout=cfg.steps,
+            cost_train_scenario=float(evaluate_own(x_tr, d_tr)), cost_train_tuned=float(evaluate(theta, x_tr, d_tr)),
+            cost_held_out_scenario=float(evaluate_own(x_te, d_te)), cost_held_out_tuned=float(evaluate(theta, x_te, d_te)),
+            weights=dict(sync=w_sync, track=w_track, effort=w_effort), chunk=chunk, truncate=trunc, clip=clip,
+        )
+        # Step-halving check: stiff gains can leave the integrator's stability region (RK4 on the
+        # four-robot scenario at dt = 5 ms is within a few percent of it at the paper's gains), and a
+        # design must not exploit integration error.  Re-evaluate the tuned gains at dt / 2.
+        cfg_half = replace(cfg, dt=cfg.dt / 2, steps=2 * cfg.steps)
+        half = jax.jit(lambda th, x, d: rollout_cost(th, boxes, net, cfg_half, x, d, weights, chunk, 0, False))
+        c_half = float(half(theta, x_te, d_te))
+        rel = abs(extra["cost_held_out_tuned"] - c_half) / max(abs(c_half), 1e-30)
+        extra.update(cost_held_out_tuned_half_dt=c_half, half_dt_rel_change=rel)
+        if not rel <= 0.02:
+            warn(f"the tuned gains are not resolved by sim.dt = {float(cfg.dt):g}: the held-out cost changes by {100 * rel:.1f}% at dt/2; "
+                  f"rerun with --set sim.dt={float(cfg.dt) / 2:g}")
+        spikes = [h["step"] for h in hist if h["objective"] > 10 * hist[0]["objective"]]
+        if spikes:
+            warn(f"the cost rose above 10x its start at steps {spikes[:5]} (integrator instability or a blow-up); the clipped, "
+                  f"bounded steps recovered, but consider --set sim.dt={float(cfg.dt) / 2:g} or a lower --k-max/--lam-max")
+    wall = time.perf_counter() - t0
+    bar.close()
+    out = pathlib.Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    final = hist[-1]
+    note = f"Gains tuned by `jaxsync tune --objective {objective}` (objective {final['objective']:.6g})."
+    tuned = tuned_spec(spec, net, theta, boxes, note, keep_lam=not rollout)
+    # `jaxsync run DIR/tuned.toml` must work as written: check that the scenario's step resolves the
+    # tuned gains over its full duration (a few seeds), and halve sim.dt where it does not.
+    sc_chk = scenario.build(scenario.with_sim(tuned, seeds=min(4, int(tuned.get("sim", {}).get("seeds", 16)))))
+    halvings, dt_checks = resolve_dt(sc_chk.network, sc_chk.cfg, sc_chk.x0, sc_chk.dist)
+    dt0 = float(tuned.get("sim", {}).get("dt", 0.01))
+    dt_ok = None if halvings is None else dt0 / 2**halvings
+    if dt_ok is None:
+        warn(f"the tuned gains are not resolved even at sim.dt = {dt0 / 16:g} (checks: {dt_checks[-1]}); tuned.toml keeps sim.dt = {dt0:g}")
+    elif halvings:
+        tuned.setdefault("sim", {})["dt"] = dt_ok
+        warn(f"the tuned gains are too stiff for sim.dt = {dt0:g} (the rollout changes at dt/2); tuned.toml uses sim.dt = {dt_ok:g}")
+    extra["dt_check"] = dict(dt_written=dt_ok if dt_ok is not None else dt0, checks=dt_checks)
+    (out / "tuned.toml").write_text(to_toml(tuned))
+    record = dict(objective=objective, scenario=str(source), steps=steps, lr=lr, d1_min=d1_min,
+                  k_max=k_max, lam_max=lam_max, tune_edges=tune_edges, temperature=temperature,
+                  wall_s=wall, start=hist[0], final=final, history=hist, **extra)
+    (out / "history.json").write_text(json.dumps(record, indent=1) + "\n")
+    if figures:
+        tune_history(hist, out / "tune.png", objective)
+    summary = dict(objective_start=hist[0]["objective"], objective_final=final["objective"], dt=extra["dt_check"]["dt_written"],
+                   ratio_start=[g["ratio"] for g in hist[0]["groups"]], ratio_final=[g["ratio"] for g in final["groups"]],
+                   gains=[{k: g[k] for k in ("k1", "k2", "lam")} for g in final["groups"]], wall_s=round(wall, 3),
+                   **{k: v for k, v in extra.items() if k.startswith("cost_")}, tuned=str(out / "tuned.toml"))
+    return summary

@@ -1,0 +1,84 @@
+"""The optimizer both designs run: Adam after global-norm gradient clipping, one jitted step,
+and a history of every iterate (objective, gradient norm, gains and spectra)."""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from jaxsync.errors import JaxsyncError
+from jaxsync.tune.box import gains_from_theta
+from jaxsync.tune.spectral import spectra
+
+
+def make_step(loss_fn, optimizer):
+    """A jitted optimizer step (θ, opt_state, *data) → (θ', opt_state', loss, grad_norm).
+
+    ``loss_fn(θ, *data)`` is minimized; every input is an array pytree, so a step traces once.
+    """
+
+    def step(theta, opt_state, *data):
+        loss, g = jax.value_and_grad(loss_fn)(theta, *data)
+        with jax.numpy_dtype_promotion("standard"):  # optax mixes its int32 step count with floats
+            updates, opt_state = optimizer.update(g, opt_state, theta)
+        return optax.apply_updates(theta, updates), opt_state, loss, optax.tree.norm(g)
+
+    return jax.jit(step)
+
+
+def make_optimizer(lr, clip):
+    """Adam after global-norm gradient clipping (clip ≤ 0: no clipping)."""
+    parts = ([optax.clip_by_global_norm(clip)] if clip and clip > 0 else []) + [optax.adam(lr)]
+    return optax.chain(*parts)
+
+
+def _spectra_of(theta, boxes, Ws):
+    """Per group: (k1, k2, lam, D1, D2, designed edge weights or None) of an iterate."""
+    out = []
+    for th, box, W in zip(theta, boxes, Ws):
+        k1, k2, lam, Wt = gains_from_theta(th, box, W)
+        D1, D2 = spectra(Wt, k1, k2)
+        w = Wt[0][tuple(np.asarray(box.edges, np.int32).T)] if box.edges else None
+        out.append((k1, k2, lam, D1, D2, w))
+    return out
+
+
+def _record(arrays):
+    out = []
+    for k1, k2, lam, D1, D2, w in arrays:
+        f = lambda x: np.asarray(x, np.float64).tolist()
+        rec = dict(k1=f(k1), k2=f(k2), lam=f(lam), D1=f(D1), D2=f(D2), ratio=float(np.min(np.asarray(D2)) / np.max(np.asarray(D1))))
+        if w is not None:
+            rec["weights"] = f(w)
+        out.append(rec)
+    return out
+
+
+def optimize(loss_fn, theta0, data, boxes, Ws, steps=200, lr=0.05, clip=1.0, progress=None, sign=1.0):
+    """Run ``steps`` optimizer steps of loss_fn(θ, *data); returns (θ_final, history list).
+
+    Each history entry holds the iterate's objective (sign · loss), gradient norm, gains and
+    spectra (D1, D2, hard ratio per group); entry 0 is the start.
+    """
+    opt = make_optimizer(lr, clip)
+    step = make_step(loss_fn, opt)
+    final_loss = jax.jit(loss_fn)
+    describe = jax.jit(lambda th: _spectra_of(th, boxes, Ws))
+    theta, opt_state = theta0, opt.init(theta0)
+    history = []
+    if progress is not None:
+        progress.phase("compiling the optimizer step")
+    for it in range(steps + 1):
+        if it < steps:
+            new_theta, new_state, loss, gnorm = step(theta, opt_state, *data)
+        else:
+            loss, gnorm = final_loss(theta, *data), jnp.asarray(jnp.nan)
+        history.append(dict(step=it, objective=float(sign * loss), grad_norm=float(gnorm), groups=_record(describe(theta))))
+        if not np.isfinite(float(loss)):
+            raise JaxsyncError(f"tune: the objective became {float(loss)} at step {it}; lower --lr or --k-max, or shorten --horizon")
+        if it < steps:
+            theta, opt_state = new_theta, new_state
+        if progress is not None:
+            progress.update(it, f"objective={sign * float(loss):.6g}")
+    return theta, history
