@@ -50,20 +50,3 @@ def build(name, B, T, dtype="float32", integrator="semi-implicit-euler", p=4, gr
 def robot_steps(sc, cfg):
     """Robot-steps one rollout performs: seeds × robots × steps."""
     return sc.seeds * sum(g.p for g in sc.network.groups) * cfg.steps
-
-
-def params_numpy(sc):
-    """Plain floats/arrays of the first group's robots, gains, graph and reference (for baselines)."""
-    import numpy as np
-
-    g = sc.network.groups[0]
-    robots = {k: np.asarray(v, np.float64) for k, v in vars(g.robots).items() if hasattr(v, "shape")}
-    return dict(
-        robots=robots,
-        W=np.asarray(g.graph.W[0], np.float64),
-        k1=np.asarray(g.gains.k1, np.float64), k2=np.asarray(g.gains.k2 * g.gains.mask, np.float64),
-        lam=np.asarray(g.gains.lam, np.float64),
-        dt=float(sc.cfg.dt),
-        ref=tuple(sc.network.reference.exprs),
-    )
-

@@ -234,7 +234,6 @@ def test_constant_inertia_rates_are_eig_over_m(kind):
 
 
 def test_batch_equals_one_by_one_and_paths_agree():
-    net = _point_network()
     sc = S.build(S.load("four-robot", ["sim.seeds=3", "sim.duration=1.0", 'sim.dtype="float64"', "sim.log_every=20"]))
     tr = sim.rollout(sc.network, sc.cfg, sc.x0, None)
     for b in range(3):

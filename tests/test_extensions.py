@@ -3,7 +3,6 @@
 Exact rates use point masses (the closed loop is then linear: m ṡ + L s = 0, rates eig(L)/m) and
 float64; the nonlinear robots are checked for the qualitative claim of each theorem.
 """
-import math
 
 import jax
 import jax.numpy as jnp

@@ -1,8 +1,8 @@
 """The package's layout: import graph without cycles, a command layer nothing imports, a library
 that never changes JAX's global settings, nor holds a command line.
 
-Read from the source with ``ast`` (imports) and text search (config calls), plus one fresh
-interpreter that imports every module and checks that no backend started and no setting moved.
+Read from the source with ``ast`` (imports, calls), plus one fresh interpreter that imports every
+module and checks that no backend started and no setting moved.
 """
 import ast
 import json
@@ -10,8 +10,6 @@ import pathlib
 import re
 import subprocess
 import sys
-
-import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 PKG = ROOT / "jaxsync"

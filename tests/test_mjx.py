@@ -13,7 +13,6 @@ mujoco = pytest.importorskip("mujoco")
 
 from jaxsync import scenario as S  # noqa: E402
 from jaxsync import sim  # noqa: E402
-from jaxsync.control import sync_torque  # noqa: E402
 from jaxsync.errors import JaxsyncError  # noqa: E402
 from jaxsync.robots import CartDoublePendulum, TwoLinkArm, christoffel_coriolis, stack  # noqa: E402
 from jaxsync.robots.mjx import XLA_CPU_OPTIONS, MJXRobot, asset_names, asset_path, build_robot  # noqa: E402

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import jaxsync
-from jaxsync import _program_cache, cli
+from jaxsync import cli
 from jaxsync import scenario as S
 from jaxsync import sim
 from jaxsync import sweep as sw

@@ -4,7 +4,6 @@ the TOML writer, the command, and (slow) the rollout design on the four-robot sc
 """
 import json
 import math
-import pathlib
 import time
 import tomllib
 
