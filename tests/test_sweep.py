@@ -12,11 +12,12 @@ import subprocess
 import sys
 import time
 
+import jax
 import numpy as np
 import pytest
 
 import jaxsync
-from jaxsync import cli
+from jaxsync import _program_cache, cli
 from jaxsync import scenario as S
 from jaxsync import sim
 from jaxsync import sweep as sw
@@ -135,8 +136,11 @@ def test_gain_grid_shares_one_program_and_matches_direct_rollouts(tmp_path):
     p = sw.plan(spec)
     assert len(p.programs) == 1 and len(p.chunks) == 3
     before = sum(sw.TRACES.values())
+    xla_cache = jax.config.jax_compilation_cache_dir
     info = sw.run(f, tmp_path / "out", processes=1, figures=False)
     assert sum(sw.TRACES.values()) - before == 1, "gain values must not retrace the program"
+    # The library leaves the process's settings alone (the command chooses the caches).
+    assert _program_cache.directory() is None and jax.config.jax_compilation_cache_dir == xla_cache
     assert info["failures"] == 0
     res = np.load(tmp_path / "out" / "results.npz")
     # Independent reference: the same scenario built with --set overrides and run by sim.rollout.

@@ -131,6 +131,8 @@ def run(sweep, out, processes=1, figures=True, overrides=()):
     ``processes``: a count, "auto" (one per CPU core or per accelerator) or a Processes.
     64-bit JAX must be on for a float64 scenario (jax.config.update("jax_enable_x64", True)).
     """
+    if isinstance(sweep, SweepSpec) and overrides:
+        raise JaxsyncError("sweep.run: overrides apply to a sweep file; apply them before parsing a SweepSpec")
     spec = sweep if isinstance(sweep, SweepSpec) else load(sweep, overrides)
     procs = resolve_processes(processes)
     if procs.n == 1:
