@@ -8,7 +8,7 @@ Writes ``bench-<device>-<mode>.json`` (every figure), ``.md`` (the tables) and `
 compile) and run time separately, outputs blocked on (``jax.block_until_ready``), the
 median of ``--repeats`` runs.  The machine may be shared: the load average before and after
 each section and the process CPU time of each run are recorded next to wall times.
-Sections (``--only``): env, throughput, paths, processes, baselines, mjx, limit, scaling,
+Sections (``--only``): env, throughput, processes, baselines, mjx, limit, scaling,
 memory, gradient, helpers.  See benchmarks/README.md for what each measures and how.
 """
 from __future__ import annotations
@@ -27,7 +27,7 @@ import time
 import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-SECTIONS = ("env", "throughput", "paths", "processes", "baselines", "mjx", "limit", "scaling", "memory", "gradient", "helpers")
+SECTIONS = ("env", "throughput", "processes", "baselines", "mjx", "limit", "scaling", "memory", "gradient", "helpers")
 TARGETS = {
     "closed_form_2proc_rsps": 1e8,  # p = 4 two-link ring, B = 16384, float32, both cores
     "ratio_vs_numpy": 1000.0,
@@ -81,22 +81,17 @@ def time_jax(fn, args, repeats, compiler_options=None):
 def _rollout_fn():
     from jaxsync import sim
 
-    return lambda net, cfg, x0, dist: sim._rollout_batch(net, cfg, x0, dist)  # a fresh function: a fresh trace
+    return lambda net, cfg, x0, dist: sim.rollout_fn(net, cfg, x0, dist)  # a fresh function: a fresh trace
 
 
-def bench_rollout(name, B, T, dtype, integrator, repeats, p=4, graph="ring", generic=False, compiler_options=None):
+def bench_rollout(name, B, T, dtype, integrator, repeats, p=4, graph="ring", compiler_options=None):
     from benchmarks import workloads as W
-    from jaxsync import _joint_major as JM
 
     sc, cfg = W.build(name, B, T, dtype, integrator, p=p, graph=graph)
-    JM.ENABLED = not generic
-    try:
-        rec, _ = time_jax(_rollout_fn(), (sc.network, cfg, sc.x0, sc.dist), repeats, compiler_options)
-    finally:
-        JM.ENABLED = True
+    rec, _ = time_jax(_rollout_fn(), (sc.network, cfg, sc.x0, sc.dist), repeats, compiler_options)
     n = W.robot_steps(sc, cfg)
     rec.update(workload=name, B=B, T=T, p=p, graph=graph, dtype=dtype, integrator=integrator, compiler_options=compiler_options or {},
-               path="generic" if generic else ("joint-major" if JM.supported(sc.network, cfg, sc.x0, sc.dist) else "generic"),
+               path="engine",
                robot_steps=n, robot_steps_per_s=n / rec["run_s"], robot_steps_per_cpu_s=n / max(rec["cpu_s"], 1e-12))
     _log(f"  {name:14s} {dtype} {integrator:19s} p={p:<3d} {graph:8s} B={B:<6d} T={T:<5d} compile {rec['compile_s']:6.2f}s "
          f"run {rec['run_s']:8.4f}s  {rec['robot_steps_per_s']:.3e} robot-steps/s [{rec['path']}]")
@@ -160,16 +155,6 @@ def section_throughput(a):
                     continue
                 for B in a.batches:
                     rows.append(bench_rollout(name, B, a.T, dtype, integ, a.repeats))
-    return rows
-
-
-def section_paths(a):
-    """The generic vmap path against the joint-major path on the same workload (the speed-up)."""
-    rows = []
-    T = max(50, a.T // 5)
-    for integ in ("semi-implicit-euler", "rk4"):
-        for generic in (True, False):
-            rows.append(bench_rollout("two-link-ring", a.B_big, T, "float32", integ, a.repeats, generic=generic))
     return rows
 
 
@@ -359,7 +344,7 @@ def _cache_compile(cache_dir, B, T, programs=False):
         "from benchmarks import workloads as W; from jaxsync import sim, _program_cache as pc;"
         "sc, cfg = W.build('four-robot-mjx', %d, %d, 'float32', 'rk4'); args = (sc.network, cfg, sc.x0, sc.dist);"
         "pc.configure(root / 'programs' if %r else None);"  # off: pc.program is a plain jax.jit trace
-        "t0 = time.perf_counter(); prog = pc.program(sim._rollout_batch, args); c = prog.compile(*args);"
+        "t0 = time.perf_counter(); prog = pc.program(sim.rollout_fn, args); c = prog.compile(*args);"
         "print('COMPILE', time.perf_counter() - t0, prog.origin)" % (str(cache_dir), B, T, bool(programs)))
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     if "xla_cpu_use_fusion_emitters" not in env.get("XLA_FLAGS", ""):  # as `jaxsync run` sets it for MJCF
@@ -402,7 +387,8 @@ def section_limit(a, results):
     import jax.numpy as jnp
 
     from benchmarks import workloads as W
-    from jaxsync import _joint_major as JM
+    from jaxsync.sim import _layout as Lay
+    from jaxsync.sim import engine as E
 
     out = {}
     cpu = cpu_info()
@@ -410,10 +396,11 @@ def section_limit(a, results):
     for integ in a.limit_integrators:
         for dtype in a.limit_dtypes:
             sc, cfg = W.build("two-link-ring", B, 1, dtype, integ)
-            q = tuple(JM._to_jm(x) for x in sc.x0.q)
-            qd = tuple(JM._to_jm(x) for x in sc.x0.qd)
+            q = tuple(Lay.state_in(x, B) for x in sc.x0.q)
+            qd = tuple(Lay.state_in(x, B) for x in sc.x0.qd)
             t = jnp.asarray(0.37, sc.cfg.dt.dtype)
-            step = jax.jit(lambda net, cfg, t, q, qd: JM._step(net, cfg, t, q, qd, None))
+            ctrl = tuple(E.Ctrl() for _ in q)
+            step = jax.jit(lambda net, cfg, t, q, qd: E._step(Lay.network_in(net, None, B), cfg, t, q, qd, ctrl, None)[:2])
             ca = step.lower(sc.network, cfg, t, q, qd).compile().cost_analysis()
             ca = ca[0] if isinstance(ca, (list, tuple)) else ca
             flops = float(ca.get("flops", float("nan"))) / (B * p)
@@ -509,7 +496,7 @@ def section_gradient(a):
             return replace(sc.network, groups=(replace(g0, gains=replace(g0.gains, k1=k[0], k2=k[1], lam=k[2])),))
 
         def loss_plain(k):
-            tr = sim._rollout_batch(with_gains(k), cfg, sc.x0, sc.dist)
+            tr = sim.rollout_fn(with_gains(k), cfg, sc.x0, sc.dist)
             return jnp.mean(tr.sync_error[:, -1] ** 2 + tr.tracking_error[:, -1] ** 2)
 
         def loss_ckpt(k):
@@ -517,7 +504,7 @@ def section_gradient(a):
 
             @jax.checkpoint
             def segment(x, j):
-                tr = sim._rollout_batch(net, seg_cfg, x, sc.dist, j * seg)
+                tr = sim.rollout_fn(net, seg_cfg, x, sc.dist, j * seg)
                 return sim.State(q=tuple(a[:, -1] for a in tr.q), qd=tuple(a[:, -1] for a in tr.qd)), (tr.sync_error[:, -1], tr.tracking_error[:, -1])
 
             x, (es, et) = jax.lax.scan(segment, sc.x0, jnp.arange(T // seg, dtype=jnp.int32))
@@ -634,11 +621,6 @@ def markdown(res, mode):
               "| workload | dtype | integrator | B | compile s | run s | robot-steps/s | path |", "|---|---|---|---|---|---|---|---|"]
         for r in res["throughput"]:
             L.append(f"| {r['workload']} | {r['dtype']} | {r['integrator']} | {r['B']} | {r['compile_s']:.2f} | {r['run_s']:.4f} | {r['robot_steps_per_s']:.3e} | {r['path']} |")
-    if res.get("paths"):
-        L += ["", "## Generic vmap path against the joint-major path (same workload, same run)", "",
-              "| integrator | path | B | T | run s | robot-steps/s |", "|---|---|---|---|---|---|"]
-        for r in res["paths"]:
-            L.append(f"| {r['integrator']} | {r['path']} | {r['B']} | {r['T']} | {r['run_s']:.4f} | {r['robot_steps_per_s']:.3e} |")
     if res.get("processes"):
         L += ["", "## Processes (two-link ring, float32, seeds split over processes; pinned = one core, one XLA thread each)", "",
               "| integrator | processes | pinned | cores used | B total | robot-steps/s |", "|---|---|---|---|---|---|"]
@@ -792,7 +774,7 @@ def main(argv=None):
     out = pathlib.Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     stem = out / f"bench-{tag}-{mode}"
-    for sec in ("env", "throughput", "paths", "processes", "baselines", "mjx", "limit", "scaling", "memory", "gradient", "helpers"):
+    for sec in ("env", "throughput", "processes", "baselines", "mjx", "limit", "scaling", "memory", "gradient", "helpers"):
         if sec not in a.sections:
             continue
         if sec == "processes" and jax.default_backend() != "cpu":

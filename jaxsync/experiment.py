@@ -73,19 +73,18 @@ class _Progress:
 def rollout_segmented(network, cfg, x0, dist, progress=False, info=None):
     """sim.rollout split into equal segments (one compiled program) with a progress bar.
 
-    Returns (trajectory with NumPy leaves, compile seconds, run seconds); ``info`` (a dict, if
-    given) gets ``program``: "loaded" from the program cache or "traced".
+    Each segment continues from the previous one's final state (controller state included), so
+    the result equals one unsplit rollout.  Returns (trajectory with NumPy leaves, compile
+    seconds, run seconds); ``info`` (a dict, if given) gets ``program``: "loaded" from the
+    program cache or "traced".
     """
-    from jaxsync import extensions
-
     n_chunks = cfg.steps // cfg.log_every
-    # Extension networks carry controller state (â, filters, delay buffers) that the logged
-    # trajectory does not return, so they run as one segment.
-    n_seg = _segments(n_chunks) if progress and not extensions.active(network) else 1
+    n_seg = _segments(n_chunks) if progress else 1
     seg_cfg = dataclasses.replace(cfg, steps=cfg.steps // n_seg)
+    x0 = sim.init(network, x0)  # every segment then takes the same input structure: one program
     t0 = time.perf_counter()
     k0 = jnp.asarray(0, jnp.int32)
-    prog = _program_cache.program(sim._rollout_batch, (network, seg_cfg, x0, dist, k0))
+    prog = _program_cache.program(sim.rollout_fn, (network, seg_cfg, x0, dist, k0))
     compiled = prog.compile(network, seg_cfg, x0, dist, k0)
     compile_s = time.perf_counter() - t0
     if info is not None:
@@ -97,29 +96,30 @@ def rollout_segmented(network, cfg, x0, dist, progress=False, info=None):
     for k in range(n_seg):
         tr = compiled(network, seg_cfg, state, dist, jnp.asarray(k * seg_cfg.steps, jnp.int32))
         tr = jax.block_until_ready(tr)
-        state = sim.State(q=tuple(q[:, -1] for q in tr.q), qd=tuple(v[:, -1] for v in tr.qd)) if cfg.log_states else None
+        state = tr.final
         parts.append(jax.tree_util.tree_map(np.asarray, tr))
         bar.update(k + 1)
-        if state is None and n_seg > 1:  # pragma: no cover - states are needed to continue
-            raise RuntimeError("segmented rollout needs cfg.log_states")
     run_s = time.perf_counter() - t0
     if n_seg == 1:
         return parts[0], compile_s, run_s
-    first = parts[0]
+    first, last = parts[0], parts[-1]
     div = np.full_like(first.diverged_at, -1)
     offset = 0
     for part in parts:
         hit = (div < 0) & (part.diverged_at >= 0)
         div = np.where(hit, part.diverged_at + offset, div)
         offset += seg_cfg.steps // cfg.log_every
+    join = lambda xs: np.concatenate([xs[0]] + [x[:, 1:] for x in xs[1:]], axis=1)  # (B, T, ...) segments share an end point
     traj = sim.Trajectory(
         t=np.concatenate([first.t] + [p.t[1:] for p in parts[1:]]),
-        q=tuple(np.concatenate([p.q[g] if i == 0 else p.q[g][:, 1:] for i, p in enumerate(parts)], axis=1) for g in range(len(first.q))),
-        qd=tuple(np.concatenate([p.qd[g] if i == 0 else p.qd[g][:, 1:] for i, p in enumerate(parts)], axis=1) for g in range(len(first.qd))),
-        sync_error=np.concatenate([first.sync_error] + [p.sync_error[:, 1:] for p in parts[1:]], axis=1),
-        tracking_error=np.concatenate([first.tracking_error] + [p.tracking_error[:, 1:] for p in parts[1:]], axis=1),
+        q=tuple(join([p.q[g] for p in parts]) for g in range(len(first.q))),
+        qd=tuple(join([p.qd[g] for p in parts]) for g in range(len(first.qd))),
+        sync_error=join([p.sync_error for p in parts]),
+        tracking_error=join([p.tracking_error for p in parts]),
         diverged_at=div,
-        **{f.name: getattr(first, f.name) for f in dataclasses.fields(first) if f.name not in ("t", "q", "qd", "sync_error", "tracking_error", "diverged_at")},
+        extras={k: join([p.extras[k] for p in parts]) for k in first.extras},
+        final=last.final,
+        cost=None,
     )
     return traj, compile_s, run_s
 

@@ -17,8 +17,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsync import concurrent as _concurrent
-from jaxsync import extensions as _extensions
+from jaxsync.control import concurrent as _concurrent
+from jaxsync.control import extension as _extensions
 from jaxsync.control import Gains
 from jaxsync.errors import JaxsyncError
 from jaxsync.graphs import GRAPH_KINDS, make_graph, schedule
@@ -34,7 +34,7 @@ _GROUP_KEYS = {
     "gains": {"k1": None, "k2": None, "lam": None, "mask": None},
     "initial": {"q": None, "qd": None, "q_spread": None, "qd_spread": None},
     "disturbance": {"amplitude": None, "omega_min": None, "omega_max": None},
-    # extensions (jaxsync/extensions.py documents each): law variants, adaptation, inhibition, delay,
+    # extensions (jaxsync/control/extension.py documents each): law variants, adaptation, inhibition, delay,
     # and references taken from a group above (concurrent synchronization)
     "law": None,
     "adaptive": {"gamma": None, "a0": None},

@@ -146,6 +146,7 @@ def plan(spec):
 
     from jaxsync import scenario as S
     from jaxsync._tree import replace
+    from jaxsync.sim import _layout as sim_layout
 
     try:
         base = S.load(spec.scenario, [f"{k}={_toml_value(v)}" for k, v in spec.fixed])
@@ -193,10 +194,29 @@ def plan(spec):
                                     robots=sum(gr.p for gr in sc.network.groups)))
         programs[by_sig[sig]].points.append(g)
         program_of[g] = by_sig[sig]
-    for prog in programs:
+    def leaf_mask(prog):
         all_leaves = [[np.asarray(x) for x in sigs[g][1]] for g in prog.points]
         first = all_leaves[0]
-        mask = tuple(any(not np.array_equal(first[j], other[j]) for other in all_leaves[1:]) for j in range(len(first)))
+        return all_leaves, tuple(any(not np.array_equal(first[j], other[j]) for other in all_leaves[1:]) for j in range(len(first)))
+
+    # Grid points whose differing leaves the engine cannot batch (the step size, a delay, a switching
+    # schedule, MJX robot parameters: sim._layout.unsupported) run as one program each.
+    split = []
+    for prog in programs:
+        _, mask = leaf_mask(prog)
+        net_mask, cfg_mask = jax.tree_util.tree_unflatten(prog.treedef, list(mask))
+        if len(prog.points) > 1 and (any(jax.tree_util.tree_leaves(cfg_mask)) or sim_layout.unsupported(net_mask)):
+            split += [dataclasses.replace(prog, points=[g]) for g in prog.points]
+        else:
+            split.append(prog)
+    programs = split
+    for i, prog in enumerate(programs):
+        prog.index = i
+        for g in prog.points:
+            program_of[g] = i
+    for prog in programs:
+        all_leaves, mask = leaf_mask(prog)
+        first = all_leaves[0]
         prog.mask = mask
         prog.const = [first[j] for j in range(len(first)) if not mask[j]]
         prog.var = [np.stack([lv[j] for lv in all_leaves]) for j in range(len(first)) if mask[j]]
@@ -222,21 +242,17 @@ def plan(spec):
 
 
 def _rollout_rows_impl(treedef, mask, const, var, cfg, x0, dist):
-    """Errors of R rows: row r runs the network whose varying leaves are var[...][r]."""
+    """Errors of R rows: row r runs the network whose varying leaves are var[...][r] (batched leaves)."""
     import jax
 
     from jaxsync import sim
 
     TRACES[(treedef, mask)] += 1  # runs only while tracing
-
-    def one(v, x, d):
-        it_c, it_v = iter(const), iter(v)
-        leaves = [next(it_v) if m else next(it_c) for m in mask]
-        network, _ = jax.tree_util.tree_unflatten(treedef, leaves)
-        tr = sim.rollout_one(network, cfg, x, d)
-        return tr.sync_error, tr.tracking_error, tr.diverged_at
-
-    return jax.vmap(one)(var, x0, dist)
+    it_c, it_v = iter(const), iter(var)
+    network, _ = jax.tree_util.tree_unflatten(treedef, [next(it_v) if m else next(it_c) for m in mask])
+    batched, _ = jax.tree_util.tree_unflatten(treedef, list(mask))
+    tr = sim.rollout_fn(network, cfg, x0, dist, batched=batched)
+    return tr.sync_error, tr.tracking_error, tr.diverged_at
 
 
 class _Draws:

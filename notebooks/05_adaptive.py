@@ -32,7 +32,8 @@ import jax
 import jax.numpy as jnp
 import matplotlib.pyplot as plt
 
-from jaxsync import adaptive, experiment, scenario
+from jaxsync import experiment, scenario
+from jaxsync.control import adaptive
 
 import nbtools as nb
 

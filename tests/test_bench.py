@@ -7,11 +7,12 @@ import json
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+import textbook
 import pytest
 
 from benchmarks import baselines as Bl
 from benchmarks import workloads as W
-from jaxsync import _joint_major as JM
 from jaxsync import scenario as S
 from jaxsync import sim
 
@@ -56,24 +57,17 @@ def test_scipy_rk45_converges_to_jaxsync_rk4():
     ("four-robot", "semi-implicit-euler", {"disturbance": {"amplitude": 0.5}}),
     ("two-link-ring", "semi-implicit-euler", {"robot": {"scale": [1.0, 1.5, 0.8, 1.2]}}),
 ])
-def test_joint_major_path_equals_generic_path(name, integrator, sets):
-    d = W.spec(name, 5, 60, "float64", integrator, log_every=6)
+def test_engine_equals_the_textbook_law_per_robot(name, integrator, sets):
+    """The engine (joint-major slabs, closed-loop solve) against tests/textbook.py (τ per robot, forward dynamics)."""
+    d = W.spec(name, 5, 60, "float64", integrator, log_every=1)
     for k, v in sets.items():
         d[k] = {**d.get(k, {}), **v}
     sc = S.build(d)
-    cfg = sim.SimConfig(dt=sc.cfg.dt, steps=60, integrator=integrator, log_every=6, log_states=True)
-    assert JM.supported(sc.network, cfg, sc.x0, sc.dist)
+    cfg = sim.SimConfig(dt=sc.cfg.dt, steps=60, integrator=integrator, log_every=1, log_states=True)
     fast = sim.rollout(sc.network, cfg, sc.x0, sc.dist)
-    JM.ENABLED = False
-    try:
-        slow = jax.jit(lambda *a: sim._rollout_batch(*a))(sc.network, cfg, sc.x0, sc.dist)
-    finally:
-        JM.ENABLED = True
-    for f in ("q", "qd"):
-        np.testing.assert_allclose(np.asarray(getattr(fast, f)[0]), np.asarray(getattr(slow, f)[0]), rtol=0, atol=1e-12)
-    for f in ("sync_error", "tracking_error", "t"):
-        np.testing.assert_allclose(np.asarray(getattr(fast, f)), np.asarray(getattr(slow, f)), rtol=1e-12, atol=1e-13)
-    np.testing.assert_array_equal(np.asarray(fast.diverged_at), np.asarray(slow.diverged_at))
+    q_ref, qd_ref = textbook.rollout(sc.network, cfg, sc.x0, sc.dist)
+    np.testing.assert_allclose(np.asarray(fast.q[0]), np.asarray(q_ref[0]), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(fast.qd[0]), np.asarray(qd_ref[0]), rtol=0, atol=1e-11)
 
 
 def test_quick_mode_writes_wellformed_records(tmp_path):
@@ -86,7 +80,7 @@ def test_quick_mode_writes_wellformed_records(tmp_path):
     rows = rec["throughput"]
     assert {(r["integrator"], r["B"]) for r in rows} == {(i, b) for i in ("semi-implicit-euler", "rk4") for b in (1, 64)}
     for r in rows:
-        assert r["compile_s"] > 0 and r["run_s"] > 0 and r["path"] == "joint-major"
+        assert r["compile_s"] > 0 and r["run_s"] > 0 and r["path"] == "engine"
         assert r["robot_steps"] == r["B"] * 4 * r["T"]
         assert np.isclose(r["robot_steps_per_s"], r["robot_steps"] / r["run_s"])
     assert rec["baselines"]["numpy/semi-implicit-euler"]["robot_steps_per_s"] > 0

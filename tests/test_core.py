@@ -241,11 +241,12 @@ def test_batch_equals_one_by_one_and_paths_agree():
         x0b = jax.tree_util.tree_map(lambda x: x[b:b + 1], sc.x0)
         tb = sim.rollout(sc.network, sc.cfg, x0b, None)
         np.testing.assert_array_equal(np.asarray(tb.q[0][0]), np.asarray(tr.q[0][b]))
-    # the closed-loop fast path equals forming τ and solving the forward dynamics
-    state = sim.State(q=tuple(x[0] for x in sc.x0.q), qd=tuple(x[0] for x in sc.x0.qd))
+    # the engine's closed loop equals forming τ per robot and solving its forward dynamics (tests/textbook.py)
+    import textbook
+
     for t in (0.0, 0.7, 3.1):
-        a = sim.accelerations(sc.network, jnp.asarray(t, F64), state, None, explicit_torque=False)[0]
-        b = sim.accelerations(sc.network, jnp.asarray(t, F64), state, None, explicit_torque=True)[0]
+        a = sim.accelerations(sc.network, jnp.asarray(t, F64), sim.init(sc.network, sc.x0), None)[0]
+        b = jax.vmap(lambda q, qd: textbook._accel(sc.network, jnp.asarray(t, F64), q, qd, None)[0])(sc.x0.q, sc.x0.qd)
         np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-10)
 
 
@@ -264,7 +265,7 @@ def test_changing_a_gain_does_not_recompile():
     chex.clear_trace_counter()
 
     def fresh(*args):  # a new function object, so the jit cache and trace count start empty
-        return sim._rollout_batch(*args)
+        return sim.rollout_fn(*args)
 
     f = jax.jit(chex.assert_max_traces(fresh, n=1))
     net = _point_network(dtype=jnp.float32)
@@ -363,13 +364,13 @@ def test_spectrum_command(capsys):
 
 def test_errors_of_a_nan_state_are_nan_not_zero():
     net = _point_network()
-    st = sim.State(q=(jnp.full((4, 2), jnp.nan, F64),), qd=(jnp.zeros((4, 2), F64),))
+    st = sim.State(q=(jnp.full((1, 4, 2), jnp.nan, F64),), qd=(jnp.zeros((1, 4, 2), F64),))
     e_sync, e_track = sim.errors(net, jnp.asarray(0.0, F64), st)
-    assert np.isnan(float(e_sync)) and np.isnan(float(e_track))
-    st = sim.State(q=(jnp.zeros((4, 2), F64),), qd=(jnp.zeros((4, 2), F64),))
+    assert np.isnan(float(e_sync[0])) and np.isnan(float(e_track[0]))
+    st = sim.State(q=(jnp.zeros((1, 4, 2), F64),), qd=(jnp.zeros((1, 4, 2), F64),))
     e_sync, _ = sim.errors(net, jnp.asarray(0.0, F64), st)
-    assert float(e_sync) == 0.0
-    g = jax.grad(lambda q: sim.errors(net, jnp.asarray(0.0, F64), sim.State(q=(q,), qd=st.qd))[0])(st.q[0])
+    assert float(e_sync[0]) == 0.0
+    g = jax.grad(lambda q: sim.errors(net, jnp.asarray(0.0, F64), sim.State(q=(q,), qd=st.qd))[0][0])(st.q[0])
     assert np.all(np.isfinite(np.asarray(g)))
 
 

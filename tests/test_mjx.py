@@ -235,7 +235,7 @@ def _four_robot(model, seconds, seeds=2):
     return S.build(d)
 
 
-_rollout = jax.jit(sim._rollout_batch, compiler_options=XLA_CPU_OPTIONS)
+_rollout = jax.jit(sim.rollout_fn, compiler_options=XLA_CPU_OPTIONS)
 
 
 def _roll(sc):

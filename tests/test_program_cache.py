@@ -44,12 +44,12 @@ def test_hit_is_the_same_program_as_plain_jit(tmp_path):
     ref = sim.rollout(*args)
     jaxsync.use_program_cache(tmp_path)  # the public name of pc.configure
     assert pc.directory() == tmp_path
-    first = pc.program(sim._rollout_batch, args)
+    first = pc.program(sim.rollout_fn, args)
     assert first.origin == "traced" and first.note is None
     assert len(_entries(tmp_path)) == 1
     _assert_same(first(*args), ref)
     traced_before = pc.stats["traced"]
-    second = pc.program(sim._rollout_batch, args)
+    second = pc.program(sim.rollout_fn, args)
     assert second.origin == "loaded" and pc.stats["traced"] == traced_before, "a hit must not trace"
     _assert_same(second(*args), ref)
     # compile() (the path jaxsync run takes) gives the same numbers too.
@@ -63,18 +63,18 @@ def test_hit_is_the_same_program_as_plain_jit(tmp_path):
 def test_changed_structure_dtype_or_code_is_a_miss(tmp_path, monkeypatch):
     pc.configure(tmp_path)
     _, a = _args(steps=40)
-    assert pc.program(sim._rollout_batch, a).origin == "traced"
+    assert pc.program(sim.rollout_fn, a).origin == "traced"
     _, b = _args(steps=48)  # step count: a static field of cfg
-    assert pc.program(sim._rollout_batch, b).origin == "traced"
+    assert pc.program(sim.rollout_fn, b).origin == "traced"
     _, c = _args(steps=40, seeds=5)  # seed count: argument shapes
-    assert pc.program(sim._rollout_batch, c).origin == "traced"
+    assert pc.program(sim.rollout_fn, c).origin == "traced"
     assert len(_entries(tmp_path)) == 3
-    assert pc.program(sim._rollout_batch, a).origin == "loaded"
+    assert pc.program(sim.rollout_fn, a).origin == "loaded"
     monkeypatch.setattr(pc, "_source_hash", lambda: "edited source")
-    assert pc.program(sim._rollout_batch, a).origin == "traced", "an edit to jaxsync must invalidate entries"
+    assert pc.program(sim.rollout_fn, a).origin == "traced", "an edit to jaxsync must invalidate entries"
     monkeypatch.undo()
     _, d = _args(steps=40, dtype="float32")  # the float32 scenario: argument dtypes
-    assert pc.program(sim._rollout_batch, d).origin == "traced"
+    assert pc.program(sim.rollout_fn, d).origin == "traced"
     assert len(_entries(tmp_path)) == 5
 
 
@@ -85,7 +85,7 @@ def _foreign(x):
 def test_foreign_code_is_traced_not_stored(tmp_path):
     pc.configure(tmp_path)
     _, args = _args()
-    p = pc.program(sim._rollout_batch, args, static=())
+    p = pc.program(sim.rollout_fn, args, static=())
     assert p.origin == "traced"
     n = len(_entries(tmp_path))
     # static data holding a function from outside jaxsync: its source is not in the key
@@ -101,18 +101,18 @@ def test_foreign_code_is_traced_not_stored(tmp_path):
 def test_off_and_broken_entries(tmp_path, capfd):
     _, args = _args()
     pc.configure(None)
-    p = pc.program(sim._rollout_batch, args)
+    p = pc.program(sim.rollout_fn, args)
     assert p.origin == "traced" and p.note == "program cache off" and not _entries(tmp_path)
     _assert_same(p(*args), sim.rollout(*args))
-    _assert_same(pc.program(sim._rollout_batch, args).compile(*args)(*args), sim.rollout(*args))
+    _assert_same(pc.program(sim.rollout_fn, args).compile(*args)(*args), sim.rollout(*args))
     pc.configure(tmp_path)
-    pc.program(sim._rollout_batch, args)
+    pc.program(sim.rollout_fn, args)
     (entry,) = _entries(tmp_path)
     entry.write_bytes(b"not a program")
-    q = pc.program(sim._rollout_batch, args)
+    q = pc.program(sim.rollout_fn, args)
     assert q.origin == "traced" and "unreadable" in capfd.readouterr().err
     _assert_same(q(*args), sim.rollout(*args))
-    assert pc.program(sim._rollout_batch, args).origin == "loaded", "the broken entry is rewritten"
+    assert pc.program(sim.rollout_fn, args).origin == "loaded", "the broken entry is rewritten"
     with pytest.raises(ValueError, match="program built for arguments"):
         q(*args[:4])
 

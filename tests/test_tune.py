@@ -141,9 +141,10 @@ def test_rollout_gradient_matches_central_differences(tmp_path):
     g_fd = _central_fd(f, th0, 1e-6)
     np.testing.assert_allclose(g_ad, g_fd, rtol=1e-5, atol=1e-9)
     assert np.abs(g_ad).max() > 1e-4  # a real, non-zero gradient
-    # The cost itself against an independent sum of the same terms from sim.rollout's logged states.
+    # The cost itself against an independent sum of the same terms from sim.rollout's logged states,
+    # with τ from the paper's law for one robot (control.sync_torque) and the coupling summed by hand.
     from jaxsync import sim
-    from jaxsync.control import group_torques
+    from jaxsync.control import composite, sync_torque
 
     net = T.network_from_theta(sc.network, th0, (box,))
     cfg = replace(sc.cfg, log_every=1)
@@ -154,9 +155,17 @@ def test_rollout_gradient_matches_central_differences(tmp_path):
     qdes = np.asarray(ref[0])
     dev = q - q.mean(axis=2, keepdims=True)
     err = q - qdes[None, :, None, :]
-    tau = jax.vmap(jax.vmap(lambda a, b, r0, r1, r2: group_torques(net.groups[0].robots, net.groups[0].gains, net.groups[0].graph.W[0], a, b, r0, r1, r2)[0],
-                            in_axes=(0, 0, 0, 0, 0)), in_axes=(0, 0, None, None, None))(jnp.asarray(q), jnp.asarray(qd), *ref)
-    expect = np.mean((dev**2).sum((2, 3)) + (err**2).sum((2, 3)) + 1e-3 * (np.asarray(tau) ** 2).sum((2, 3)))
+    grp = net.groups[0]
+    W = np.asarray(grp.graph.W[0])
+    tau = np.zeros_like(q)
+    for b in range(q.shape[0]):
+        for k in range(q.shape[1]):
+            qr_d, qr_dd, s_all = (np.asarray(x) for x in composite(q[b, k], qd[b, k], ref[0][k], ref[1][k], ref[2][k], grp.gains.lam))
+            for i in range(q.shape[2]):
+                robot = jax.tree_util.tree_map(lambda a: a[i], grp.robots)
+                u = np.asarray(grp.gains.k2 * grp.gains.mask) * sum(W[i, j] * s_all[j] for j in range(q.shape[2]))
+                tau[b, k, i] = np.asarray(sync_torque(robot, grp.gains, q[b, k, i], qd[b, k, i], qr_d[i], qr_dd[i], s_all[i], jnp.asarray(u)))
+    expect = np.mean((dev**2).sum((2, 3)) + (err**2).sum((2, 3)) + 1e-3 * (tau ** 2).sum((2, 3)))
     np.testing.assert_allclose(float(f(th0)), expect, rtol=1e-10)
 
 
@@ -183,7 +192,7 @@ def test_checkpoint_and_truncation_change_memory_not_values(tmp_path):
     def window_sum(th):
         x, total = sc.x0, 0.0
         for j in range(4):
-            c, x = jax.vmap(lambda x1, d1: _window(net(th), cfg, x1, d1, w, j * 10, 10))(jax.lax.stop_gradient(x), sc.dist)
+            c, x = _window(net(th), cfg, jax.lax.stop_gradient(x), sc.dist, w, j * 10, 10)
             total = total + jnp.mean(c) * 10 / 40
         return total
 
@@ -192,16 +201,11 @@ def test_checkpoint_and_truncation_change_memory_not_values(tmp_path):
 
 
 def _window(net, cfg, x, d, w, k0, n):
-    """(mean step_cost over steps k0 … k0 + n − 1 from state x, the state after them): a plain scan, no checkpoint."""
+    """(per-seed mean step cost over steps k0 … k0 + n − 1 from state x, the state after them): no checkpoint."""
     from jaxsync import sim as _sim
 
-    def body(carry, k):
-        x, total = carry
-        t = k.astype(F64) * cfg.dt
-        return (_sim._step(net, cfg, t, x, d), total + T.step_cost(net, t, x, w)), None
-
-    (x, total), _ = jax.lax.scan(body, (x, jnp.zeros((), F64)), k0 + jnp.arange(n, dtype=jnp.int32))
-    return total / n, x
+    tr = _sim.rollout_fn(net, replace(cfg, steps=n, log_every=n, log_states=False), x, d, k0=k0, weights=w)
+    return tr.cost, tr.final
 
 
 # ----------------------------------------------------------------------------- feasibility

@@ -19,10 +19,12 @@ class AbstractRobot(abc.ABC):
     """
 
     dof: int  # static, set by each model
-    # True when mass_entries / coriolis_entries / gravity_entries also accept *joint-major batched*
-    # arrays — q of shape (dof, *batch), every parameter broadcastable against batch — using only
-    # q[i] indexing and elementwise ops.  sim.rollout then keeps the seed batch on the minor axis
-    # (jaxsync/_joint_major.py); False (the default) keeps the generic vmap path.
+    # True when mass_entries / coriolis_entries / gravity_entries (and regressor_entries, where
+    # there is a regressor) also accept *joint-major batched* arrays — q of shape (dof, *batch),
+    # every parameter leaf of per-robot shape r given as (*r, *bb) with bb broadcasting against
+    # batch — using only indexing of leading axes and elementwise ops.  The engine then evaluates
+    # the model once on whole (robots × seeds) slabs (robots/_batched.py); False (the default)
+    # evaluates it per robot and seed through vmap.
     joint_major = False
 
     @abc.abstractmethod

@@ -451,7 +451,7 @@ def compare_backends(scenario="four-robot", mjx_scenario="four-robot-mjx", overr
         sc = S.build(S.load(name, list(overrides)))
         args = (sc.network, sc.cfg, sc.x0, sc.dist)
         t0 = time.perf_counter()
-        compiled = jax.jit(sim._rollout_batch).lower(*args).compile(compiler_options=dict(options or {}))
+        compiled = jax.jit(sim.rollout_fn).lower(*args).compile(compiler_options=dict(options or {}))
         compile_s = time.perf_counter() - t0
         jax.block_until_ready(compiled(*args))
         best = math.inf

@@ -22,6 +22,22 @@ class PointMass(AbstractRobot):
         m = jnp.broadcast_to(jnp.asarray(m, dtype), (dof,))
         return cls(m=m, dof=dof)
 
+    joint_major = True  # the *_entries methods below broadcast over trailing batch axes
+
+    def mass_entries(self, q):
+        z = jnp.zeros_like(q[0])
+        return [[self.m[i] + z if i == j else z for j in range(self.dof)] for i in range(self.dof)]
+
+    def coriolis_entries(self, q, qd, v):
+        return [jnp.zeros_like(v[i]) for i in range(self.dof)]
+
+    def gravity_entries(self, q):
+        return [jnp.zeros_like(q[i]) for i in range(self.dof)]
+
+    def regressor_entries(self, q, qd, v, a):
+        z = jnp.zeros_like(a[0] * self.m[0])
+        return [[a[i] + z if i == k else z for k in range(self.dof)] for i in range(self.dof)]
+
     def mass(self, q):
         return jnp.diag(self.m)
 

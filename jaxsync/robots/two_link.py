@@ -77,14 +77,18 @@ class TwoLinkArm(AbstractRobot):
     def gravity(self, q):
         return jnp.zeros_like(q)
 
-    def regressor(self, q, qd, v, a):
-        """Y with M(q) a + C(q, q̇) v = Y (a1, a2, a3, a4)ᵀ (Slotine & Li, eq. 9.23 form)."""
+    def regressor_entries(self, q, qd, v, a):
+        """Y with M(q) a + C(q, q̇) v = Y (a1, a2, a3, a4)ᵀ (Slotine & Li, eq. 9.23 form), as [[Y_ik]]."""
         c2, s2 = sincos(q[1])
         w1 = qd[1] * v[0] + (qd[0] + qd[1]) * v[1]
-        z = jnp.zeros_like(a[0])
-        row1 = jnp.stack([a[0], a[1], (2 * a[0] + a[1]) * c2 - w1 * s2, (2 * a[0] + a[1]) * s2 + w1 * c2])
-        row2 = jnp.stack([z, a[0] + a[1], a[0] * c2 + qd[0] * v[0] * s2, a[0] * s2 - qd[0] * v[0] * c2])
-        return jnp.stack([row1, row2])
+        b = 2 * a[0] + a[1]
+        z = jnp.zeros_like(a[0] * c2)
+        row1 = [a[0] + z, a[1] + z, b * c2 - w1 * s2, b * s2 + w1 * c2]
+        row2 = [z, a[0] + a[1] + z, a[0] * c2 + qd[0] * v[0] * s2, a[0] * s2 - qd[0] * v[0] * c2]
+        return [row1, row2]
+
+    def regressor(self, q, qd, v, a):
+        return jnp.stack([jnp.stack(row) for row in self.regressor_entries(q, qd, v, a)])
 
     def scaled(self, factor):
         # Masses, lengths and inertias all multiplied (the paper's "all physical parameters");

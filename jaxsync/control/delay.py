@@ -30,36 +30,40 @@ class Delay:
     n_buf: int = static_field(default=2)
 
     def init(self, r0):
-        """Ring buffer filled with the constant pre-history r(0); r0 (p, n)."""
-        hist = jnp.broadcast_to(r0, (self.n_buf,) + r0.shape)
-        return {"hist": hist, "k": jnp.asarray(-1, jnp.int32)}
+        """(ring buffer, k): the constant pre-history r(0) in every slot; r0 (n, p, B) joint-major."""
+        return jnp.broadcast_to(r0, (self.n_buf,) + r0.shape), jnp.asarray(-1, jnp.int32)
 
-    def push(self, buf, r):
-        """Store r(t_k) at slot k mod N; returns the new buffer (k = last stored step index)."""
-        k = buf["k"] + 1
-        hist = buf["hist"].at[k % self.n_buf].set(r)
-        return {"hist": hist, "k": k}
+    def push(self, hist, k, r):
+        """Store r(t_k) at slot k mod N; returns (hist, k) with k the last stored step index."""
+        k = k + 1
+        return hist.at[k % self.n_buf].set(r), k
 
-    def sent(self, buf, c):
-        """r_j(t_k + c·dt − T_ij) for every edge, (p, p, n), by linear interpolation in the buffer."""
-        k = buf["k"]
+    def sent(self, hist, k, c):
+        """r_j(t_k + c·dt − T_ij) for every edge, (n, p_i, p_j, B), by linear interpolation in the buffer."""
         pos = k.astype(self.steps.dtype) + c - self.steps  # fractional step index, (p, p)
         m0 = jnp.floor(pos)
-        fr = (pos - m0)[..., None]
+        fr = pos - m0
         m0 = m0.astype(jnp.int32)
         i0 = jnp.clip(m0, 0, k) % self.n_buf
         i1 = jnp.clip(m0 + 1, 0, k) % self.n_buf
-        p = self.steps.shape[-1]
-        j = jnp.arange(p, dtype=jnp.int32)[None, :]
-        hist = buf["hist"]
-        return (1.0 - fr) * hist[i0, j] + fr * hist[i1, j]
+        j = jnp.arange(self.steps.shape[-1], dtype=jnp.int32)[None, :]
+        h = jnp.moveaxis(hist, 1, -1)  # (N, p, B, n): gathers of whole (B, n) rows
+        out = (1.0 - fr)[..., None, None] * h[i0, j] + fr[..., None, None] * h[i1, j]  # (p, p, B, n)
+        return jnp.moveaxis(out, -1, 0)
 
 
-def delayed_coupling(delay, buf, c, W, s, rd):
-    """Σ_j W_ij s_j(t − T_ij), (p, n); s (p, n) now, rd (p, n) = q̇_{d,j}(t) + Λ q_{d,j}(t)."""
-    s_del = delay.sent(buf, c) - rd[None, :, :]
-    s_use = jnp.where(delay.instant[..., None], s[None, :, :], s_del)
-    return jnp.einsum("ij,ijn->in", W, s_use)
+def refined(delay, factor):
+    """The same delays at a step ``factor`` times smaller (steps × factor, a buffer long enough)."""
+    steps = delay.steps * factor
+    n_buf = int(math.ceil(float(jnp.max(steps)) - 1e-9)) + 2
+    return Delay(steps=steps, instant=delay.instant, n_buf=max(n_buf, 2))
+
+
+def delayed_coupling(delay, hist, k, c, W, s, rd):
+    """Σ_j W_ij s_j(t − T_ij), (n, p, B); s (n, p, B) now, rd = q̇_{d,j}(t) + Λ q_{d,j}(t) broadcasting against s."""
+    s_del = delay.sent(hist, k, c) - jnp.broadcast_to(rd, s.shape)[:, None]  # (n, p_i, p_j, B)
+    s_use = jnp.where(delay.instant[None, :, :, None], s[:, None], s_del)
+    return jnp.einsum("ij,nijb->nib", W, s_use)
 
 
 def from_spec(spec, where, p, dt, duration, dtype):

@@ -1,14 +1,19 @@
-"""The synchronization tracking law of eq. (tracking_controllerCH5_general) and its parts.
+"""The synchronization tracking law of eq. (tracking_controllerCH5_general) and its variants.
 
 For robot i with reference (q_d, q̇_d, q̈_d):
     q̇_r = q̇_d − Λ (q − q_d),   s = q̇ − q̇_r                          (eq. ref_vel_vector)
     τ_i = M(q_i) q̈_r + C(q_i, q̇_i) q̇_r + g(q_i) − K1 s_i + K2 P Σ_j W_ij s_j
 with diagonal K1, K2, Λ stored as per-joint vectors and P the partial-state coupling
 mask (Sec. "Synchronization with Limited Communication Bandwidth"; all ones by default).
+
+The variants (PD / velocity coupling, adaptive law, fast inhibition, delayed coupling,
+references from a group above) are per-group ``Extension`` s (``control.extension``); the
+accelerations of every law are ``control.laws.group_accel``, written once for the engine's
+joint-major layout (``jaxsync.sim``).  ``sync_torque`` is the law for one robot, as printed in
+the paper: the tests check the engine against it.
 """
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -50,7 +55,7 @@ class Gains:
 
 
 def composite(q, qd, q_des, qd_des, qdd_des, lam):
-    """(q̇_r, q̈_r, s) for one or many robots; arrays broadcast over leading axes, joints last."""
+    """(q̇_r, q̈_r, s) for one or many robots; every argument broadcasts against q."""
     e = q - q_des
     ed = qd - qd_des
     qr_d = qd_des - lam * e
@@ -59,45 +64,6 @@ def composite(q, qd, q_des, qd_des, qdd_des, lam):
     return qr_d, qr_dd, s
 
 
-_DOT_MIN_P = 16  # below this many robots the matmul is written as a fused multiply-sum
-
-
-def coupling(W, s, k2, mask):
-    """K2 P Σ_j W_ij s_j for every robot i: one batched matmul over the robot axis, (p, n).
-
-    For small p the product is written as broadcast-multiply-and-sum, which XLA fuses
-    with the rest of the step (a dot_general there costs layout transposes around a tiny
-    GEMM on CPU); from _DOT_MIN_P robots on it is a real dot.
-    """
-    if W.shape[-1] < _DOT_MIN_P:
-        Ws = jnp.sum(W[:, :, None] * s[None, :, :], axis=1)
-    else:
-        Ws = W @ s
-    return (k2 * mask) * Ws
-
-
 def sync_torque(robot, gains, q, qd, qr_d, qr_dd, s, u):
-    """τ of eq. (tracking_controllerCH5_general) for one robot, given its coupling input u."""
+    """τ of eq. (tracking_controllerCH5_general) for one robot (q (n,)), given its coupling input u."""
     return robot.mass(q) @ qr_dd + robot.coriolis(q, qd, qr_d) + robot.gravity(q) - gains.k1 * s + u
-
-
-def group_torques(robots, gains, W, q, qd, q_des, qd_des, qdd_des):
-    """Torques for a stacked group (robots leading axis p; q, qd (p, n); references (n,) or (p, n))."""
-    qr_d, qr_dd, s = composite(q, qd, q_des, qd_des, qdd_des, gains.lam)
-    u = coupling(W, s, gains.k2, gains.mask)
-    tau = jax.vmap(sync_torque, in_axes=(0, None, 0, 0, 0, 0, 0, 0))(robots, gains, q, qd, qr_d, qr_dd, s, u)
-    return tau, s
-
-
-def closed_loop_accel(robot, gains, q, qd, qr_dd, s, u, d):
-    """q̈ of one robot under the law with its exact model, without forming τ.
-
-    Substituting eq. (tracking_controllerCH5_general) into M q̈ + C q̇ + g = τ + d gives
-    M (q̈ − q̈_r) = −C(q, q̇) s − K1 s + u + d, since C(q, q̇) is linear in its last argument.
-    This is the same closed loop with one M, one C·v and no g per evaluation (a third of the
-    work of forming τ and then solving the forward dynamics); tests check both paths agree.
-    """
-    from jaxsync._linalg import spd_solve
-
-    rhs = -robot.coriolis(q, qd, s) - gains.k1 * s + u + d
-    return qr_dd + spd_solve(robot.mass(q), rhs)

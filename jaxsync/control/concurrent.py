@@ -46,32 +46,27 @@ class Follow:
     qdd: str = static_field(default="filter")
 
     def f(self, q, t):
-        """The pre-conditioning map for one sender state q (m,) → (n,)."""
+        """The pre-conditioning map: sender states q (m, *batch) → (n, *batch), elementwise over batch."""
         if self.exprs is None:
             return q
         fs = [compile_map(e, self.n_src, "follow.map") for e in self.exprs]
-        return jnp.stack([fn(q, t) for fn in fs])
+        return jnp.stack([jnp.broadcast_to(fn(q, t), q.shape[1:]) for fn in fs])
 
     def _qd_of(self, q, qd, t):
         return jax.jvp(lambda a, b: self.f(a, b), (q, t), (qd, jnp.ones_like(t)))
 
     def reference(self, q_src, qd_src, t):
-        """(q_d, q̇_d) of every receiving robot, each (p, n), from the sending group's (q, q̇)."""
-        qs, qds = q_src[self.robots], qd_src[self.robots]
-        return jax.vmap(self._qd_of, in_axes=(0, 0, None))(qs, qds, t)
+        """(q_d, q̇_d) of every receiving robot, (n, p, B), from the sending group's joint-major (q, q̇)."""
+        return self._qd_of(q_src[:, self.robots], qd_src[:, self.robots], t)
 
     def exact_qdd(self, q_src, qd_src, qdd_src, t):
-        """q̈_d (p, n) by differentiating the map along the sender's true (q̇, q̈)."""
-        qs, qds, qdds = q_src[self.robots], qd_src[self.robots], qdd_src[self.robots]
-
-        def one(q, qd, qdd):
-            vel = lambda a, b, c: self._qd_of(a, b, c)[1]
-            return jax.jvp(vel, (q, qd, t), (qd, qdd, jnp.ones_like(t)))[1]
-
-        return jax.vmap(one)(qs, qds, qdds)
+        """q̈_d (n, p, B) by differentiating the map along the sender's true (q̇, q̈)."""
+        qs, qds, qdds = q_src[:, self.robots], qd_src[:, self.robots], qdd_src[:, self.robots]
+        vel = lambda a, b, c: self._qd_of(a, b, c)[1]
+        return jax.jvp(vel, (qs, qds, t), (qds, qdds, jnp.ones_like(t)))[1]
 
     def filter_qdd(self, qd_des, z):
-        """(q̈_d estimate, ż) of the filtered derivative of the sent q̇_d; z (p, n)."""
+        """(q̈_d estimate, ż) of the filtered derivative of the sent q̇_d; z like qd_des."""
         y = self.omega * (qd_des - z)
         return y, y
 

@@ -3,8 +3,9 @@
     τ_i = Y_i(q_i, q̇_i, q̇_{i,r}, q̈_{i,r}) â_i − K1 s_i + K2 Σ_j W_ij s_j,
     â̇_i = −Γ Y_iᵀ s_i,
 with Y the robot's regressor (M a + C v + g = Y θ) and Γ = diag(gamma).  The estimate â_i of
-every robot is continuous state (p, n_params) in the scan carry, integrated by the same
-integrator as (q, q̇); the robots themselves move with their true parameters.
+every robot is continuous state (sim.Ctrl.a_hat), integrated by the same integrator as (q, q̇);
+the robots themselves move with their true parameters.  The law's accelerations are
+control.laws.group_accel.
 """
 from __future__ import annotations
 
@@ -20,13 +21,6 @@ from jaxsync.errors import JaxsyncError
 class Adaptive:
     gamma: jnp.ndarray  # (n_params,) diagonal of Γ
     a0: jnp.ndarray  # (p, n_params) initial estimates â_i(0)
-
-
-def accel(robot, gamma, q, qd, qr_d, qr_dd, s, u, d, a_hat):
-    """(q̈, â̇) of one robot under the adaptive law; u = K2 P Σ W s − K1 s + extra coupling terms."""
-    Y = robot.regressor(q, qd, qr_d, qr_dd)
-    tau = Y @ a_hat + u
-    return robot.forward_dynamics(q, qd, tau + d), -gamma * (Y.T @ s)
 
 
 def lyapunov_q(robot, q, s, a_hat, gamma):

@@ -1,0 +1,109 @@
+"""The pytrees of a simulation: the network (constant), its state (evolving), the config and the output."""
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from jaxsync._tree import pytree_dataclass, static_field
+from jaxsync.robots.base import AbstractRobot
+
+INTEGRATORS = ("rk4", "semi-implicit-euler")
+DIVERGENCE_BOUND = 1e6  # |q| or |q̇| beyond this counts as a blow-up
+
+
+@pytree_dataclass
+class Group:
+    """p robots of one model class on one graph with one set of gains."""
+
+    robots: AbstractRobot  # stacked: every parameter array has a leading robot axis (p,)
+    graph: object  # graphs.Graph
+    gains: object  # control.Gains
+    name: str = static_field(default="group")
+    ext: object = None  # control.extension.Extension (other laws, delay, inhibition, follower references) or None
+
+    @property
+    def p(self):
+        return self.graph.p
+
+    @property
+    def dof(self):
+        return self.robots.dof
+
+
+@pytree_dataclass
+class Network:
+    groups: tuple  # of Group
+    reference: object  # reference.Reference
+
+
+@pytree_dataclass
+class Disturbance:
+    """Bounded, non-identical disturbance torques d_i(t) = a ⊙ sin(ω t + φ), per robot and joint."""
+
+    amp: jnp.ndarray  # (p, n) per seed
+    omega: jnp.ndarray
+    phase: jnp.ndarray
+
+    def __call__(self, t):
+        return self.amp * jnp.sin(self.omega * t + self.phase)
+
+
+@pytree_dataclass
+class Ctrl:
+    """Controller state of one group (optax-style explicit state); None where the law has none.
+
+    Per seed: ``a_hat`` (p, n_params) adaptive estimates â; ``filt`` (p, n) the high-pass filter
+    state z of a follower's q̈_d; ``hist`` (N, p, n) the delay ring buffer of r = q̇ + Λ q and ``k``
+    () the step index of its newest sample.
+    """
+
+    a_hat: object = None
+    filt: object = None
+    hist: object = None
+    k: object = None
+
+
+@pytree_dataclass
+class State:
+    """Robot states per group, q and q̇ (B, p, n) with a leading seed axis, and the controllers' state.
+
+    ``ctrl`` is () until sim.init fills one Ctrl per group (rollout does it for you).
+    """
+
+    q: tuple
+    qd: tuple
+    ctrl: tuple = ()
+
+
+@pytree_dataclass
+class SimConfig:
+    dt: jnp.ndarray  # scalar step size [s]
+    steps: int = static_field()
+    integrator: str = static_field(default="rk4")
+    log_every: int = static_field(default=1)
+    log_states: bool = static_field(default=True)
+
+    @property
+    def n_logs(self):
+        return self.steps // self.log_every + 1
+
+
+@pytree_dataclass
+class CostWeights:
+    """Weights of a per-step cost: sync ‖V_syncᵀq‖², tracking ‖q − [1]q_d‖², effort ‖τ‖² (scalars)."""
+
+    sync: jnp.ndarray
+    track: jnp.ndarray
+    effort: jnp.ndarray
+
+
+@pytree_dataclass
+class Trajectory:
+    t: jnp.ndarray  # (T,)
+    q: tuple  # per group (B, T, p, n), or () when states are not logged
+    qd: tuple
+    sync_error: jnp.ndarray  # (B, T): ‖V_syncᵀ{q}‖ summed in quadrature over groups
+    tracking_error: jnp.ndarray  # (B, T): ‖[1]ᵀ{q − q_d}‖ = √p ‖q̄ − q_d‖ per group, summed in quadrature
+    diverged_at: jnp.ndarray  # (B,) int32: first log index with a non-finite or blown-up state, −1 if none
+    extras: dict = None  # extra logs of extension networks, each (B, T, ...); {} for plain networks
+    final: object = None  # State after the last step (with controller state): continue a run from it
+    cost: object = None  # (B,) time-averaged per-step cost when rollout was given CostWeights, else None

@@ -1,0 +1,321 @@
+"""The one engine: ``init``, ``step`` and ``rollout`` of a network, every law and extension included.
+
+State of the whole batch, joint-major (sim._layout): per group q, q̇ (n, p, B) and a Ctrl
+(adaptive estimates, follower filter states, delay buffers).  Each step stores the delay
+buffers' new sample, then the integrator (sim.integrate) evaluates, per stage, the reference
+once (shared by every robot and seed), every group's law (control.laws.group_accel: the
+coupling as one matmul W @ s, the robots on whole slabs) and, for a cost, the per-step cost at
+the step's start.  Time is one ``lax.scan``; logs are decimated by a nested scan (the inner
+one runs ``log_every`` steps and emits nothing), so memory grows with the number of log points
+only.  One fused XLA program, no host callbacks.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import chex
+import jax
+import jax.numpy as jnp
+
+from jaxsync.control import delay as _delay
+from jaxsync.control import laws
+from jaxsync.robots import _batched as R
+from jaxsync.sim import _layout as L
+from jaxsync.sim import integrate
+from jaxsync.sim._types import DIVERGENCE_BOUND, Ctrl, State, Trajectory
+
+
+def has_extensions(network):
+    """True when any group carries an Extension (structure: a Python bool)."""
+    return any(g.ext is not None for g in network.groups)
+
+
+def _follow(group):
+    return None if group.ext is None else group.ext.follow
+
+
+def _reference(network, g, t, lead, q, qd, qdds, ctrl):
+    """(q_d, q̇_d, q̈_d) of group g: the leader's (n, 1, 1), or from the group it follows (n, p, B)."""
+    fol = _follow(network.groups[g])
+    if fol is None:
+        return lead
+    src = fol.group
+    rq, rqd = fol.reference(q[src], qd[src], t)
+    if fol.qdd == "exact":
+        rqdd = fol.exact_qdd(q[src], qd[src], qdds[src], t)
+    else:
+        rqdd = fol.filter_qdd(rqd, ctrl.filt)[0]
+    return rq, rqd, rqdd
+
+
+def _lead(network, t):
+    return tuple(x[:, None, None] for x in network.reference(t))
+
+
+def _sq(x):
+    """Σ x² over joints and robots: (n, p, B) → (B,)."""
+    return jnp.sum(x * x, axis=(0, 1))
+
+
+def derivatives(net, t, c, q, qd, ctrl, dist, weights=None):
+    """(q̈ per group, ode derivatives per group (Ctrl of a_hat/filt), per-seed cost or None) at time t."""
+    lead = _lead(net, t)
+    qdds, dots, cost = [], [], None
+    for g, group in enumerate(net.groups):
+        ref = _reference(net, g, t, lead, q, qd, qdds, ctrl[g])
+        d = None if dist is None or dist[g] is None else dist[g](t)
+        qdd, a_dot, f_dot, tau = laws.group_accel(group, t, c, q[g], qd[g], ref, ctrl[g], d, want_tau=weights is not None)
+        qdds.append(qdd)
+        dots.append(Ctrl(a_hat=a_dot, filt=f_dot))
+        if weights is not None:
+            dev = q[g] - jnp.mean(q[g], axis=1, keepdims=True)
+            cg = weights.sync * _sq(dev) + weights.track * _sq(q[g] - ref[0]) + weights.effort * _sq(tau)
+            cost = cg if cost is None else cost + cg
+    return tuple(qdds), tuple(dots), cost
+
+
+def _ode(ctrl):
+    return tuple(Ctrl(a_hat=c.a_hat, filt=c.filt) for c in ctrl)
+
+
+def _step(net, cfg, t, q, qd, ctrl, dist, weights=None):
+    """One integrator step of the joint-major batch; returns (q, q̇, ctrl, cost at t or None)."""
+    ctrl = list(ctrl)
+    for g, group in enumerate(net.groups):  # store r(t_k) = q̇ + Λ q for delayed coupling
+        if group.ext is not None and group.ext.delay is not None:
+            hist, k = group.ext.delay.push(ctrl[g].hist, ctrl[g].k, qd[g] + laws.lam_of(group) * q[g])
+            ctrl[g] = dataclasses.replace(ctrl[g], hist=hist, k=k)
+    bufs = tuple((c.hist, c.k) for c in ctrl)
+
+    def f(c, y):
+        qq, vv, ode = y
+        full = tuple(Ctrl(a_hat=o.a_hat, filt=o.filt, hist=b[0], k=b[1]) for o, b in zip(ode, bufs))
+        qdd, dots, cost = derivatives(net, t + c * cfg.dt, c, qq, vv, full, dist, weights)
+        return (vv, qdd, dots), cost
+
+    scan_stages = any(R.explicit(g.robots) for g in net.groups)
+    (q, qd, ode), cost = integrate.step(f, (tuple(q), tuple(qd), _ode(ctrl)), cfg.dt, cfg.integrator, scan_stages)
+    ctrl = tuple(Ctrl(a_hat=o.a_hat, filt=o.filt, hist=b[0], k=b[1]) for o, b in zip(ode, bufs))
+    return q, qd, ctrl, cost
+
+
+def _init_ctrl(net, t, q, qd):
+    """Controller state of every group at time t (optax-style init), joint-major."""
+    lead = _lead(net, t)
+    out = []
+    for g, group in enumerate(net.groups):
+        ext = group.ext
+        c = Ctrl()
+        if ext is not None:
+            shape = q[g].shape
+            if ext.adaptive is not None:
+                c = dataclasses.replace(c, a_hat=jnp.broadcast_to(ext.adaptive.a0, ext.adaptive.a0.shape[:2] + shape[2:]).astype(q[g].dtype))
+            if ext.follow is not None and ext.follow.qdd == "filter":
+                c = dataclasses.replace(c, filt=ext.follow.reference(q[ext.follow.group], qd[ext.follow.group], t)[1])  # z(0) = q̇_d(0): no initial kick
+            if ext.delay is not None:
+                hist, k = ext.delay.init(qd[g] + laws.lam_of(group) * q[g])
+                c = dataclasses.replace(c, hist=hist, k=k)
+        out.append(c)
+    return tuple(out)
+
+
+def _sqrt0(x):
+    """√x with a finite gradient at 0 (sync errors reach exactly zero); NaN stays NaN, not 0."""
+    pos = x > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, x, 1.0)), jnp.where(x == 0, 0.0, jnp.nan))
+
+
+def _errors(net, t, q, ctrl, log_states):
+    """(sync (B,), tracking (B,), extras) at time t: the V_sync and [1] projections of {q} per group.
+
+    ‖{q} − [1]q_d‖² = tracking² + sync², split along the paper's eigenvectors (Sec. "Contraction
+    with Multiple Time Scales"); the tracking mode of a follower group is taken against each
+    robot's own (received) reference.  Extras (extension networks only): per group
+    "sync_error_groups", "tracking_error_groups", "leader_error_groups" ‖{q} − [1] q_d(t)‖ against
+    the leader's q_d (NaN for a group of other dof), "a_hat_<g>" (p, n_params) for adaptive groups
+    and, with states logged, "q_ref_<g>" (p, n) for follower groups; each with the seed axis first.
+    """
+    q_lead = net.reference.position(t)[:, None, None]
+    sync, track, lead, extras = [], [], [], {}
+    for g, group in enumerate(net.groups):
+        fol = _follow(group)
+        rq = q_lead if fol is None else fol.f(q[fol.group][:, fol.robots], t)
+        dev = q[g] - jnp.mean(q[g], axis=1, keepdims=True)
+        sync.append(_sq(dev))
+        e = jnp.mean(q[g] - rq, axis=1)  # the [1]-mode √p·mean(q − q_d)
+        track.append(q[g].shape[1] * jnp.sum(e * e, axis=0))
+        if q[g].shape[0] == q_lead.shape[0]:
+            lead.append(_sqrt0(_sq(q[g] - q_lead)))
+        else:
+            lead.append(jnp.full(q[g].shape[2:], jnp.nan, q[g].dtype))
+        if group.ext is not None and group.ext.adaptive is not None:
+            extras[f"a_hat_{g}"] = jnp.transpose(ctrl[g].a_hat, (2, 1, 0))
+        if log_states and fol is not None:
+            extras[f"q_ref_{g}"] = jnp.transpose(rq, (2, 1, 0))
+    sync, track = jnp.stack(sync), jnp.stack(track)  # (G, B)
+    e_sync, e_track = _sqrt0(jnp.sum(sync, axis=0)), _sqrt0(jnp.sum(track, axis=0))
+    if not has_extensions(net):
+        return e_sync, e_track, {}
+    extras["sync_error_groups"] = jnp.transpose(_sqrt0(sync))
+    extras["tracking_error_groups"] = jnp.transpose(_sqrt0(track))
+    extras["leader_error_groups"] = jnp.transpose(jnp.stack(lead))
+    return e_sync, e_track, extras
+
+
+def _ok(q, qd):
+    """Per seed (B,): every state finite and below DIVERGENCE_BOUND."""
+    ok = True
+    for x in tuple(q) + tuple(qd):
+        ok = ok & jnp.all(jnp.isfinite(x) & (jnp.abs(x) < DIVERGENCE_BOUND), axis=(0, 1))
+    return ok
+
+
+def _check_inputs(network, cfg, x0, dist, B):
+    """Trace-time shape and dtype checks of a rollout's inputs (chex): a wrong layout fails here, named."""
+    chex.assert_equal(len(x0.q), len(network.groups))
+    for g, group in enumerate(network.groups):
+        chex.assert_shape([x0.q[g], x0.qd[g]], (B, group.p, group.dof))
+        chex.assert_type([x0.q[g], x0.qd[g]], cfg.dt.dtype)
+        if dist is not None and dist[g] is not None:
+            chex.assert_shape([dist[g].amp, dist[g].omega, dist[g].phase], (B, group.p, group.dof))
+    if cfg.steps % cfg.log_every:
+        raise ValueError(f"cfg.steps = {cfg.steps} must be a multiple of cfg.log_every = {cfg.log_every}")
+
+
+def rollout(network, cfg, x0, dist=None, k0=0, batched=None, weights=None, checkpoint=False, truncate=0):
+    """Simulate a batch of seeds from step index ``k0`` (time k0·dt); the one rollout every caller uses.
+
+    x0: State with a leading seed axis (B,) (``ctrl`` () is initialized here, or a Trajectory's
+    ``final`` to continue a run).  dist: tuple (one per group) of Disturbance with a leading seed
+    axis, or None.  batched: None, or a pytree of bools like ``network`` marking leaves that carry
+    a leading per-rollout axis (B,) — sweep grid points — (sim._layout says which can).
+    weights: CostWeights to accumulate the time-averaged per-step cost (Trajectory.cost; tune's
+    rollout objective); checkpoint: rematerialize each inner scan of ``log_every`` steps in the
+    backward pass; truncate: stop gradients through the state every ``truncate`` steps (a
+    multiple of log_every).  Returns a Trajectory with q, qd (B, T, p, n) per group, errors (B, T).
+    Jitted as ``sim.rollout``; this is the traceable function.
+    """
+    dtype = cfg.dt.dtype
+    k0 = jnp.asarray(k0, jnp.int32)
+    t_of = lambda k: (k0 + k).astype(dtype) * cfg.dt  # from the step index: no drift in float32
+    B = x0.q[0].shape[0]
+    _check_inputs(network, cfg, x0, dist, B)
+    Bp = L.padded(B)
+    net = L.network_in(network, batched, Bp)
+    q0 = tuple(L.state_in(a, Bp) for a in x0.q)
+    qd0 = tuple(L.state_in(a, Bp) for a in x0.qd)
+    ctrl0 = _init_ctrl(net, t_of(jnp.asarray(0, jnp.int32)), q0, qd0) if x0.ctrl == () else tuple(L.ctrl_in(c, Bp) for c in x0.ctrl)
+    dist = L.dist_in(dist, Bp)
+    n_out = cfg.steps // cfg.log_every
+    per_window = truncate // cfg.log_every if truncate else 0
+    zero_cost = jnp.zeros((Bp,), dtype)
+
+    def inner(carry, k):
+        q, qd, ctrl, acc = carry
+        q, qd, ctrl, cost = _step(net, cfg, t_of(k), q, qd, ctrl, dist, weights)
+        return (q, qd, ctrl, acc if cost is None else acc + cost), None
+
+    def segment(state, j):
+        ks = j * cfg.log_every + jnp.arange(cfg.log_every, dtype=jnp.int32)
+        (q, qd, ctrl, acc), _ = jax.lax.scan(inner, (*state, zero_cost), ks)
+        return (q, qd, ctrl), acc
+
+    if checkpoint:
+        segment = jax.checkpoint(segment)
+
+    def outer(carry, j):
+        state, diverged_at, total = carry
+        if per_window:  # truncated back-propagation: the state entering each window is a constant
+            state = jax.tree_util.tree_map(lambda x: jnp.where(j % per_window == 0, jax.lax.stop_gradient(x), x), state)
+        state, acc = segment(state, j)
+        q, qd, ctrl = state
+        e_sync, e_track, extra = _errors(net, t_of((j + 1) * cfg.log_every), q, ctrl, cfg.log_states)
+        diverged_at = jnp.where((diverged_at < 0) & ~_ok(q, qd), j + 1, diverged_at)
+        logged = (q, qd) if cfg.log_states else ((), ())
+        return (state, diverged_at, total + acc), (logged, e_sync, e_track, extra)
+
+    e0s, e0t, x0_extra = _errors(net, t_of(jnp.asarray(0, jnp.int32)), q0, ctrl0, cfg.log_states)
+    d0 = jnp.where(_ok(q0, qd0), -1, 0).astype(jnp.int32)
+    ((qf, qdf, ctrlf), diverged_at, total), (logged, e_sync, e_track, extra) = jax.lax.scan(
+        outer, ((q0, qd0, ctrl0), d0, zero_cost), jnp.arange(n_out, dtype=jnp.int32))
+    t = t_of(jnp.arange(cfg.n_logs, dtype=jnp.int32) * cfg.log_every)
+    cat = lambda a, b: jnp.concatenate([a[:B, None], jnp.moveaxis(b, 1, 0)[:B]], axis=1)  # a (Bp, ...), b (T-1, Bp, ...)
+    if cfg.log_states:
+        bt = lambda a: jnp.transpose(a[..., :B], (3, 0, 2, 1))  # (T-1, n, p, Bp) → (B, T-1, p, n)
+        q = tuple(jnp.concatenate([a[:, None], bt(b)], axis=1) for a, b in zip(x0.q, logged[0]))
+        qd = tuple(jnp.concatenate([a[:, None], bt(b)], axis=1) for a, b in zip(x0.qd, logged[1]))
+    else:
+        q, qd = (), ()
+    final = State(q=tuple(L.state_out(a, B) for a in qf), qd=tuple(L.state_out(a, B) for a in qdf),
+                  ctrl=tuple(L.ctrl_out(c, B) for c in ctrlf))
+    return Trajectory(
+        t=t, q=q, qd=qd,
+        sync_error=cat(e0s, e_sync), tracking_error=cat(e0t, e_track),
+        diverged_at=diverged_at[:B],
+        extras=jax.tree_util.tree_map(cat, x0_extra, extra),
+        final=final,
+        cost=None if weights is None else total[:B] / jnp.asarray(cfg.steps, dtype),
+    )
+
+
+# ----------------------------------------------------------------------------- user-layout helpers
+
+
+def refine(network, cfg, factor=2):
+    """(network, cfg) for the same run at a step ``factor`` times smaller (same duration and log times).
+
+    Delays are stored in steps (control.delay), so their buffers are re-sized; nothing else in a
+    network depends on dt.
+    """
+    groups = []
+    for g in network.groups:
+        if g.ext is not None and g.ext.delay is not None:
+            g = dataclasses.replace(g, ext=dataclasses.replace(g.ext, delay=_delay.refined(g.ext.delay, factor)))
+        groups.append(g)
+    cfg = dataclasses.replace(cfg, dt=cfg.dt / factor, steps=factor * cfg.steps, log_every=factor * cfg.log_every)
+    return dataclasses.replace(network, groups=tuple(groups)), cfg
+
+
+def init(network, x0, t=0.0):
+    """x0 (leading seed axis) with the controller state of every group filled in (optax-style init)."""
+    B = x0.q[0].shape[0]
+    net = L.network_in(network, None, B)
+    q = tuple(L.state_in(a, B) for a in x0.q)
+    qd = tuple(L.state_in(a, B) for a in x0.qd)
+    ctrl = _init_ctrl(net, jnp.asarray(t, x0.q[0].dtype), q, qd)
+    return dataclasses.replace(x0, ctrl=tuple(L.ctrl_out(c, B) for c in ctrl))
+
+
+def step(network, cfg, t, state, dist=None):
+    """One integrator step of a batch in the user's layout (a State from ``init``); for custom loops.
+
+    Converts layouts on every call: for long runs use ``rollout``.
+    """
+    B = state.q[0].shape[0]
+    net = L.network_in(network, None, B)
+    q, qd, ctrl, _ = _step(net, cfg, jnp.asarray(t, cfg.dt.dtype), tuple(L.state_in(a, B) for a in state.q),
+                           tuple(L.state_in(a, B) for a in state.qd), tuple(L.ctrl_in(c, B) for c in state.ctrl),
+                           L.dist_in(dist, B))
+    return State(q=tuple(L.state_out(a, B) for a in q), qd=tuple(L.state_out(a, B) for a in qd),
+                 ctrl=tuple(L.ctrl_out(c, B) for c in ctrl))
+
+
+def accelerations(network, t, state, dist=None):
+    """q̈ (B, p, n) of every group for a State from ``init`` (the law's closed loop at time t)."""
+    B = state.q[0].shape[0]
+    net = L.network_in(network, None, B)
+    q = tuple(L.state_in(a, B) for a in state.q)
+    qd = tuple(L.state_in(a, B) for a in state.qd)
+    qdd, _, _ = derivatives(net, jnp.asarray(t, q[0].dtype), 0.0, q, qd, tuple(L.ctrl_in(c, B) for c in state.ctrl), L.dist_in(dist, B))
+    return tuple(L.state_out(a, B) for a in qdd)
+
+
+def errors(network, t, state):
+    """(sync_error (B,), tracking_error (B,)) of a batch of states at time t (see _errors)."""
+    B = state.q[0].shape[0]
+    net = L.network_in(network, None, B)
+    q = tuple(L.state_in(a, B) for a in state.q)
+    ctrl = tuple(L.ctrl_in(c, B) for c in state.ctrl) if state.ctrl else _init_ctrl(
+        net, jnp.asarray(t, q[0].dtype), q, tuple(L.state_in(a, B) for a in state.qd))
+    e_sync, e_track, _ = _errors(net, jnp.asarray(t, q[0].dtype), q, ctrl, False)
+    return e_sync, e_track

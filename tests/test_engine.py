@@ -1,0 +1,121 @@
+"""The one engine: layout invariance, per-rollout leaves, segments, the public step, gradients of extensions."""
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxsync import experiment, sim, tune as T
+from jaxsync import scenario as S
+from jaxsync._tree import replace
+
+F64 = jnp.float64
+EXTENSIONS = ["adaptive-pair", "delayed-pair", "ten-robot-concurrent", "inhibition", "pd-pair", "switching-ring"]
+
+
+def _sc(name, *sets, seeds=3, duration=None):
+    extra = [f"sim.seeds={seeds}"] + ([f"sim.duration={duration}"] if duration else [])
+    return S.build(S.load(name, extra + list(sets)))
+
+
+def _take(tree, sl):
+    return jax.tree_util.tree_map(lambda x: x[sl], tree)
+
+
+@pytest.mark.parametrize("name", EXTENSIONS)
+def test_a_seed_is_bit_identical_whatever_the_batch(name):
+    sc = _sc(name, seeds=3, duration=1.0)
+    full = sim.rollout(sc.network, sc.cfg, sc.x0, sc.dist)
+    one = sim.rollout(sc.network, sc.cfg, _take(sc.x0, slice(1, 2)), None if sc.dist is None else _take(sc.dist, slice(1, 2)))
+    for g in range(len(full.q)):
+        np.testing.assert_array_equal(np.asarray(one.q[g][0]), np.asarray(full.q[g][1]))
+    np.testing.assert_array_equal(np.asarray(one.sync_error[0]), np.asarray(full.sync_error[1]))
+    for k in full.extras:
+        np.testing.assert_array_equal(np.asarray(one.extras[k][0]), np.asarray(full.extras[k][1]))
+
+
+@pytest.mark.parametrize("name", ["four-robot", "adaptive-pair", "inhibition"])
+def test_per_rollout_gains_equal_one_run_per_gain(name):
+    """Batched leaves (a sweep's grid points): row r with gains k1·f_r equals a run with those gains."""
+    sc = _sc(name, seeds=3, duration=0.5)
+    g0 = sc.network.groups[0]
+    factors = np.array([0.8, 1.0, 1.3])
+    factors = [jnp.asarray(f, sc.dtype) for f in factors]
+    k1 = jnp.stack([g0.gains.k1 * f for f in factors])  # (B, n)
+    net_b = replace(sc.network, groups=(replace(g0, gains=replace(g0.gains, k1=k1)),) + sc.network.groups[1:])
+    mask = jax.tree_util.tree_map(lambda _: False, sc.network)
+    mask = replace(mask, groups=(replace(mask.groups[0], gains=replace(mask.groups[0].gains, k1=True)),) + mask.groups[1:])
+    tr = sim.rollout(net_b, sc.cfg, sc.x0, sc.dist, batched=mask)
+    for r, f in enumerate(factors):
+        net = replace(sc.network, groups=(replace(g0, gains=replace(g0.gains, k1=g0.gains.k1 * f)),) + sc.network.groups[1:])
+        one = sim.rollout(net, sc.cfg, sc.x0, sc.dist)
+        tol = 1e-12 if sc.dtype == F64 else 1e-5
+        np.testing.assert_allclose(np.asarray(tr.q[0][r]), np.asarray(one.q[0][r]), rtol=tol, atol=tol)
+
+
+def test_unsupported_per_rollout_leaves_are_named():
+    sc = _sc("delayed-pair", seeds=2, duration=0.5)
+    mask = jax.tree_util.tree_map(lambda _: False, sc.network)
+    g = mask.groups[0]
+    mask = replace(mask, groups=(replace(g, ext=replace(g.ext, delay=replace(g.ext.delay, steps=True))),))
+    with pytest.raises(NotImplementedError, match="delays"):
+        sim.rollout_fn(sc.network, sc.cfg, sc.x0, sc.dist, batched=mask)
+
+
+@pytest.mark.parametrize("name", ["adaptive-pair", "delayed-pair", "ten-robot-concurrent"])
+def test_segmented_run_equals_one_rollout(name):
+    """`jaxsync run` splits every network into segments that continue from the final (controller) state."""
+    sc = _sc(name, seeds=2, duration=1.0)
+    whole = jax.tree_util.tree_map(np.asarray, sim.rollout(sc.network, sc.cfg, sc.x0, sc.dist))
+    parts, _, _ = experiment.rollout_segmented(sc.network, sc.cfg, sc.x0, sc.dist, progress=True)
+    assert experiment._segments(sc.cfg.steps // sc.cfg.log_every) > 1
+    tol = dict(rtol=1e-12, atol=1e-12) if sc.dtype == F64 else dict(rtol=1e-5, atol=1e-6)
+    for g in range(len(whole.q)):
+        np.testing.assert_allclose(parts.q[g], whole.q[g], **tol)
+    for k in whole.extras:
+        np.testing.assert_allclose(parts.extras[k], whole.extras[k], **tol)
+    np.testing.assert_array_equal(parts.t, whole.t)
+
+
+def test_public_step_loop_equals_rollout():
+    sc = _sc("delayed-pair", 'sim.dtype="float64"', seeds=2, duration=0.2)
+    cfg = replace(sc.cfg, log_every=1)
+    tr = sim.rollout(sc.network, cfg, sc.x0, sc.dist)
+    state = sim.init(sc.network, sc.x0)
+    for k in range(cfg.steps):
+        state = sim.step(sc.network, cfg, k * cfg.dt, state, sc.dist)
+    np.testing.assert_allclose(np.asarray(state.q[0]), np.asarray(tr.q[0][:, -1]), rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(np.asarray(state.q[0]), np.asarray(tr.final.q[0]), rtol=1e-13, atol=1e-13)
+
+
+def test_bad_input_shapes_are_named_at_trace_time():
+    sc = _sc("four-robot", seeds=2, duration=0.1)
+    bad = sim.State(q=(sc.x0.q[0][:, :3],), qd=sc.x0.qd)
+    with pytest.raises(AssertionError, match="shape"):
+        sim.rollout(sc.network, sc.cfg, bad, None)
+
+
+@pytest.mark.parametrize("name", ["adaptive-pair", "delayed-pair", "ten-robot-concurrent"])
+def test_rollout_gradient_through_extensions_matches_finite_differences(name):
+    """tune's rollout objective through extension networks: reverse mode vs central differences (float64)."""
+    sc = _sc(name, 'sim.dtype="float64"', seeds=2, duration=0.3)
+    boxes, thetas = [], []
+    for g in sc.network.groups:
+        box = T.make_box(g.graph.W, g.dof, k_max=20.0, lam_max=20.0, dtype=F64)
+        boxes.append(box)
+        thetas.append(T.theta_from_gains(g.gains.k1, g.gains.k2, g.gains.lam, box, g.graph.W))
+    boxes, th0 = tuple(boxes), tuple(thetas)
+    w = T.CostWeights(*(jnp.asarray(v, F64) for v in (1.0, 1.0, 1e-3)))
+    cfg = replace(sc.cfg, steps=(sc.cfg.steps // 10) * 10)
+    f = jax.jit(lambda th: T.rollout_cost(th, boxes, sc.network, cfg, sc.x0, sc.dist, w, 10))
+    g_ad = jax.grad(f)(th0)
+    flat, unravel = jax.flatten_util.ravel_pytree(th0)
+    g_flat = np.asarray(jax.flatten_util.ravel_pytree(g_ad)[0])
+    rng = np.random.default_rng(0)
+    for _ in range(3):  # directional derivatives along random directions
+        v = rng.standard_normal(flat.shape)
+        h = 1e-5
+        fd = (float(f(unravel(flat + h * v))) - float(f(unravel(flat - h * v)))) / (2 * h)
+        np.testing.assert_allclose(g_flat @ v, fd, rtol=1e-5, atol=1e-9)
+    assert np.abs(g_flat).max() > 1e-6
