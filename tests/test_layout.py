@@ -20,9 +20,8 @@ PKG = ROOT / "jaxsync"
 LAZY_OK = ("mujoco", "matplotlib", "scipy", "benchmarks", "jaxsync.robots.mjx")
 # The simulation engine is being rewritten (issue 14, item 1) and keeps its function-local
 # imports until then; so do the bodies kept verbatim for that rewrite.  Drop entries as they go.
-ENGINE = ("jaxsync.sim", "jaxsync._joint_major", "jaxsync.extensions", "jaxsync.control", "jaxsync.adaptive",
-          "jaxsync.delay", "jaxsync.concurrent", "jaxsync.robots")
-FROZEN = {("jaxsync.experiment", "rollout_segmented"), ("jaxsync.sweep.compute", "_rollout_rows_impl")}
+ENGINE = ()  # no module is exempt (the engine's rewrite landed without function-local imports)
+FROZEN = set()
 
 
 def _module_name(path):

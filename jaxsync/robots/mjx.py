@@ -55,7 +55,7 @@ with contextlib.redirect_stdout(io.StringIO()):
 # fusion emitters turn MJX's unrolled body-tree code for a 7-link chain into a program ~50x
 # slower per call (Panda mass matrix: 6-12 ms instead of 0.13 ms) and slower to compile; the
 # classic emitters do not (on the closed forms they are 6-20 % slower with RK4, so the command
-# sets the flag only for MJCF scenarios: _cli_run._setup_jax).  The same effect
+# sets the flag only for MJCF scenarios: jaxsync.cli.setup.setup_jax).  The same effect
 # process-wide: XLA_FLAGS=--xla_cpu_use_fusion_emitters=false, set before JAX starts.
 XLA_CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 
@@ -388,7 +388,7 @@ _PARAMS = ("armature", "drop_damping", "gravity")
 
 
 def build_robot(spec, dtype, where):
-    """ROBOT_BUILDERS["mjcf"]: one MJXRobot from a scenario's robot table (keys file, params)."""
+    """robot.model = "mjcf": one MJXRobot from a scenario's robot table (keys file, params)."""
     if jnp.dtype(dtype) == jnp.float64 and not jax.config.jax_enable_x64:
         raise JaxsyncError("sim.dtype = 'float64' needs 64-bit JAX: call jax.config.update('jax_enable_x64', True) first")
     key = f"{where}.file"
@@ -419,11 +419,3 @@ def build_robot(spec, dtype, where):
         raise JaxsyncError(f"scenario key '{where}.params.armature' must be a number or {m.nv} per-joint values; got {params['armature']!r}")
     return MJXRobot.from_mjmodel(m, dtype, key, name=pathlib.Path(spec["file"]).stem, **kwargs)
 
-
-def _register():
-    from jaxsync import scenario
-
-    scenario.ROBOT_BUILDERS["mjcf"] = build_robot
-
-
-_register()

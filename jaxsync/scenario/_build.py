@@ -14,8 +14,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsync import concurrent as _concurrent
-from jaxsync import extensions as _extensions
+from jaxsync.control import concurrent as _concurrent
+from jaxsync.control import extension as _extensions
 from jaxsync.control import Gains
 from jaxsync.errors import JaxsyncError
 from jaxsync.graphs import GRAPH_KINDS, make_graph, schedule
@@ -76,16 +76,17 @@ def _per_joint(v, n, where, p=None):
     return a
 
 
-ROBOT_BUILDERS = {}  # model name -> callable(spec: dict, dtype, where) -> one robot (backends register here)
+ROBOT_BUILDERS = {}  # model name -> callable(spec: dict, dtype, where) -> one robot (a user's own backends)
 
 
-_LAZY_BACKENDS = {"mjcf": "jaxsync.robots.mjx"}  # model name -> module that registers its builder
+# model name -> module whose ``build_robot`` builds it; imported on first use (mujoco is optional)
+_LAZY_BACKENDS = {"mjcf": "jaxsync.robots.mjx"}
 
 
 def _build_robot(spec, dtype, where):
     model = spec.get("model")
     if model in _LAZY_BACKENDS and model not in ROBOT_BUILDERS:
-        importlib.import_module(_LAZY_BACKENDS[model])  # mujoco is optional: import its backend on first use
+        ROBOT_BUILDERS[model] = importlib.import_module(_LAZY_BACKENDS[model]).build_robot
     if model in ROBOT_BUILDERS:
         return ROBOT_BUILDERS[model](spec, dtype, where)
     if model not in MODELS:

@@ -16,6 +16,7 @@ import numpy as np
 
 from jaxsync import _program_cache
 from jaxsync import scenario as S
+from jaxsync import sim
 from jaxsync.analysis import fit_rate
 from jaxsync.sweep import store
 from jaxsync.sweep.grid import fingerprint
@@ -24,21 +25,13 @@ TRACES = collections.Counter()  # program tracing counter (tests assert gains do
 
 
 def _rollout_rows_impl(treedef, mask, const, var, cfg, x0, dist):
-    """Errors of R rows: row r runs the network whose varying leaves are var[...][r]."""
-    import jax
-
-    from jaxsync import sim
-
+    """Errors of R rows: row r runs the network whose varying leaves are var[...][r] (batched leaves)."""
     TRACES[(treedef, mask)] += 1  # runs only while tracing
-
-    def one(v, x, d):
-        it_c, it_v = iter(const), iter(v)
-        leaves = [next(it_v) if m else next(it_c) for m in mask]
-        network, _ = jax.tree_util.tree_unflatten(treedef, leaves)
-        tr = sim.rollout_one(network, cfg, x, d)
-        return tr.sync_error, tr.tracking_error, tr.diverged_at
-
-    return jax.vmap(one)(var, x0, dist)
+    it_c, it_v = iter(const), iter(var)
+    network, _ = jax.tree_util.tree_unflatten(treedef, [next(it_v) if m else next(it_c) for m in mask])
+    batched, _ = jax.tree_util.tree_unflatten(treedef, list(mask))
+    tr = sim.rollout_fn(network, cfg, x0, dist, batched=batched)
+    return tr.sync_error, tr.tracking_error, tr.diverged_at
 
 
 class _Draws:

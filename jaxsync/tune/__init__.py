@@ -9,12 +9,12 @@ scenario.
 from jaxsync.tune.box import GainBox, gains_from_theta, make_box, network_from_theta, theta_from_gains
 from jaxsync.tune.design import OBJECTIVES, design_spectral, run
 from jaxsync.tune.optimize import make_optimizer, make_step, optimize
-from jaxsync.tune.rollout import CostWeights, cost_one, gains_cost, resolve_dt, rollout_cost, step_cost
+from jaxsync.tune.rollout import CostWeights, gains_cost, resolve_dt, rollout_cost
 from jaxsync.tune.spectral import softmin, spectra, spectral_objective
 from jaxsync.tune.toml import to_toml, tuned_spec
 
 __all__ = [
-    "OBJECTIVES", "CostWeights", "GainBox", "cost_one", "design_spectral", "gains_cost", "gains_from_theta", "make_box",
+    "OBJECTIVES", "CostWeights", "GainBox", "design_spectral", "gains_cost", "gains_from_theta", "make_box",
     "make_optimizer", "make_step", "network_from_theta", "optimize", "resolve_dt", "rollout_cost", "run", "softmin",
-    "spectra", "spectral_objective", "step_cost", "theta_from_gains", "to_toml", "tuned_spec",
+    "spectra", "spectral_objective", "theta_from_gains", "to_toml", "tuned_spec",
 ]

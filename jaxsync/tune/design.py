@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsync import scenario
+from jaxsync import scenario, sim
 from jaxsync._console import Progress, warn
 from jaxsync._tree import replace
 from jaxsync.errors import JaxsyncError
@@ -116,8 +116,8 @@ def run(spec, out, objective="spectral", source=None, steps=None, lr=None, d1_mi
         # Step-halving check: stiff gains can leave the integrator's stability region (RK4 on the
         # four-robot scenario at dt = 5 ms is within a few percent of it at the paper's gains), and a
         # design must not exploit integration error.  Re-evaluate the tuned gains at dt / 2.
-        cfg_half = replace(cfg, dt=cfg.dt / 2, steps=2 * cfg.steps)
-        half = jax.jit(lambda th, x, d: rollout_cost(th, boxes, net, cfg_half, x, d, weights, chunk, 0, False))
+        net_half, cfg_half = sim.refine(net, cfg)  # delays are stored in steps: re-sized for dt/2
+        half = jax.jit(lambda th, x, d: rollout_cost(th, boxes, net_half, cfg_half, x, d, weights, chunk, 0, False))
         c_half = float(half(theta, x_te, d_te))
         rel = abs(extra["cost_held_out_tuned"] - c_half) / max(abs(c_half), 1e-30)
         extra.update(cost_held_out_tuned_half_dt=c_half, half_dt_rel_change=rel)
