@@ -1,5 +1,6 @@
 """The one engine: layout invariance, per-rollout leaves, segments, the public step, gradients of extensions."""
 import dataclasses
+import json
 
 import jax
 import jax.numpy as jnp
@@ -119,3 +120,27 @@ def test_rollout_gradient_through_extensions_matches_finite_differences(name):
         fd = (float(f(unravel(flat + h * v))) - float(f(unravel(flat - h * v)))) / (2 * h)
         np.testing.assert_allclose(g_flat @ v, fd, rtol=1e-5, atol=1e-9)
     assert np.abs(g_flat).max() > 1e-6
+
+
+_TUNE_DEFAULT = {"adaptive-pair", "delayed-pair", "ten-robot-concurrent"}
+
+
+@pytest.mark.parametrize("name", [n if n in _TUNE_DEFAULT else pytest.param(n, marks=pytest.mark.slow) for n in S.list_scenarios()])
+def test_tune_rollout_objective_runs_on_every_shipped_scenario(name, tmp_path):
+    """`jaxsync tune --objective rollout` rolls out through the engine, so every law and extension tunes.
+
+    A representative subset by default (controller ODE state, delay buffers re-sized for the dt/2
+    checks, follower groups with filters; tests/test_tune.py covers plain networks); the rest
+    with -m slow.  Short horizon and two optimizer steps: this checks the path,
+    tests/test_tune.py the optimizer's results.
+    """
+    from jaxsync import cli
+
+    out = tmp_path / "tune"
+    rc = cli.main(["tune", name, "--objective", "rollout", "--steps", "2", "--seeds", "2", "--held-out", "2",
+                   "--horizon", "0.25", "--chunk", "10", "--quiet", "--no-figures", "--out", str(out),
+                   "--set", "sim.duration=0.25"])
+    assert rc == 0
+    hist = json.loads((out / "history.json").read_text())
+    assert np.isfinite(hist["cost_held_out_tuned"]) and np.isfinite(hist["cost_held_out_scenario"])
+    assert S.build(S.load(str(out / "tuned.toml"), ["sim.seeds=1"])).network is not None
