@@ -14,7 +14,7 @@ Rows:
   gain sweep's grid points), two-link ring (semi-implicit Euler, float32, B = 2048, T = 2000)
   and four-robot (RK4, float64, B = 2048, T = 500).  Target: sweep ≥ 0.9 × run.
 * extension scenarios at B = 1024 (delayed-pair, adaptive-pair, ten-robot-concurrent, their
-  own dt, integrator, dtype and duration cut to T steps), old vs new.  Target: ≥ 3×.
+  own dt, integrator and dtype, T = 500 steps, states logged as `jaxsync run` does), old vs new.  Target: ≥ 3×.
 * the plain path: two-link ring, float32, Euler, B = 16384, T = 1000, one pinned core,
   old vs new.  Target: no regression (≥ 5.9e7 robot-steps/s, the old figure).
 """
@@ -105,7 +105,7 @@ ROWS = (
      ("sweep", "two-link-ring", 2048, 2000, "semi-implicit-euler", "float32"),
      ("run", "four-robot", 2048, 500, "rk4", "float64"),
      ("sweep", "four-robot", 2048, 500, "rk4", "float64")]
-    + [("ext", n, 1024, 1000, None, None) for n in ("delayed-pair", "adaptive-pair", "ten-robot-concurrent")]
+    + [("ext", n, 1024, 500, None, None) for n in ("delayed-pair", "adaptive-pair", "ten-robot-concurrent")]
     + [("plain", "two-link-ring", 16384, 1000, "semi-implicit-euler", "float32")]
 )
 
@@ -135,13 +135,19 @@ def main(argv=None):
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "engine-cpu.json"))
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--core", type=int, default=1)
+    ap.add_argument("--quick", action="store_true", help="B and T / 16 (a smoke test of the script, not a measurement)")
     a = ap.parse_args(argv)
+    pathlib.Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     rows = []
     for row in ROWS:
-        for label, tree in (("new", ROOT), ("old", pathlib.Path(a.old))):
+        if a.quick:
+            row = (row[0], row[1], max(32, row[2] // 16), max(100, row[3] // 16), row[4], row[5])
+        for label, tree in (("new", ROOT), ("old", pathlib.Path(a.old).resolve())):
             rec = _measure(tree, row, a.repeats, a.core)
             rec["engine"] = label
             rows.append(rec)
+            with open(pathlib.Path(a.out).with_suffix(".jsonl"), "a") as f:  # kept even if the run is cut short
+                f.write(json.dumps(rec) + "\n")
             print(f"{label:3s} {row[0]:5s} {row[1]:22s} B={row[2]:6d} T={row[3]:5d}  compile {rec['compile_s']:6.2f} s  "
                   f"{rec['robot_steps_per_s']:.3e} robot-steps/s", flush=True)
     get = lambda eng, kind, name: next(r for r in rows if r["engine"] == eng and r["kind"] == kind and r["workload"] == name)
