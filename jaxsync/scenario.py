@@ -29,7 +29,7 @@ from jaxsync.sim import INTEGRATORS, Disturbance, Group, Network, SimConfig, Sta
 # Every key a scenario may hold; a dict value is a sub-table, None a leaf.
 _GROUP_KEYS = {
     "name": None,
-    "robot": {"model": None, "count": None, "params": "any", "scale": None, "file": None},
+    "robot": {"model": None, "count": None, "params": "any", "scale": None, "file": None, "backend": None},
     "graph": {"kind": None, "edges": None, "weights": None, "directed": None, "schedule": None},
     "gains": {"k1": None, "k2": None, "lam": None, "mask": None},
     "initial": {"q": None, "qd": None, "q_spread": None, "qd_spread": None},
@@ -209,6 +209,8 @@ def _build_robot(spec, dtype, where):
     if model not in MODELS:
         known = sorted(set(MODELS) | set(ROBOT_BUILDERS))
         raise JaxsyncError(f"scenario key '{where}.model' = {model!r} is not a known robot; expected one of {', '.join(known)}")
+    if "backend" in spec:
+        raise JaxsyncError(f"scenario key '{where}.backend' applies to MJCF robots only ({where}.model = 'mjcf'); remove it for model {model!r}")
     params = dict(spec.get("params", {}))
     cls = MODELS[model]
     try:

@@ -386,12 +386,18 @@ def _law_accel(robot, q, qd, qr_d, qr_dd, f):
 # ----------------------------------------------------------------------------- scenario backend
 
 _PARAMS = ("armature", "drop_damping", "gravity")
+# robot.backend: "tree" evaluates M, C v and g in closed form over the model's kinematic tree
+# (robots/tree.py, the default: same numbers, far faster on the CPU); "mjx" keeps MJX's pipeline.
+BACKENDS = ("tree", "mjx")
 
 
 def build_robot(spec, dtype, where):
-    """ROBOT_BUILDERS["mjcf"]: one MJXRobot from a scenario's robot table (keys file, params)."""
+    """ROBOT_BUILDERS["mjcf"]: one TreeRobot or MJXRobot from a scenario's robot table (keys file, backend, params)."""
     if jnp.dtype(dtype) == jnp.float64 and not jax.config.jax_enable_x64:
         raise JaxsyncError("sim.dtype = 'float64' needs 64-bit JAX: call jax.config.update('jax_enable_x64', True) first")
+    backend = spec.get("backend", "tree")
+    if backend not in BACKENDS:
+        raise JaxsyncError(f"scenario key '{where}.backend' = {backend!r}; expected 'tree' (closed form over the kinematic tree, the default) or 'mjx' (MuJoCo MJX)")
     key = f"{where}.file"
     if "file" not in spec:
         raise JaxsyncError(f"scenario key '{key}' is required when {where}.model = 'mjcf' (an MJCF path or a shipped asset: {', '.join(asset_names())})")
@@ -418,7 +424,15 @@ def build_robot(spec, dtype, where):
     m = load_mjmodel(spec["file"], key)
     if "armature" in kwargs and kwargs["armature"].ndim == 1 and kwargs["armature"].shape != (m.nv,):
         raise JaxsyncError(f"scenario key '{where}.params.armature' must be a number or {m.nv} per-joint values; got {params['armature']!r}")
-    return MJXRobot.from_mjmodel(m, dtype, key, name=pathlib.Path(spec["file"]).stem, **kwargs)
+    name = pathlib.Path(spec["file"]).stem
+    if backend == "mjx":
+        return MJXRobot.from_mjmodel(m, dtype, key, name=name, **kwargs)
+    from jaxsync.robots import tree
+
+    why = tree.unsupported_reason(m)
+    if why is not None:
+        raise JaxsyncError(f"scenario key '{where}.backend' = 'tree' (the default) cannot simulate {spec['file']!r}: {why}; set {where}.backend = 'mjx'")
+    return tree.TreeRobot.from_mjmodel(m, dtype, key, name=name, **kwargs)
 
 
 def _register():

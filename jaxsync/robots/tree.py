@@ -41,6 +41,7 @@ from __future__ import annotations
 import copy
 import pathlib
 
+import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -54,10 +55,28 @@ MAX_DOF = 8  # the entry-wise solve (jaxsync._linalg.spd_solve_entries) unrolls 
 
 # The arrays ``scaled`` multiplies: masses, rotational inertias and armature, as MJXRobot.scaled.
 _SCALED = ("link_mass", "inertia", "armature", "grav_mass", "grav_com")
+# Every data field, in the order of the static ``pattern``.
+_LEAVES = ("rot", "pos", "link_mass", "com", "inertia", "armature", "stiffness", "springref", "grav_mass", "grav_com", "gravity_acc")
 
 
-# ----------------------------------------------------------------------------- 3-vector algebra on slabs
-# Vectors are lists of 3 arrays, rotations lists of 3 rows; None stands for a structural zero.
+# ----------------------------------------------------------------------------- algebra on slabs
+# A scalar is an array (a slab: one number per robot and seed), a Python float (a structural
+# constant, known at trace time: 0/±1 entries of the model's rotations and what follows from
+# them) or None (a structural zero).  Products and sums with constants fold at trace time, so
+# a planar robot or an axis-aligned joint costs only the arithmetic its structure needs.
+# Vectors are lists of 3 scalars, rotations lists of 3 rows.
+
+
+def _mul(a, b):
+    if a is None or b is None:
+        return None
+    if isinstance(a, float) and not isinstance(b, float):
+        a, b = b, a
+    if isinstance(b, float):
+        if isinstance(a, float):
+            return a * b
+        return a if b == 1.0 else (-a if b == -1.0 else a * b)
+    return a * b
 
 
 def _add(a, b):
@@ -65,92 +84,118 @@ def _add(a, b):
         return b
     if b is None:
         return a
-    return [x + y for x, y in zip(a, b)]
+    if isinstance(a, float) and isinstance(b, float):
+        return (a + b) or None
+    return a + b
+
+
+def _neg(a):
+    return None if a is None else -a
 
 
 def _sub(a, b):
-    if b is None:
-        return a
-    if a is None:
-        return [-y for y in b]
-    return [x - y for x, y in zip(a, b)]
+    return _add(a, _neg(b))
 
 
-def _scale(s, a):
-    return None if a is None else [s * x for x in a]
+def _sum(*xs):
+    out = None
+    for x in xs:
+        out = _add(out, x)
+    return out
+
+
+ZERO = (None, None, None)
+
+
+def _vadd(a, b):
+    return [_add(x, y) for x, y in zip(a, b)]
+
+
+def _vsub(a, b):
+    return [_sub(x, y) for x, y in zip(a, b)]
+
+
+def _vscale(s, a):
+    return [_mul(s, x) for x in a]
 
 
 def _cross(a, b):
-    if a is None or b is None:
-        return None
-    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    return [_sub(_mul(a[1], b[2]), _mul(a[2], b[1])), _sub(_mul(a[2], b[0]), _mul(a[0], b[2])),
+            _sub(_mul(a[0], b[1]), _mul(a[1], b[0]))]
 
 
 def _dot(a, b):
-    if a is None or b is None:
-        return None
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+    return _sum(*(_mul(x, y) for x, y in zip(a, b)))
 
 
 def _matvec(R, v):
-    return [R[i][0] * v[0] + R[i][1] * v[1] + R[i][2] * v[2] for i in range(3)]
+    return [_dot(row, v) for row in R]
 
 
 def _matmul(A, B):
-    return [[A[i][0] * B[0][j] + A[i][1] * B[1][j] + A[i][2] * B[2][j] for j in range(3)] for i in range(3)]
+    return [[_sum(*(_mul(A[i][k], B[k][j]) for k in range(3))) for j in range(3)] for i in range(3)]
+
+
+def _sym_full(S):
+    xx, yy, zz, xy, xz, yz = S
+    return [[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]]
 
 
 def _sym_apply(S, w):
     """S w for a symmetric S given as (xx, yy, zz, xy, xz, yz)."""
-    xx, yy, zz, xy, xz, yz = S
-    return [xx * w[0] + xy * w[1] + xz * w[2], xy * w[0] + yy * w[1] + yz * w[2], xz * w[0] + yz * w[1] + zz * w[2]]
+    return _matvec(_sym_full(S), w)
 
 
 def _rotate_sym(R, S):
     """R S Rᵀ for a symmetric S (6 entries), as 6 entries."""
-    xx, yy, zz, xy, xz, yz = S
-    full = [[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]]
-    T = _matmul(R, full)
-    e = lambda i, j: T[i][0] * R[j][0] + T[i][1] * R[j][1] + T[i][2] * R[j][2]
+    T = _matmul(R, _sym_full(S))
+    e = lambda i, j: _dot(T[i], R[j])
     return [e(0, 0), e(1, 1), e(2, 2), e(0, 1), e(0, 2), e(1, 2)]
 
 
 # Spatial vectors (Featherstone ch. 2) in world coordinates about the world origin: a motion is
-# (ω, v) with v the velocity of the body point at the origin, a force (n, f) with n the moment about
-# the origin.  Either half may be None (zero).
+# (ω, v) with v the velocity of the body point at the origin, a force (n, f) with n the moment
+# about the origin.
 
 
 def _madd(a, b):
-    if a is None:
-        return b
-    if b is None:
-        return a
-    return (_add(a[0], b[0]), _add(a[1], b[1]))
+    return (_vadd(a[0], b[0]), _vadd(a[1], b[1]))
 
 
 def _mscale(s, a):
-    return None if a is None else (_scale(s, a[0]), _scale(s, a[1]))
+    return (_vscale(s, a[0]), _vscale(s, a[1]))
 
 
 def _mcross(a, b):
     """Motion cross motion: (ω1, v1) × (ω2, v2) = (ω1 × ω2, ω1 × v2 + v1 × ω2)."""
-    if a is None or b is None:
-        return None
     (w1, v1), (w2, v2) = a, b
-    return (_cross(w1, w2), _add(_cross(w1, v2), _cross(v1, w2)))
+    return (_cross(w1, w2), _vadd(_cross(w1, v2), _cross(v1, w2)))
 
 
 def _mdot(s, f):
     """Motion · force: a joint's generalized force S · F."""
-    return _add_scalars(_dot(s[0], f[0]), _dot(s[1], f[1]))
+    return _add(_dot(s[0], f[0]), _dot(s[1], f[1]))
 
 
-def _add_scalars(a, b):
-    if a is None:
-        return b
-    if b is None:
-        return a
-    return a + b
+_MZERO = (ZERO, ZERO)
+
+import os as _os
+_BARRIERS = set(_os.environ.get("TREE_BARRIERS", "").split(","))
+
+
+def _barrier(tree, where, one):
+    """Materialize the slab leaves of ``tree`` once (see below), keeping constants and parameters."""
+    if where not in _BARRIERS or one is None:
+        return tree
+    leaves, treedef = jax.tree_util.tree_flatten(tree, is_leaf=lambda x: x is None)
+    shape = jnp.shape(one)
+    idx = [i for i, x in enumerate(leaves) if x is not None and not isinstance(x, float) and jnp.shape(x) == shape]
+    if not idx:
+        return tree
+    stacked = jnp.stack([leaves[i] for i in idx]) / one
+    for j, i in enumerate(idx):
+        leaves[i] = stacked[j]
+    return jax.tree_util.tree_unflatten(treedef, leaves)
 
 
 # ----------------------------------------------------------------------------- load time (NumPy, float64)
@@ -254,14 +299,45 @@ def tree_arrays(m):
         gmass.append(sum(p[3] for p in parts))
         gcom.append(sum((p[3] * p[1] for p in parts), np.zeros(3)))
     arrays = dict(
-        rot=np.array(rot).reshape(n, 3, 3), pos=np.array(pos).reshape(n, 3),
-        link_mass=np.array(mass), com=np.array(com).reshape(n, 3), inertia=np.array(inertia).reshape(n, 6),
+        rot=_snap(np.array(rot).reshape(n, 3, 3), 1.0, signs=True), pos=_snap(np.array(pos).reshape(n, 3), _SNAP_LENGTH),
+        link_mass=np.array(mass), com=_snap(np.array(com).reshape(n, 3), _SNAP_LENGTH),
+        inertia=np.stack([_snap(np.asarray(I), max(np.max(np.abs(I)), 1e-300)) for I in inertia]).reshape(n, 6),
         armature=np.array(m.dof_armature, np.float64),
         stiffness=np.array(m.jnt_stiffness, np.float64) * spring_on, springref=np.array(m.qpos_spring, np.float64),
-        grav_mass=np.array(gmass), grav_com=np.array(gcom).reshape(n, 3),
+        grav_mass=np.array(gmass), grav_com=_snap(np.array(gcom).reshape(n, 3), _SNAP_LENGTH * max(max(gmass, default=0.0), 1.0)),
         gravity_acc=np.array(m.opt.gravity, np.float64) * gravity_on,
     )
-    return arrays, dict(parent=tuple(parent), slide=tuple(slide), massless=tuple(massless))
+    pattern = tuple(_pattern(arrays[k], signs=(k == "rot")) for k in _LEAVES)
+    return arrays, dict(parent=tuple(parent), slide=tuple(slide), massless=tuple(massless), pattern=pattern)
+
+
+# Rounding residues of compiled rotations (a right-angle quaternion gives entries of 2e-16, not 0)
+# are snapped to the exact 0 / ±1 they stand for, relative to this fraction of the entry's scale
+# (lengths: of 1 m); the change is ~1e-16 relative, far below the 1e-10 that tests ask of M, C, g.
+_SNAP = 1e-14
+_SNAP_LENGTH = 1.0
+
+
+def _snap(a, scale, signs=False):
+    a = np.where(np.abs(a) < _SNAP * scale, 0.0, a)
+    if signs:
+        a = np.where(np.abs(np.abs(a) - 1.0) < _SNAP, np.sign(a), a)
+    return a
+
+
+def _pattern(a, signs):
+    """Per entry of ``a``: the structural constant it is (0.0, or ±1.0 with ``signs``) or None (data)."""
+    def const(x):
+        if x == 0.0:
+            return 0.0
+        if signs and abs(x) == 1.0:
+            return float(x)
+        return None
+
+    def rec(x):
+        return const(float(x)) if np.ndim(x) == 0 else tuple(rec(y) for y in x)
+
+    return rec(np.asarray(a))
 
 
 # ----------------------------------------------------------------------------- the robot
@@ -285,6 +361,10 @@ class TreeRobot(AbstractRobot):
     parent: tuple = static_field(default=())  # parent link, −1 for the world
     slide: tuple = static_field(default=())  # joint kind per link: True slide, False hinge
     massless: tuple = static_field(default=())  # links that carry no body (first joints of multi-joint bodies)
+    # Per data field (order of _LEAVES), nested like the array: the structural constant an entry
+    # is (exact zeros; ±1 in rotations) or None where the array's value is used.  Entries that are
+    # structural are not read: gradients with respect to them are zero; ``scaled`` keeps them.
+    pattern: tuple = static_field(default=())
     dof: int = static_field(default=1)
     name: str = static_field(default="mjcf")
 
@@ -324,73 +404,88 @@ class TreeRobot(AbstractRobot):
 
     # ------------------------------------------------------------------ evaluation on slabs
 
-    def _frames(self, q):
+    def _get(self, name, *idx):
+        """One entry of a data field: its structural constant, or the (batched) array entry."""
+        c = self.pattern[_LEAVES.index(name)]
+        for i in idx:
+            c = c[i]
+        if c is None:
+            return getattr(self, name)[idx]
+        return None if c == 0.0 else c
+
+    def _vec(self, name, k, size=3):
+        return [self._get(name, k, i) for i in range(size)]
+
+    @staticmethod
+    def _one(q):
+        return q[0] * 0.0 + 1.0
+
+    def _frames(self, q, one=None):
         """Per link: world rotation R (3 rows), origin p and motion subspace S = (ω-part, v-part)."""
         R, p, S = [], [], []
+        # one sincos per hinge: the only transcendentals
+        trig = _barrier([None if self.slide[k] else list(sincos(q[k])) for k in range(self.dof)], "sincos", one)
         for k in range(self.dof):
-            F = [[self.rot[k, i, j] for j in range(3)] for i in range(3)]
-            t = [self.pos[k, i] for i in range(3)]
+            F = [[self._get("rot", k, i, j) for j in range(3)] for i in range(3)]
+            t = self._vec("pos", k)
             par = self.parent[k]
             if par < 0:
                 A, o = F, t
             else:
-                A, o = _matmul(R[par], F), _add(p[par], _matvec(R[par], t))
+                A, o = _matmul(R[par], F), _vadd(p[par], _matvec(R[par], t))
             axis = [A[i][2] for i in range(3)]
             if self.slide[k]:
-                Rk, o = A, _add(o, _scale(q[k], axis))
-                S.append((None, axis))
+                Rk, o = A, _vadd(o, _vscale(q[k], axis))
+                S.append((list(ZERO), axis))
             else:
-                c, s = sincos(q[k])  # the link's only transcendental pair
-                Rk = [[c * A[i][0] + s * A[i][1], c * A[i][1] - s * A[i][0], A[i][2]] for i in range(3)]
+                c, s = trig[k]
+                Rk = [[_add(_mul(c, A[i][0]), _mul(s, A[i][1])), _sub(_mul(c, A[i][1]), _mul(s, A[i][0])), A[i][2]] for i in range(3)]
                 S.append((axis, _cross(o, axis)))
             R.append(Rk)
             p.append(o)
-        return R, p, S
+        return _barrier((R, p, S), "frames", one)
 
-    def _bodies(self, R, p):
+    def _bodies(self, R, p, one=None):
         """Per massive link: (m, centre of mass c, inertia about c in world axes (6)); None if massless."""
         out = []
         for k in range(self.dof):
             if self.massless[k]:
                 out.append(None)
                 continue
-            c = _add(p[k], _matvec(R[k], [self.com[k, i] for i in range(3)]))
-            out.append((self.link_mass[k], c, _rotate_sym(R[k], [self.inertia[k, i] for i in range(6)])))
-        return out
-
-    def _children(self):
-        ch = [[] for _ in range(self.dof)]
-        for k, par in enumerate(self.parent):
-            if par >= 0:
-                ch[par].append(k)
-        return ch
+            c = _vadd(p[k], _matvec(R[k], self._vec("com", k)))
+            out.append((self._get("link_mass", k), c, _rotate_sym(R[k], self._vec("inertia", k, 6))))
+        return _barrier(out, "bodies", one)
 
     def _shape(self, q):
         return jnp.broadcast_shapes(jnp.shape(q[0]), jnp.shape(self.link_mass[0]))
 
     def _full(self, x, shape):
-        return jnp.zeros(shape, self.dtype) if x is None else jnp.broadcast_to(x, shape)
+        if x is None or isinstance(x, float):
+            return jnp.full(shape, x or 0.0, self.dtype)
+        return jnp.broadcast_to(x, shape)
 
     def mass_entries(self, q):
         """M(q) by the composite-rigid-body algorithm in world coordinates (Featherstone ch. 6)."""
         n = self.dof
-        R, p, S = self._frames(q)
+        one = self._one(q)
+        R, p, S = self._frames(q, one)
         # Spatial inertia about the world origin: mass m, first moment h = m c, rotational I0.
         Ic = [None] * n
-        for k, body in enumerate(self._bodies(R, p)):
+        for k, body in enumerate(self._bodies(R, p, one)):
             if body is None:
                 continue
             m, c, Icm = body
-            h = _scale(m, c)
-            hc = [h[0] * c[0], h[1] * c[1], h[2] * c[2]]
-            I0 = [Icm[0] + hc[1] + hc[2], Icm[1] + hc[0] + hc[2], Icm[2] + hc[0] + hc[1],
-                  Icm[3] - h[0] * c[1], Icm[4] - h[0] * c[2], Icm[5] - h[1] * c[2]]
+            h = _vscale(m, c)
+            hc = [_mul(h[i], c[i]) for i in range(3)]
+            I0 = [_sum(Icm[0], hc[1], hc[2]), _sum(Icm[1], hc[0], hc[2]), _sum(Icm[2], hc[0], hc[1]),
+                  _sub(Icm[3], _mul(h[0], c[1])), _sub(Icm[4], _mul(h[0], c[2])), _sub(Icm[5], _mul(h[1], c[2]))]
             Ic[k] = (m, h, I0)
         for k in reversed(range(n)):  # composite inertias: children are numbered after parents
             par = self.parent[k]
             if par >= 0 and Ic[k] is not None:
-                Ic[par] = Ic[k] if Ic[par] is None else tuple(
-                    a + b if not isinstance(a, list) else [x + y for x, y in zip(a, b)] for a, b in zip(Ic[par], Ic[k]))
+                Ic[par] = Ic[k] if Ic[par] is None else (
+                    _add(Ic[par][0], Ic[k][0]), _vadd(Ic[par][1], Ic[k][1]), _vadd(Ic[par][2], Ic[k][2]))
+        Ic = _barrier(Ic, "composite", one)
         shape = self._shape(q)
         M = [[None] * n for _ in range(n)]
         for k in range(n):
@@ -398,12 +493,13 @@ class TreeRobot(AbstractRobot):
                 m, h, I0 = Ic[k]
                 w, v = S[k]
                 # F = Ic S: n = I0 ω + h × v, f = m v − h × ω
-                F = (_add(None if w is None else _sym_apply(I0, w), _cross(h, v)), _sub(_scale(m, v), _cross(h, w)))
+                F = (_vadd(_sym_apply(I0, w), _cross(h, v)), _vadd(_vscale(m, v), _cross(w, h)))
                 j = k
                 while j >= 0:
                     M[j][k] = _mdot(S[j], F)
                     j = self.parent[j]
-            M[k][k] = _add_scalars(M[k][k], self.armature[k])
+            M[k][k] = _add(M[k][k], self._get("armature", k))
+        M = _barrier(M, "M", one)
         for j in range(n):
             for k in range(j):
                 M[j][k] = M[k][j]
@@ -412,57 +508,52 @@ class TreeRobot(AbstractRobot):
     def coriolis_entries(self, q, qd, v):
         """C(q, q̇) v, Christoffel form: the symmetric bilinear recursive Newton-Euler (module docstring)."""
         n = self.dof
-        R, p, S = self._frames(q)
-        bodies = self._bodies(R, p)
+        one = self._one(q)
+        R, p, S = self._frames(q, one)
+        bodies = self._bodies(R, p, one)
         Vw, Vv, acc, f = [None] * n, [None] * n, [None] * n, [None] * n
         for k in range(n):
             par = self.parent[k]
-            Vw_par, Vv_par = (None, None) if par < 0 else (Vw[par], Vv[par])
+            Vw_par, Vv_par, acc_par = (_MZERO, _MZERO, _MZERO) if par < 0 else (Vw[par], Vv[par], acc[par])
             # a_k = a_parent + (v_k V^w_parent + w_k V^v_parent) × S_k   (S_k × S_k = 0)
             mix = _madd(_mscale(v[k], Vw_par), _mscale(qd[k], Vv_par))
-            acc[k] = _madd(None if par < 0 else acc[par], _mcross(mix, S[k]))
+            acc[k] = _madd(acc_par, _mcross(mix, S[k]))
             Vw[k] = _madd(Vw_par, _mscale(qd[k], S[k]))
             Vv[k] = _madd(Vv_par, _mscale(v[k], S[k]))
+        Vw, Vv, acc = _barrier((Vw, Vv, acc), "velocities", one)
+        for k in range(n):
             if bodies[k] is None:
+                f[k] = _MZERO
                 continue
             m, c, Icm = bodies[k]
-            # At the centre of mass, world axes: velocities of the point c, then the body's
-            # I a + V^w ×* I V^v + V^v ×* I V^w, whose moment is shifted back to the origin.
-            ww, vw = Vw[k]
-            wv, vv = Vv[k]
-            vw_c = _add(vw, _cross(ww, c))
-            vv_c = _add(vv, _cross(wv, c))
-            Lw, Lv = _sym_apply(Icm, ww) if ww is not None else None, _sym_apply(Icm, wv) if wv is not None else None
-            lin = _add(_cross(ww, vv_c), _cross(wv, vw_c))  # m (ω^w × v^v_c + ω^v × v^w_c) / m
-            ang = _add(_cross(ww, Lv), _cross(wv, Lw))
-            if acc[k] is not None:
-                al, a0 = acc[k]
-                lin = _add(lin, _add(a0, _cross(al, c)))
-                ang = _add(ang, None if al is None else _sym_apply(Icm, al))
-            if lin is None and ang is None:
-                continue
-            lin = _scale(m, lin)
-            f[k] = (_add(ang, _cross(c, lin)), lin)
+            # At the centre of mass, world axes: the velocities of the point c, then the body's
+            # I a + V^w ×* I V^v + V^v ×* I V^w (the v_c × v_c terms cancel), its moment shifted
+            # back to the origin.
+            (ww, vw), (wv, vv), (al, a0) = Vw[k], Vv[k], acc[k]
+            vw_c = _vadd(vw, _cross(ww, c))
+            vv_c = _vadd(vv, _cross(wv, c))
+            lin = _vadd(_vadd(_cross(ww, vv_c), _cross(wv, vw_c)), _vadd(a0, _cross(al, c)))
+            ang = _vadd(_vadd(_cross(ww, _sym_apply(Icm, wv)), _cross(wv, _sym_apply(Icm, ww))), _sym_apply(Icm, al))
+            lin = _vscale(m, lin)
+            f[k] = (_vadd(ang, _cross(c, lin)), lin)
+        f = _barrier(f, "forces", one)
         for k in reversed(range(n)):
             par = self.parent[k]
-            if par >= 0 and f[k] is not None:
+            if par >= 0:
                 f[par] = _madd(f[par], f[k])
         shape = self._shape(q)
-        out = []
-        for k in range(n):
-            tau = None if f[k] is None else _mdot(S[k], f[k])
-            out.append(self._full(None if tau is None else 0.5 * tau, shape))
-        return out
+        return _barrier([self._full(_mul(0.5, _mdot(S[k], f[k])), shape) for k in range(n)], "C", one)
 
     def _weights(self, R, p):
-        """Per link: world first moment of its subtree's weight G and the weight W (gravcomp applied)."""
-        n = self.dof
-        G, W = [None] * n, [None] * n
-        for k in range(n):
+        """Per link: world first moment G of its weight and the weight W (gravcomp applied)."""
+        G, W = [], []
+        for k in range(self.dof):
             if self.massless[k]:
+                G.append(list(ZERO))
+                W.append(None)
                 continue
-            W[k] = self.grav_mass[k]
-            G[k] = _add(_scale(W[k], p[k]), _matvec(R[k], [self.grav_com[k, i] for i in range(3)]))
+            W.append(self._get("grav_mass", k))
+            G.append(_vadd(_vscale(W[k], p[k]), _matvec(R[k], self._vec("grav_com", k))))
         return G, W
 
     def gravity_entries(self, q):
@@ -472,22 +563,19 @@ class TreeRobot(AbstractRobot):
         G, W = self._weights(R, p)
         for k in reversed(range(n)):
             par = self.parent[k]
-            if par >= 0 and G[k] is not None:
-                G[par] = _add(G[par], G[k])
-                W[par] = _add_scalars(W[par], W[k])
-        g = [self.gravity_acc[i] for i in range(3)]
+            if par >= 0:
+                G[par] = _vadd(G[par], G[k])
+                W[par] = _add(W[par], W[k])
+        g = [self._get("gravity_acc", i) for i in range(3)]
         shape = self._shape(q)
         out = []
         for k in range(n):
-            gk = None
-            if G[k] is not None:
-                axis = S[k][1] if self.slide[k] else S[k][0]
-                if self.slide[k]:  # −a · (W g)
-                    gk = -W[k] * _dot(axis, g)
-                else:  # −a · ((G − W p) × g)
-                    gk = -_dot(axis, _cross(_sub(G[k], _scale(W[k], p[k])), g))
-            gk = _add_scalars(gk, self.stiffness[k] * (q[k] - self.springref[k]))
-            out.append(self._full(gk, shape))
+            if self.slide[k]:  # −a · (W g)
+                gk = _neg(_mul(W[k], _dot(S[k][1], g)))
+            else:  # −a · ((G − W p) × g)
+                gk = _neg(_dot(S[k][0], _cross(_vsub(G[k], _vscale(W[k], p[k])), g)))
+            spring = _mul(self._get("stiffness", k), _sub(q[k], self._get("springref", k)))
+            out.append(self._full(_add(gk, spring), shape))
         return out
 
     # ------------------------------------------------------------------ one robot, arrays
@@ -505,13 +593,12 @@ class TreeRobot(AbstractRobot):
         """V(q) = −gᵀ Σ_b m_b (1 − gravcomp_b) c_b + ½ Σ_k k_k (q_k − q_spring,k)², with ∇V = g(q)."""
         R, p, _ = self._frames(q)
         G, _ = self._weights(R, p)
-        g = [self.gravity_acc[i] for i in range(3)]
-        V = jnp.zeros(self._shape(q), self.dtype)
+        g = [self._get("gravity_acc", i) for i in range(3)]
+        V = None
         for k in range(self.dof):
-            if G[k] is not None:
-                V = V - _dot(G[k], g)
-            V = V + 0.5 * self.stiffness[k] * (q[k] - self.springref[k]) ** 2
-        return V
+            dq = _sub(q[k], self._get("springref", k))
+            V = _sum(V, _neg(_dot(G[k], g)), _mul(_mul(0.5, self._get("stiffness", k)), _mul(dq, dq)))
+        return self._full(V, self._shape(q))
 
     def scaled(self, factor):
         """Masses, rotational inertias and armature multiplied by ``factor`` (as MJXRobot.scaled)."""
