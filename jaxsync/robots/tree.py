@@ -179,25 +179,6 @@ def _mdot(s, f):
 
 _MZERO = (ZERO, ZERO)
 
-import os as _os
-_BARRIERS = set(_os.environ.get("TREE_BARRIERS", "").split(","))
-
-
-def _barrier(tree, where, one):
-    """Materialize the slab leaves of ``tree`` once (see below), keeping constants and parameters."""
-    if where not in _BARRIERS or one is None:
-        return tree
-    leaves, treedef = jax.tree_util.tree_flatten(tree, is_leaf=lambda x: x is None)
-    shape = jnp.shape(one)
-    idx = [i for i, x in enumerate(leaves) if x is not None and not isinstance(x, float) and jnp.shape(x) == shape]
-    if not idx:
-        return tree
-    stacked = jnp.stack([leaves[i] for i in idx]) / one
-    for j, i in enumerate(idx):
-        leaves[i] = stacked[j]
-    return jax.tree_util.tree_unflatten(treedef, leaves)
-
-
 # ----------------------------------------------------------------------------- load time (NumPy, float64)
 
 
@@ -298,13 +279,17 @@ def tree_arrays(m):
         inertia.append([Ik[0, 0], Ik[1, 1], Ik[2, 2], Ik[0, 1], Ik[0, 2], Ik[1, 2]])
         gmass.append(sum(p[3] for p in parts))
         gcom.append(sum((p[3] * p[1] for p in parts), np.zeros(3)))
+    # Component-major (the link axis last, before any batch axes the engine appends): a component
+    # such as rot[0, 2] is then one (n, ...) array, indexed on leading axes only.
     arrays = dict(
-        rot=_snap(np.array(rot).reshape(n, 3, 3), 1.0, signs=True), pos=_snap(np.array(pos).reshape(n, 3), _SNAP_LENGTH),
-        link_mass=np.array(mass), com=_snap(np.array(com).reshape(n, 3), _SNAP_LENGTH),
-        inertia=np.stack([_snap(np.asarray(I), max(np.max(np.abs(I)), 1e-300)) for I in inertia]).reshape(n, 6),
+        rot=_snap(np.array(rot).reshape(n, 3, 3), 1.0, signs=True).transpose(1, 2, 0),
+        pos=_snap(np.array(pos).reshape(n, 3), _SNAP_LENGTH).T,
+        link_mass=np.array(mass), com=_snap(np.array(com).reshape(n, 3), _SNAP_LENGTH).T,
+        inertia=np.stack([_snap(np.asarray(I), max(np.max(np.abs(I)), 1e-300)) for I in inertia]).reshape(n, 6).T,
         armature=np.array(m.dof_armature, np.float64),
         stiffness=np.array(m.jnt_stiffness, np.float64) * spring_on, springref=np.array(m.qpos_spring, np.float64),
-        grav_mass=np.array(gmass), grav_com=_snap(np.array(gcom).reshape(n, 3), _SNAP_LENGTH * max(max(gmass, default=0.0), 1.0)),
+        grav_mass=np.array(gmass),
+        grav_com=_snap(np.array(gcom).reshape(n, 3), _SNAP_LENGTH * max(max(gmass, default=0.0), 1.0)).T,
         gravity_acc=np.array(m.opt.gravity, np.float64) * gravity_on,
     )
     pattern = tuple(_pattern(arrays[k], signs=(k == "rot")) for k in _LEAVES)
@@ -343,20 +328,33 @@ def _pattern(a, signs):
 # ----------------------------------------------------------------------------- the robot
 
 
+def _tree_matrices(parent):
+    """Static 0/1 matrices of the tree: up[k, j] = 1 if j is k or an ancestor of k; down = upᵀ."""
+    n = len(parent)
+    up = np.zeros((n, n))
+    for k in range(n):
+        j = k
+        while j >= 0:
+            up[k, j] = 1.0
+            j = parent[j]
+    return up, up.T.copy()
+
+
 @pytree_dataclass
 class TreeRobot(AbstractRobot):
     """A fully actuated hinge/slide MJCF robot in closed form over its kinematic tree (module docstring)."""
 
-    rot: jnp.ndarray  # (n, 3, 3) joint frame in the parent link's frame
-    pos: jnp.ndarray  # (n, 3) its origin (on the joint axis)
+    # Component-major: the link axis (n) comes after the components.
+    rot: jnp.ndarray  # (3, 3, n) joint frame in the parent link's frame
+    pos: jnp.ndarray  # (3, n) its origin (on the joint axis)
     link_mass: jnp.ndarray  # (n,)
-    com: jnp.ndarray  # (n, 3) centre of mass, link frame
-    inertia: jnp.ndarray  # (n, 6) about the centre of mass, link axes: xx yy zz xy xz yz
+    com: jnp.ndarray  # (3, n) centre of mass, link frame
+    inertia: jnp.ndarray  # (6, n) about the centre of mass, link axes: xx yy zz xy xz yz
     armature: jnp.ndarray  # (n,)
     stiffness: jnp.ndarray  # (n,)
     springref: jnp.ndarray  # (n,) qpos_spring
     grav_mass: jnp.ndarray  # (n,) weight mass m (1 − gravcomp)
-    grav_com: jnp.ndarray  # (n, 3) its first moment, link frame
+    grav_com: jnp.ndarray  # (3, n) its first moment, link frame
     gravity_acc: jnp.ndarray  # (3,) the model's gravity (zero when disabled)
     parent: tuple = static_field(default=())  # parent link, −1 for the world
     slide: tuple = static_field(default=())  # joint kind per link: True slide, False hinge
@@ -365,13 +363,16 @@ class TreeRobot(AbstractRobot):
     # is (exact zeros; ±1 in rotations) or None where the array's value is used.  Entries that are
     # structural are not read: gradients with respect to them are zero; ``scaled`` keeps them.
     pattern: tuple = static_field(default=())
+    # Which evaluator runs (see _per_link / _over_links below); both compute the same M, C v, g.
+    vectorized: bool = static_field(default=False)
     dof: int = static_field(default=1)
     name: str = static_field(default="mjcf")
 
     joint_major = True  # the *_entries methods broadcast over trailing batch axes
 
     @classmethod
-    def from_mjmodel(cls, m, dtype=jnp.float32, key="robot.file", armature=None, gravity=None, drop_damping=False, name="mjcf"):
+    def from_mjmodel(cls, m, dtype=jnp.float32, key="robot.file", armature=None, gravity=None, drop_damping=False, name="mjcf",
+                     vectorized=None):
         """Check a mujoco.MjModel (as MJXRobot does) and read its tree; returns one robot."""
         from jaxsync.robots.mjx import check_mjmodel
 
@@ -388,7 +389,10 @@ class TreeRobot(AbstractRobot):
         if why is not None:
             raise JaxsyncError(f"{key}: the tree backend cannot simulate this model: {why}; set robot.backend = \"mjx\"")
         arrays, static = tree_arrays(m)
-        return cls(**{k: jnp.asarray(v, dtype) for k, v in arrays.items()}, **static, dof=int(m.nv), name=name)
+        if vectorized is None:
+            vectorized = _default_vectorized(int(m.nv))
+        return cls(**{k: jnp.asarray(v, dtype) for k, v in arrays.items()}, **static, vectorized=bool(vectorized),
+                   dof=int(m.nv), name=name)
 
     @classmethod
     def from_file(cls, file, dtype=jnp.float32, key="robot.file", **kwargs):
@@ -402,10 +406,11 @@ class TreeRobot(AbstractRobot):
     def dtype(self):
         return self.link_mass.dtype
 
-    # ------------------------------------------------------------------ evaluation on slabs
+    # ------------------------------------------------------------------ parameters
 
-    def _get(self, name, *idx):
-        """One entry of a data field: its structural constant, or the (batched) array entry."""
+    def _entry(self, name, *idx):
+        """One entry of a data field (component indices, then the link): its structural constant,
+        or the array entry (batched: with the engine's trailing axes)."""
         c = self.pattern[_LEAVES.index(name)]
         for i in idx:
             c = c[i]
@@ -413,48 +418,15 @@ class TreeRobot(AbstractRobot):
             return getattr(self, name)[idx]
         return None if c == 0.0 else c
 
-    def _vec(self, name, k, size=3):
-        return [self._get(name, k, i) for i in range(size)]
-
-    @staticmethod
-    def _one(q):
-        return q[0] * 0.0 + 1.0
-
-    def _frames(self, q, one=None):
-        """Per link: world rotation R (3 rows), origin p and motion subspace S = (ω-part, v-part)."""
-        R, p, S = [], [], []
-        # one sincos per hinge: the only transcendentals
-        trig = _barrier([None if self.slide[k] else list(sincos(q[k])) for k in range(self.dof)], "sincos", one)
-        for k in range(self.dof):
-            F = [[self._get("rot", k, i, j) for j in range(3)] for i in range(3)]
-            t = self._vec("pos", k)
-            par = self.parent[k]
-            if par < 0:
-                A, o = F, t
-            else:
-                A, o = _matmul(R[par], F), _vadd(p[par], _matvec(R[par], t))
-            axis = [A[i][2] for i in range(3)]
-            if self.slide[k]:
-                Rk, o = A, _vadd(o, _vscale(q[k], axis))
-                S.append((list(ZERO), axis))
-            else:
-                c, s = trig[k]
-                Rk = [[_add(_mul(c, A[i][0]), _mul(s, A[i][1])), _sub(_mul(c, A[i][1]), _mul(s, A[i][0])), A[i][2]] for i in range(3)]
-                S.append((axis, _cross(o, axis)))
-            R.append(Rk)
-            p.append(o)
-        return _barrier((R, p, S), "frames", one)
-
-    def _bodies(self, R, p, one=None):
-        """Per massive link: (m, centre of mass c, inertia about c in world axes (6)); None if massless."""
-        out = []
-        for k in range(self.dof):
-            if self.massless[k]:
-                out.append(None)
-                continue
-            c = _vadd(p[k], _matvec(R[k], self._vec("com", k)))
-            out.append((self._get("link_mass", k), c, _rotate_sym(R[k], self._vec("inertia", k, 6))))
-        return _barrier(out, "bodies", one)
+    def _component(self, name, *idx):
+        """One component over all links, an (n, ...) array; a structural constant when every
+        link shares it."""
+        c = self.pattern[_LEAVES.index(name)]
+        for i in idx:
+            c = c[i]
+        if all(x is not None and x == c[0] for x in c):
+            return None if c[0] == 0.0 else c[0]
+        return getattr(self, name)[idx] if idx else getattr(self, name)
 
     def _shape(self, q):
         return jnp.broadcast_shapes(jnp.shape(q[0]), jnp.shape(self.link_mass[0]))
@@ -464,121 +436,25 @@ class TreeRobot(AbstractRobot):
             return jnp.full(shape, x or 0.0, self.dtype)
         return jnp.broadcast_to(x, shape)
 
+    # ------------------------------------------------------------------ the contract
+
     def mass_entries(self, q):
         """M(q) by the composite-rigid-body algorithm in world coordinates (Featherstone ch. 6)."""
-        n = self.dof
-        one = self._one(q)
-        R, p, S = self._frames(q, one)
-        # Spatial inertia about the world origin: mass m, first moment h = m c, rotational I0.
-        Ic = [None] * n
-        for k, body in enumerate(self._bodies(R, p, one)):
-            if body is None:
-                continue
-            m, c, Icm = body
-            h = _vscale(m, c)
-            hc = [_mul(h[i], c[i]) for i in range(3)]
-            I0 = [_sum(Icm[0], hc[1], hc[2]), _sum(Icm[1], hc[0], hc[2]), _sum(Icm[2], hc[0], hc[1]),
-                  _sub(Icm[3], _mul(h[0], c[1])), _sub(Icm[4], _mul(h[0], c[2])), _sub(Icm[5], _mul(h[1], c[2]))]
-            Ic[k] = (m, h, I0)
-        for k in reversed(range(n)):  # composite inertias: children are numbered after parents
-            par = self.parent[k]
-            if par >= 0 and Ic[k] is not None:
-                Ic[par] = Ic[k] if Ic[par] is None else (
-                    _add(Ic[par][0], Ic[k][0]), _vadd(Ic[par][1], Ic[k][1]), _vadd(Ic[par][2], Ic[k][2]))
-        Ic = _barrier(Ic, "composite", one)
+        M = (self._over_links_mass if self.vectorized else self._per_link_mass)(q)
         shape = self._shape(q)
-        M = [[None] * n for _ in range(n)]
-        for k in range(n):
-            if Ic[k] is not None:
-                m, h, I0 = Ic[k]
-                w, v = S[k]
-                # F = Ic S: n = I0 ω + h × v, f = m v − h × ω
-                F = (_vadd(_sym_apply(I0, w), _cross(h, v)), _vadd(_vscale(m, v), _cross(w, h)))
-                j = k
-                while j >= 0:
-                    M[j][k] = _mdot(S[j], F)
-                    j = self.parent[j]
-            M[k][k] = _add(M[k][k], self._get("armature", k))
-        M = _barrier(M, "M", one)
-        for j in range(n):
-            for k in range(j):
-                M[j][k] = M[k][j]
-        return [[self._full(M[j][k], shape) for k in range(n)] for j in range(n)]
+        return [[self._full(x, shape) for x in row] for row in M]
 
     def coriolis_entries(self, q, qd, v):
         """C(q, q̇) v, Christoffel form: the symmetric bilinear recursive Newton-Euler (module docstring)."""
-        n = self.dof
-        one = self._one(q)
-        R, p, S = self._frames(q, one)
-        bodies = self._bodies(R, p, one)
-        Vw, Vv, acc, f = [None] * n, [None] * n, [None] * n, [None] * n
-        for k in range(n):
-            par = self.parent[k]
-            Vw_par, Vv_par, acc_par = (_MZERO, _MZERO, _MZERO) if par < 0 else (Vw[par], Vv[par], acc[par])
-            # a_k = a_parent + (v_k V^w_parent + w_k V^v_parent) × S_k   (S_k × S_k = 0)
-            mix = _madd(_mscale(v[k], Vw_par), _mscale(qd[k], Vv_par))
-            acc[k] = _madd(acc_par, _mcross(mix, S[k]))
-            Vw[k] = _madd(Vw_par, _mscale(qd[k], S[k]))
-            Vv[k] = _madd(Vv_par, _mscale(v[k], S[k]))
-        Vw, Vv, acc = _barrier((Vw, Vv, acc), "velocities", one)
-        for k in range(n):
-            if bodies[k] is None:
-                f[k] = _MZERO
-                continue
-            m, c, Icm = bodies[k]
-            # At the centre of mass, world axes: the velocities of the point c, then the body's
-            # I a + V^w ×* I V^v + V^v ×* I V^w (the v_c × v_c terms cancel), its moment shifted
-            # back to the origin.
-            (ww, vw), (wv, vv), (al, a0) = Vw[k], Vv[k], acc[k]
-            vw_c = _vadd(vw, _cross(ww, c))
-            vv_c = _vadd(vv, _cross(wv, c))
-            lin = _vadd(_vadd(_cross(ww, vv_c), _cross(wv, vw_c)), _vadd(a0, _cross(al, c)))
-            ang = _vadd(_vadd(_cross(ww, _sym_apply(Icm, wv)), _cross(wv, _sym_apply(Icm, ww))), _sym_apply(Icm, al))
-            lin = _vscale(m, lin)
-            f[k] = (_vadd(ang, _cross(c, lin)), lin)
-        f = _barrier(f, "forces", one)
-        for k in reversed(range(n)):
-            par = self.parent[k]
-            if par >= 0:
-                f[par] = _madd(f[par], f[k])
+        cv = (self._over_links_coriolis if self.vectorized else self._per_link_coriolis)(q, qd, v)
         shape = self._shape(q)
-        return _barrier([self._full(_mul(0.5, _mdot(S[k], f[k])), shape) for k in range(n)], "C", one)
-
-    def _weights(self, R, p):
-        """Per link: world first moment G of its weight and the weight W (gravcomp applied)."""
-        G, W = [], []
-        for k in range(self.dof):
-            if self.massless[k]:
-                G.append(list(ZERO))
-                W.append(None)
-                continue
-            W.append(self._get("grav_mass", k))
-            G.append(_vadd(_vscale(W[k], p[k]), _matvec(R[k], self._vec("grav_com", k))))
-        return G, W
+        return [self._full(x, shape) for x in cv]
 
     def gravity_entries(self, q):
         """g(q): gravity on the compensated weights plus joint springs (MuJoCo's bias − passive at rest)."""
-        n = self.dof
-        R, p, S = self._frames(q)
-        G, W = self._weights(R, p)
-        for k in reversed(range(n)):
-            par = self.parent[k]
-            if par >= 0:
-                G[par] = _vadd(G[par], G[k])
-                W[par] = _add(W[par], W[k])
-        g = [self._get("gravity_acc", i) for i in range(3)]
+        g = (self._over_links_gravity if self.vectorized else self._per_link_gravity)(q)
         shape = self._shape(q)
-        out = []
-        for k in range(n):
-            if self.slide[k]:  # −a · (W g)
-                gk = _neg(_mul(W[k], _dot(S[k][1], g)))
-            else:  # −a · ((G − W p) × g)
-                gk = _neg(_dot(S[k][0], _cross(_vsub(G[k], _vscale(W[k], p[k])), g)))
-            spring = _mul(self._get("stiffness", k), _sub(q[k], self._get("springref", k)))
-            out.append(self._full(_add(gk, spring), shape))
-        return out
-
-    # ------------------------------------------------------------------ one robot, arrays
+        return [self._full(x, shape) for x in g]
 
     def mass(self, q):
         return jnp.stack([jnp.stack(row) for row in self.mass_entries(q)])
@@ -591,16 +467,315 @@ class TreeRobot(AbstractRobot):
 
     def potential(self, q):
         """V(q) = −gᵀ Σ_b m_b (1 − gravcomp_b) c_b + ½ Σ_k k_k (q_k − q_spring,k)², with ∇V = g(q)."""
-        R, p, _ = self._frames(q)
-        G, _ = self._weights(R, p)
-        g = [self._get("gravity_acc", i) for i in range(3)]
+        R, p, _ = self._per_link_frames(q)
+        G, _ = self._per_link_weights(R, p)
+        g = [self._entry("gravity_acc", i) for i in range(3)]
         V = None
         for k in range(self.dof):
-            dq = _sub(q[k], self._get("springref", k))
-            V = _sum(V, _neg(_dot(G[k], g)), _mul(_mul(0.5, self._get("stiffness", k)), _mul(dq, dq)))
+            dq = _sub(q[k], self._entry("springref", k))
+            V = _sum(V, _neg(_dot(G[k], g)), _mul(_mul(0.5, self._entry("stiffness", k)), _mul(dq, dq)))
         return self._full(V, self._shape(q))
 
     def scaled(self, factor):
         """Masses, rotational inertias and armature multiplied by ``factor`` (as MJXRobot.scaled)."""
         f = jnp.asarray(factor, self.dtype)
         return replace(self, **{k: getattr(self, k) * f for k in _SCALED})
+
+    # ------------------------------------------------------------------ evaluator 1: per link
+    # The recursions unrolled over the static tree, every quantity a Python list of slabs, one
+    # scalar per link and component: structural zeros and ±1 of each link fold at trace time.
+    # Smallest arithmetic; the program grows with the number of links.
+
+    def _per_link_frames(self, q):
+        """Per link: world rotation R (3 rows), origin p and motion subspace S = (ω-part, v-part)."""
+        R, p, S = [], [], []
+        for k in range(self.dof):
+            F = [[self._entry("rot", i, j, k) for j in range(3)] for i in range(3)]
+            t = [self._entry("pos", i, k) for i in range(3)]
+            par = self.parent[k]
+            if par < 0:
+                A, o = F, t
+            else:
+                A, o = _matmul(R[par], F), _vadd(p[par], _matvec(R[par], t))
+            axis = [A[i][2] for i in range(3)]
+            if self.slide[k]:
+                Rk, o = A, _vadd(o, _vscale(q[k], axis))
+                S.append((list(ZERO), axis))
+            else:
+                c, s = sincos(q[k])  # the link's only transcendental pair
+                Rk = [[_add(_mul(c, A[i][0]), _mul(s, A[i][1])), _sub(_mul(c, A[i][1]), _mul(s, A[i][0])), A[i][2]] for i in range(3)]
+                S.append((axis, _cross(o, axis)))
+            R.append(Rk)
+            p.append(o)
+        return R, p, S
+
+    def _per_link_bodies(self, R, p):
+        """Per link: (m, centre of mass c, inertia about c in world axes (6)); None if massless."""
+        out = []
+        for k in range(self.dof):
+            if self.massless[k]:
+                out.append(None)
+                continue
+            c = _vadd(p[k], _matvec(R[k], [self._entry("com", i, k) for i in range(3)]))
+            out.append((self._entry("link_mass", k), c, _rotate_sym(R[k], [self._entry("inertia", i, k) for i in range(6)])))
+        return out
+
+    def _per_link_mass(self, q):
+        n = self.dof
+        R, p, S = self._per_link_frames(q)
+        # Spatial inertia about the world origin: mass m, first moment h = m c, rotational I0.
+        Ic = [None] * n
+        for k, body in enumerate(self._per_link_bodies(R, p)):
+            if body is not None:
+                Ic[k] = _origin_inertia(*body)
+        for k in reversed(range(n)):  # composite inertias: children are numbered after parents
+            par = self.parent[k]
+            if par >= 0 and Ic[k] is not None:
+                Ic[par] = Ic[k] if Ic[par] is None else (
+                    _add(Ic[par][0], Ic[k][0]), _vadd(Ic[par][1], Ic[k][1]), _vadd(Ic[par][2], Ic[k][2]))
+        M = [[None] * n for _ in range(n)]
+        for k in range(n):
+            if Ic[k] is not None:
+                F = _inertia_apply(Ic[k], S[k])
+                j = k
+                while j >= 0:
+                    M[j][k] = M[k][j] = _mdot(S[j], F)
+                    j = self.parent[j]
+            M[k][k] = _add(M[k][k], self._entry("armature", k))
+        return M
+
+    def _per_link_coriolis(self, q, qd, v):
+        n = self.dof
+        R, p, S = self._per_link_frames(q)
+        bodies = self._per_link_bodies(R, p)
+        Vw, Vv, acc, f = [None] * n, [None] * n, [None] * n, [None] * n
+        for k in range(n):
+            par = self.parent[k]
+            Vw_par, Vv_par, acc_par = (_MZERO, _MZERO, _MZERO) if par < 0 else (Vw[par], Vv[par], acc[par])
+            # a_k = a_parent + (v_k V^w_parent + w_k V^v_parent) × S_k   (S_k × S_k = 0)
+            mix = _madd(_mscale(v[k], Vw_par), _mscale(qd[k], Vv_par))
+            acc[k] = _madd(acc_par, _mcross(mix, S[k]))
+            Vw[k] = _madd(Vw_par, _mscale(qd[k], S[k]))
+            Vv[k] = _madd(Vv_par, _mscale(v[k], S[k]))
+            f[k] = _MZERO if bodies[k] is None else _body_force(bodies[k], Vw[k], Vv[k], acc[k])
+        for k in reversed(range(n)):
+            par = self.parent[k]
+            if par >= 0:
+                f[par] = _madd(f[par], f[k])
+        return [_mul(0.5, _mdot(S[k], f[k])) for k in range(n)]
+
+    def _per_link_weights(self, R, p):
+        """Per link: world first moment G of its weight and the weight W (gravcomp applied)."""
+        G, W = [], []
+        for k in range(self.dof):
+            if self.massless[k]:
+                G.append(list(ZERO))
+                W.append(None)
+                continue
+            W.append(self._entry("grav_mass", k))
+            G.append(_vadd(_vscale(W[k], p[k]), _matvec(R[k], [self._entry("grav_com", i, k) for i in range(3)])))
+        return G, W
+
+    def _per_link_gravity(self, q):
+        n = self.dof
+        R, p, S = self._per_link_frames(q)
+        G, W = self._per_link_weights(R, p)
+        for k in reversed(range(n)):
+            par = self.parent[k]
+            if par >= 0:
+                G[par] = _vadd(G[par], G[k])
+                W[par] = _add(W[par], W[k])
+        g = [self._entry("gravity_acc", i) for i in range(3)]
+        out = []
+        for k in range(n):
+            if self.slide[k]:  # −a · (W g)
+                gk = _neg(_mul(W[k], _dot(S[k][1], g)))
+            else:  # −a · ((G − W p) × g)
+                gk = _neg(_dot(S[k][0], _cross(_vsub(G[k], _vscale(W[k], p[k])), g)))
+            out.append(_add(gk, _mul(self._entry("stiffness", k), _sub(q[k], self._entry("springref", k)))))
+        return out
+
+    # ------------------------------------------------------------------ evaluator 2: over links
+    # The same algorithms with every link of one component in one (n, ...) array: the program no
+    # longer grows with the number of links (XLA compiles a 7-link tree in a fraction of the
+    # time, see benchmarks/README.md).  Sums over subtrees and paths are products with the static
+    # 0/1 tree matrices; world frames come from the joint frames by pointer jumping (each round
+    # composes every link with the ancestor 2^r links up, ⌈log2 depth⌉ rounds).  Structural
+    # constants fold where all links share them.
+
+    def _lead(self, q):
+        return (self.dof,) + (1,) * (jnp.ndim(q) - 1)
+
+    def _const(self, values, q):
+        """A static per-link constant (n,) as an array that broadcasts against q."""
+        return jnp.asarray(np.reshape(np.asarray(values, np.float64), self._lead(q)), self.dtype)
+
+    def _tree_sum(self, xs, mat, q):
+        """Σ_j mat[k, j] x_j for every component x of ``xs`` (None: zero), along the link axis."""
+        live = [i for i, x in enumerate(xs) if x is not None]
+        if not live:
+            return list(xs)
+        vals = [xs[i] if not isinstance(xs[i], float) else self._const(np.full(self.dof, xs[i]), q) for i in live]
+        shape = jnp.broadcast_shapes(*(jnp.shape(x) for x in vals))
+        stacked = jnp.stack([jnp.broadcast_to(x, shape) for x in vals])
+        summed = jnp.einsum("kj,cj...->ck...", jnp.asarray(mat, self.dtype), stacked)
+        out = list(xs)
+        for j, i in enumerate(live):
+            out[i] = summed[j]
+        return out
+
+    def _over_links_frames(self, q):
+        """World rotation R, origin p and motion subspace S of every link, each component (n, ...)."""
+        n = self.dof
+        hinge = [not x for x in self.slide]
+        F = [[self._component("rot", i, j) for j in range(3)] for i in range(3)]
+        t = [self._component("pos", i) for i in range(3)]
+        if any(hinge):
+            c, s = sincos(q)  # one pair for every joint at once
+            if not all(hinge):
+                c = jnp.where(self._const(self.slide, q) > 0, 1.0, c)
+                s = jnp.where(self._const(self.slide, q) > 0, 0.0, s)
+            R = [[_add(_mul(c, F[i][0]), _mul(s, F[i][1])), _sub(_mul(c, F[i][1]), _mul(s, F[i][0])), F[i][2]] for i in range(3)]
+        else:
+            R = F
+        if any(self.slide):
+            dq = q if all(self.slide) else q * self._const(self.slide, q)
+            t = _vadd(t, _vscale(dq, [F[i][2] for i in range(3)]))
+        # Pointer jumping: (R, p)_k ← (R, p)_{a(k)} ∘ (R, p)_k, a(k) ← a(a(k)), until every
+        # transform reaches the world.
+        p = t
+        anc = list(self.parent)
+        while any(a >= 0 for a in anc):
+            Ra = [[self._gather(R[i][j], anc, 1.0 if i == j else None, q) for j in range(3)] for i in range(3)]
+            pa = [self._gather(p[i], anc, None, q) for i in range(3)]
+            p = _vadd(pa, _matvec(Ra, p))
+            R = _matmul(Ra, R)
+            anc = [anc[a] if a >= 0 else -1 for a in anc]
+        axis = [R[i][2] for i in range(3)]
+        pa = _cross(p, axis)
+        if all(hinge):
+            S = (axis, pa)
+        else:
+            h, sl = self._const(hinge, q), self._const(self.slide, q)
+            S = (_vscale(h, axis), _vadd(_vscale(h, pa), _vscale(sl, axis)))
+        return R, p, S
+
+    def _gather(self, x, idx, fill, q):
+        """x of link idx[k] for every link k, ``fill`` (a constant) where idx[k] < 0 (the world)."""
+        none = [i < 0 for i in idx]
+        if x is None or isinstance(x, float):
+            vals = [fill if w else x for w in none]
+            if all(v == vals[0] for v in vals):
+                return vals[0]
+            return self._const([v or 0.0 for v in vals], q)
+        g = jnp.take(x, np.maximum(np.asarray(idx), 0), axis=0)
+        if any(none):
+            g = jnp.where(self._const(none, q) > 0, fill or 0.0, g)
+        return g
+
+    def _over_links_bodies(self, R, p):
+        m = self._component("link_mass")
+        c = _vadd(p, _matvec(R, [self._component("com", i) for i in range(3)]))
+        return m, c, _rotate_sym(R, [self._component("inertia", i) for i in range(6)])
+
+    def _over_links_mass(self, q):
+        n = self.dof
+        up, down = _tree_matrices(self.parent)
+        R, p, S = self._over_links_frames(q)
+        m, h, I0 = _origin_inertia(*self._over_links_bodies(R, p))
+        summed = self._tree_sum([m, *h, *I0], down, q)
+        F = _inertia_apply((summed[0], summed[1:4], summed[4:10]), S)
+        # M_jk = S_j · F_k for j an ancestor of k (or k): all pairs at once, read where needed.
+        pairs = _sum(*(_mul(_link_axis(x, 1), _link_axis(y, 0)) for x, y in zip(S[0] + S[1], F[0] + F[1])))
+        arm = self._component("armature")
+        M = [[None] * n for _ in range(n)]
+        for k in range(n):
+            for j in range(n):
+                if up[k, j]:
+                    M[j][k] = M[k][j] = None if pairs is None else pairs[j, k]
+            M[k][k] = _add(M[k][k], None if arm is None else (arm if isinstance(arm, float) else arm[k]))
+        return M
+
+    def _over_links_coriolis(self, q, qd, v):
+        up, down = _tree_matrices(self.parent)
+        R, p, S = self._over_links_frames(q)
+        body = self._over_links_bodies(R, p)
+        Sw, Sv = _mscale(qd, S), _mscale(v, S)
+        vel = self._tree_sum(Sw[0] + Sw[1] + Sv[0] + Sv[1], up, q)
+        Vw, Vv = (vel[0:3], vel[3:6]), (vel[6:9], vel[9:12])
+        # a_k = Σ_{j ⪯ k} (v_j V^w_parent(j) + w_j V^v_parent(j)) × S_j, V_parent(j) = V_j − S_j q̇_j
+        mix = _madd(_mscale(v, _msub(Vw, Sw)), _mscale(qd, _msub(Vv, Sv)))
+        X = _mcross(mix, S)
+        acc = self._tree_sum(X[0] + X[1], up, q)
+        f = _body_force(body, Vw, Vv, (acc[0:3], acc[3:6]))
+        Fs = self._tree_sum(f[0] + f[1], down, q)
+        tau = _mul(0.5, _mdot(S, (Fs[0:3], Fs[3:6])))
+        return [None if tau is None else (tau if isinstance(tau, float) else tau[k]) for k in range(self.dof)]
+
+    def _over_links_gravity(self, q):
+        up, down = _tree_matrices(self.parent)
+        R, p, S = self._over_links_frames(q)
+        W = self._component("grav_mass")
+        G = _vadd(_vscale(W, p), _matvec(R, [self._component("grav_com", i) for i in range(3)]))
+        summed = self._tree_sum([W, *G], down, q)
+        W, G = summed[0], summed[1:4]
+        g = [self._entry("gravity_acc", i) for i in range(3)]
+        hinge = _neg(_dot(S[0], _cross(_vsub(G, _vscale(W, p)), g)))  # −a · ((G − W p) × g)
+        out = hinge
+        if any(self.slide):
+            slide = _neg(_mul(W, _dot(S[1], g)))  # −a · (W g)
+            out = _add(_mul(self._const([not x for x in self.slide], q), hinge), _mul(self._const(self.slide, q), slide))
+        out = _add(out, _mul(self._component("stiffness"), _sub(q, self._component("springref"))))
+        return [None if out is None else (out if isinstance(out, float) else out[k]) for k in range(self.dof)]
+
+
+def _default_vectorized(dof):
+    # Chosen by measurement (benchmarks/README.md, "MJCF tree backend"): per link is fastest to run
+    # and to compile for small trees; over links compiles a 7-link arm several times faster.
+    return dof > VECTORIZE_ABOVE
+
+
+VECTORIZE_ABOVE = 3
+
+
+def _link_axis(x, axis):
+    """x (n, ...) with a new axis inserted after (axis=1) or before (axis=0) the link axis."""
+    if x is None or isinstance(x, float):
+        return x
+    return x[:, None] if axis == 1 else x[None]
+
+
+def _msub(a, b):
+    return (_vsub(a[0], b[0]), _vsub(a[1], b[1]))
+
+
+def _origin_inertia(m, c, Icm):
+    """(m, h = m c, I0): a body's spatial inertia about the world origin, from m, c and I about c."""
+    h = _vscale(m, c)
+    hc = [_mul(h[i], c[i]) for i in range(3)]
+    I0 = [_sum(Icm[0], hc[1], hc[2]), _sum(Icm[1], hc[0], hc[2]), _sum(Icm[2], hc[0], hc[1]),
+          _sub(Icm[3], _mul(h[0], c[1])), _sub(Icm[4], _mul(h[0], c[2])), _sub(Icm[5], _mul(h[1], c[2]))]
+    return m, h, I0
+
+
+def _inertia_apply(inertia, s):
+    """I s for a spatial inertia (m, h, I0) about the origin and a motion s = (ω, v): (I0 ω + h × v, m v + ω × h)."""
+    m, h, I0 = inertia
+    w, v = s
+    return (_vadd(_sym_apply(I0, w), _cross(h, v)), _vadd(_vscale(m, v), _cross(w, h)))
+
+
+def _body_force(body, Vw, Vv, acc):
+    """I a + V^w ×* I V^v + V^v ×* I V^w of one body (m, c, I about c), as a force about the origin.
+
+    Evaluated at the centre of mass with world axes, where the v_c × v_c terms cancel: with
+    v_c = v + ω × c,  f = m (ω^w × v^v_c + ω^v × v^w_c + a_0 + α × c),
+    n_c = ω^w × I ω^v + ω^v × I ω^w + I α, and the moment about the origin n = n_c + c × f.
+    """
+    m, c, Icm = body
+    (ww, vw), (wv, vv), (al, a0) = Vw, Vv, acc
+    vw_c = _vadd(vw, _cross(ww, c))
+    vv_c = _vadd(vv, _cross(wv, c))
+    lin = _vscale(m, _vadd(_vadd(_cross(ww, vv_c), _cross(wv, vw_c)), _vadd(a0, _cross(al, c))))
+    ang = _vadd(_vadd(_cross(ww, _sym_apply(Icm, wv)), _cross(wv, _sym_apply(Icm, ww))), _sym_apply(Icm, al))
+    return (_vadd(ang, _cross(c, lin)), lin)
