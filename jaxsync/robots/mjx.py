@@ -34,7 +34,6 @@ import contextlib
 import copy
 import importlib.resources
 import io
-import math
 import pathlib
 
 import jax
@@ -56,7 +55,7 @@ with contextlib.redirect_stdout(io.StringIO()):
 # fusion emitters turn MJX's unrolled body-tree code for a 7-link chain into a program ~50x
 # slower per call (Panda mass matrix: 6-12 ms instead of 0.13 ms) and slower to compile; the
 # classic emitters do not (on the closed forms they are 6-20 % slower with RK4, so the command
-# sets the flag only for MJCF scenarios: _cli_run._setup_jax).  The same effect
+# sets the flag only for MJCF scenarios: jaxsync.cli.setup.setup_jax).  The same effect
 # process-wide: XLA_FLAGS=--xla_cpu_use_fusion_emitters=false, set before JAX starts.
 XLA_CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 
@@ -392,7 +391,7 @@ BACKENDS = ("tree", "mjx")
 
 
 def build_robot(spec, dtype, where):
-    """ROBOT_BUILDERS["mjcf"]: one TreeRobot or MJXRobot from a scenario's robot table (keys file, backend, params)."""
+    """robot.model = "mjcf": one TreeRobot (robot.backend = "tree", the default) or MJXRobot ("mjx") from a scenario's robot table."""
     if jnp.dtype(dtype) == jnp.float64 and not jax.config.jax_enable_x64:
         raise JaxsyncError("sim.dtype = 'float64' needs 64-bit JAX: call jax.config.update('jax_enable_x64', True) first")
     backend = spec.get("backend", "tree")
@@ -434,50 +433,3 @@ def build_robot(spec, dtype, where):
         raise JaxsyncError(f"scenario key '{where}.backend' = 'tree' (the default) cannot simulate {spec['file']!r}: {why}; set {where}.backend = 'mjx'")
     return tree.TreeRobot.from_mjmodel(m, dtype, key, name=name, **kwargs)
 
-
-def _register():
-    from jaxsync import scenario
-
-    scenario.ROBOT_BUILDERS["mjcf"] = build_robot
-
-
-_register()
-
-
-# ----------------------------------------------------------------------------- measurement
-
-
-def compare_backends(scenario="four-robot", mjx_scenario="four-robot-mjx", overrides=(), repeats=3, options=XLA_CPU_OPTIONS):
-    """Compile time and robot-steps/s of a closed-form scenario and its MJX twin, measured in one run.
-
-    For benchmarks/: returns {"closed": {...}, "mjx": {...}, "ratio": {...}} with compile_s (lower +
-    compile of the batched rollout), run_s (best of ``repeats``, blocked on the outputs) and
-    robot_steps_per_s; ``options`` are the XLA compiler options of both top-level jits.  Persistent
-    compilation caching, if wanted, is the caller's choice (jax.config compilation_cache_dir).
-    """
-    import time
-
-    from jaxsync import scenario as S
-    from jaxsync import sim
-
-    out = {}
-    for label, name in (("closed", scenario), ("mjx", mjx_scenario)):
-        sc = S.build(S.load(name, list(overrides)))
-        args = (sc.network, sc.cfg, sc.x0, sc.dist)
-        t0 = time.perf_counter()
-        compiled = jax.jit(sim._rollout_batch).lower(*args).compile(compiler_options=dict(options or {}))
-        compile_s = time.perf_counter() - t0
-        jax.block_until_ready(compiled(*args))
-        best = math.inf
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            jax.block_until_ready(compiled(*args))
-            best = min(best, time.perf_counter() - t0)
-        robots = sum(g.p for g in sc.network.groups)
-        out[label] = dict(scenario=name, compile_s=compile_s, run_s=best, seeds=sc.seeds, robots=robots, steps=sc.cfg.steps,
-                          robot_steps_per_s=sc.seeds * robots * sc.cfg.steps / best)
-    out["ratio"] = dict(
-        compile_mjx_over_closed=out["mjx"]["compile_s"] / out["closed"]["compile_s"],
-        speed_closed_over_mjx=out["closed"]["robot_steps_per_s"] / out["mjx"]["robot_steps_per_s"],
-    )
-    return out

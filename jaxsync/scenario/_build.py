@@ -1,0 +1,272 @@
+"""A scenario dict → arrays: validate every key, build the Network and SimConfig, draw the seeds.
+
+``build`` turns the dict into a Network, a SimConfig and the sampled initial states and
+disturbances of every seed (``sample``: seed k of a scenario always draws the same state).
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+import importlib
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsync.control import concurrent as _concurrent
+from jaxsync.control import extension as _extensions
+from jaxsync.control import Gains
+from jaxsync.errors import JaxsyncError
+from jaxsync.graphs import GRAPH_KINDS, make_graph, schedule
+from jaxsync.reference import Reference
+from jaxsync.robots import MODELS, stack
+from jaxsync.sim import INTEGRATORS, Disturbance, Group, Network, SimConfig, State
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+    """Everything a rollout needs, plus the dict it came from."""
+
+    spec: dict
+    network: Network
+    cfg: SimConfig
+    x0: State  # leading seed axis (B,)
+    dist: tuple  # per group Disturbance with leading seed axis, or None
+    dtype: object
+    seeds: int
+    seed: int = 0  # sim.seed: the base of every per-seed key (seed_keys)
+    sampling: tuple = ()  # (inits, dists) so that sample(network, *sampling, n, seed, dtype, offset) draws more seeds
+
+
+def _get(d, key, default, where):
+    v = d.get(key, default)
+    if v is None:
+        raise JaxsyncError(f"scenario key '{where}.{key}' is required")
+    return v
+
+
+def _number(v, where, positive=False, integer=False):
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise JaxsyncError(f"scenario key '{where}' must be a number; got {v!r}")
+    if integer and int(v) != v:
+        raise JaxsyncError(f"scenario key '{where}' must be an integer; got {v!r}")
+    if not math.isfinite(v) or (positive and v <= 0):
+        raise JaxsyncError(f"scenario key '{where}' must be {'a positive' if positive else 'a finite'} number; got {v!r}")
+    return int(v) if integer else float(v)
+
+
+def _per_joint(v, n, where, p=None):
+    """A number, an (n,) list, or (when p is given) a (p, n) list → float64 array (p, n) or (n,)."""
+    a = np.asarray(v, np.float64) if not isinstance(v, str) else None
+    if a is None or a.dtype == object:
+        raise JaxsyncError(f"scenario key '{where}' must be numbers; got {v!r}")
+    if not np.all(np.isfinite(a)):
+        raise JaxsyncError(f"scenario key '{where}' holds NaN or infinite values: {a.tolist()}")
+    if a.ndim == 0:
+        a = np.full((n,), float(a))
+    if p is None:
+        if a.shape != (n,):
+            raise JaxsyncError(f"scenario key '{where}' must be a number or {n} per-joint values; got shape {list(a.shape)}")
+        return a
+    if a.shape == (n,):
+        return np.broadcast_to(a, (p, n)).copy()
+    if a.shape != (p, n):
+        raise JaxsyncError(f"scenario key '{where}' must be a number, {n} per-joint values or a {p}×{n} array; got shape {list(a.shape)}")
+    return a
+
+
+ROBOT_BUILDERS = {}  # model name -> callable(spec: dict, dtype, where) -> one robot (a user's own backends)
+
+
+# model name -> module whose ``build_robot`` builds it; imported on first use (mujoco is optional)
+_LAZY_BACKENDS = {"mjcf": "jaxsync.robots.mjx"}
+
+
+def _build_robot(spec, dtype, where):
+    model = spec.get("model")
+    if model in _LAZY_BACKENDS and model not in ROBOT_BUILDERS:
+        ROBOT_BUILDERS[model] = importlib.import_module(_LAZY_BACKENDS[model]).build_robot
+    if model in ROBOT_BUILDERS:
+        return ROBOT_BUILDERS[model](spec, dtype, where)
+    if model not in MODELS:
+        known = sorted(set(MODELS) | set(ROBOT_BUILDERS))
+        raise JaxsyncError(f"scenario key '{where}.model' = {model!r} is not a known robot; expected one of {', '.join(known)}")
+    if "backend" in spec:
+        raise JaxsyncError(f"scenario key '{where}.backend' applies to MJCF robots only ({where}.model = 'mjcf'); remove it for model {model!r}")
+    params = dict(spec.get("params", {}))
+    cls = MODELS[model]
+    try:
+        if model == "point-mass":
+            dof = _number(params.pop("dof", 2), f"{where}.params.dof", positive=True, integer=True)
+            m = params.pop("m", 1.0)
+            if params:
+                raise JaxsyncError(f"unknown point-mass parameter(s) {sorted(params)}; expected dof, m")
+            m_arr = _per_joint(m, dof, f"{where}.params.m")
+            if np.any(m_arr <= 0):
+                raise JaxsyncError(f"scenario key '{where}.params.m' must be positive; got {m_arr.tolist()}")
+            return cls.create(dof=dof, m=m_arr, dtype=dtype)
+        for k, v in params.items():
+            _number(v, f"{where}.params.{k}", positive=(k != "delta_e"))
+        return cls.create(dtype=dtype, **params)
+    except ValueError as err:
+        raise JaxsyncError(f"{where}.params: {err}") from None
+
+
+def _build_graph(spec, p, dtype, where):
+    if "schedule" in spec:
+        sched = spec["schedule"]
+        if not isinstance(sched, list) or not sched:
+            raise JaxsyncError(f"scenario key '{where}.schedule' must be a list of {{t = …, kind = …}} tables")
+        graphs, times = [], []
+        for k, item in enumerate(sched):
+            if not isinstance(item, dict) or "t" not in item:
+                raise JaxsyncError(f"scenario key '{where}.schedule.{k}' must be a table with a switch time 't'")
+            sub = {kk: vv for kk, vv in item.items() if kk != "t"}
+            graphs.append(_build_graph(sub, p, dtype, f"{where}.schedule.{k}"))
+            times.append(_number(item["t"], f"{where}.schedule.{k}.t"))
+        return schedule(graphs, times, dtype)
+    kind = spec.get("kind", "ring")
+    if kind not in GRAPH_KINDS:
+        raise JaxsyncError(f"scenario key '{where}.kind' = {kind!r}; expected one of {', '.join(GRAPH_KINDS)}")
+    edges = spec.get("edges")
+    if kind == "edges" and edges is None:
+        raise JaxsyncError(f"scenario key '{where}.edges' is required when kind = 'edges'")
+    try:
+        return make_graph(kind, p, edges=edges, weights=spec.get("weights"), directed=bool(spec.get("directed", True)), dtype=dtype)
+    except JaxsyncError as err:  # name the scenario key (e.g. an edge to a robot the group does not have)
+        raise JaxsyncError(f"scenario key '{where}': {err}") from None
+
+
+_TOP_GROUP_KEYS = ("robot", "graph", "gains", "initial", "disturbance", "law", "adaptive", "inhibition", "delay", "follow")
+
+
+def _group_specs(d):
+    if "groups" in d:
+        for k in _TOP_GROUP_KEYS:
+            if k in d:
+                raise JaxsyncError(f"scenario has both [[groups]] and a top-level [{k}] table; put '{k}' inside each group")
+        return [(g, f"groups.{i}") for i, g in enumerate(d["groups"])]
+    top = {k: d[k] for k in _TOP_GROUP_KEYS if k in d}
+    return [(top, "")]
+
+
+def _pfx(where, key):
+    return f"{where}.{key}" if where else key
+
+
+def build(d, draw=True):
+    """Validate a scenario dict and build its arrays (see the README for every key).
+
+    ``draw=False`` skips sampling the seeds (x0 and dist are None; ``sampling`` still holds
+    what scenario.sample needs): a sweep validates many grid points and draws seeds itself.
+    """
+    sim = d.get("sim", {})
+    dtype_name = sim.get("dtype", "float32")
+    if dtype_name not in ("float32", "float64"):
+        raise JaxsyncError(f"scenario key 'sim.dtype' = {dtype_name!r}; expected 'float32' or 'float64'")
+    if dtype_name == "float64" and not jax.config.jax_enable_x64:
+        raise JaxsyncError("sim.dtype = 'float64' needs 64-bit JAX: call jax.config.update('jax_enable_x64', True) first (the jaxsync command does this for you)")
+    dtype = jnp.float64 if dtype_name == "float64" else jnp.float32
+    dt = _number(sim.get("dt", 0.01), "sim.dt", positive=True)
+    duration = _number(sim.get("duration", 10.0), "sim.duration", positive=True)
+    integrator = sim.get("integrator", "rk4")
+    if integrator not in INTEGRATORS:
+        raise JaxsyncError(f"scenario key 'sim.integrator' = {integrator!r}; expected one of {', '.join(INTEGRATORS)}")
+    seeds = _number(sim.get("seeds", 16), "sim.seeds", positive=True, integer=True)
+    seed = _number(sim.get("seed", 0), "sim.seed", integer=True)
+    log_every = _number(sim.get("log_every", 1), "sim.log_every", positive=True, integer=True)
+    steps = int(round(duration / dt))
+    steps = max(log_every, (steps // log_every) * log_every)
+
+    ref_q = _get(d.get("reference", {}), "q", None, "reference")
+    if not isinstance(ref_q, list) or not ref_q:
+        raise JaxsyncError(f"scenario key 'reference.q' must be a list of per-joint expressions of t; got {ref_q!r}")
+    reference = Reference.create(ref_q)
+    n_ref = reference.dof
+
+    groups, inits, dists = [], [], []
+    for g, (spec, where) in enumerate(_group_specs(d)):
+        rspec = spec.get("robot", {})
+        count = _number(_get(rspec, "count", None, _pfx(where, "robot")), _pfx(where, "robot.count"), positive=True, integer=True)
+        base = _build_robot(rspec, dtype, _pfx(where, "robot"))
+        n = base.dof
+        if n != n_ref and "follow" not in spec:  # a follower group's reference comes through its map
+            raise JaxsyncError(f"{_pfx(where, 'robot')}: robot has {n} joints but reference.q has {n_ref} expressions")
+        scale = np.asarray(rspec.get("scale", 1.0), np.float64)
+        if scale.ndim == 0:
+            scale = np.full((count,), float(scale))
+        if scale.shape != (count,) or np.any(scale <= 0) or not np.all(np.isfinite(scale)):
+            raise JaxsyncError(f"scenario key '{_pfx(where, 'robot.scale')}' must be a positive number or {count} positive per-robot factors; got {rspec.get('scale')!r}")
+        robots = stack([base if s == 1.0 else base.scaled(float(s)) for s in scale])
+        graph = _build_graph(spec.get("graph", {}), count, dtype, _pfx(where, "graph"))
+        gspec = spec.get("gains", {})
+        gains = Gains.create(
+            n,
+            _get(gspec, "k1", None, _pfx(where, "gains")),
+            _get(gspec, "k2", 0.0, _pfx(where, "gains")),
+            _get(gspec, "lam", 1.0 if spec.get("law") == "velocity" else None, _pfx(where, "gains")),  # Λ unused by law velocity
+            gspec.get("mask"),
+            dtype=dtype,
+            key=_pfx(where, "gains"),
+        )
+        ext = _extensions.from_spec(spec, where, g, robots, graph, gains, groups, dt, steps * dt, dtype)
+        groups.append(Group(robots=robots, graph=graph, gains=gains, name=str(spec.get("name", f"group{g}")), ext=ext))
+        ispec = spec.get("initial", {})
+        w = _pfx(where, "initial")
+        q_follow = None
+        if ext is not None and ext.follow is not None and "q" not in ispec:  # start around the map of the senders' start
+            src = ext.follow.group
+            src_center = inits[src]["q"] if inits[src]["q"] is not None else np.broadcast_to(
+                np.asarray(reference.position(jnp.asarray(0.0, dtype)), np.float64), (groups[src].p, groups[src].dof))
+            q_follow = _concurrent.nominal_center(ext.follow, src_center, dtype)
+        inits.append(dict(
+            q=q_follow if "q" not in ispec else _per_joint(ispec["q"], n, f"{w}.q", p=count),
+            qd=None if "qd" not in ispec else _per_joint(ispec["qd"], n, f"{w}.qd", p=count),
+            q_spread=_per_joint(ispec.get("q_spread", 0.0), n, f"{w}.q_spread"),
+            qd_spread=_per_joint(ispec.get("qd_spread", 0.0), n, f"{w}.qd_spread"),
+        ))
+        dspec = spec.get("disturbance", {})
+        w = _pfx(where, "disturbance")
+        amp = _per_joint(dspec.get("amplitude", 0.0), n, f"{w}.amplitude")
+        wmin = _number(dspec.get("omega_min", 0.5), f"{w}.omega_min", positive=True)
+        wmax = _number(dspec.get("omega_max", 5.0), f"{w}.omega_max", positive=True)
+        if wmax < wmin:
+            raise JaxsyncError(f"scenario key '{w}.omega_max' = {wmax} must be >= omega_min = {wmin}")
+        dists.append(None if not np.any(amp) else (amp, wmin, wmax))
+
+    network = Network(groups=tuple(groups), reference=reference)
+    cfg = SimConfig(dt=jnp.asarray(dt, dtype), steps=steps, integrator=integrator, log_every=log_every)
+    x0, dist = sample(network, inits, dists, seeds, seed, dtype) if draw else (None, None)
+    return Scenario(spec=copy.deepcopy(d), network=network, cfg=cfg, x0=x0, dist=dist, dtype=dtype, seeds=seeds,
+                    seed=seed, sampling=(tuple(inits), tuple(dists)))
+
+
+def seed_keys(seed, seeds, offset=0):
+    """Deterministic per-seed keys: seed index k always gets fold_in(PRNGKey(seed), k)."""
+    base = jax.random.PRNGKey(seed)
+    return jax.vmap(lambda k: jax.random.fold_in(base, k))(jnp.arange(offset, offset + seeds))
+
+
+def sample(network, inits, dists, seeds, seed, dtype, offset=0):
+    """Initial states and disturbances of seeds offset … offset + seeds − 1."""
+    keys = seed_keys(seed, seeds, offset)
+    q_des0 = np.asarray(network.reference.position(jnp.asarray(0.0, dtype)), np.float64)
+    qs, qds, ds = [], [], []
+    for g, (group, init, dist) in enumerate(zip(network.groups, inits, dists)):
+        p, n = group.p, group.dof
+        kq, kv, ka, kb = (jax.vmap(lambda k: jax.random.fold_in(k, 4 * g + j))(keys) for j in range(4))
+        q_center = np.broadcast_to(q_des0, (p, n)) if init["q"] is None else init["q"]
+        qd_center = np.zeros((p, n)) if init["qd"] is None else init["qd"]
+        uq = jax.vmap(lambda k: jax.random.uniform(k, (p, n), dtype, -1.0, 1.0))(kq)
+        uv = jax.vmap(lambda k: jax.random.uniform(k, (p, n), dtype, -1.0, 1.0))(kv)
+        qs.append(jnp.asarray(q_center, dtype) + uq * jnp.asarray(init["q_spread"], dtype))
+        qds.append(jnp.asarray(qd_center, dtype) + uv * jnp.asarray(init["qd_spread"], dtype))
+        if dist is None:
+            ds.append(None)
+        else:
+            amp, wmin, wmax = dist
+            om = jax.vmap(lambda k: jax.random.uniform(k, (p, n), dtype, wmin, wmax))(ka)
+            ph = jax.vmap(lambda k: jax.random.uniform(k, (p, n), dtype, 0.0, 2 * math.pi))(kb)
+            ds.append(Disturbance(amp=jnp.broadcast_to(jnp.asarray(amp, dtype), (seeds, p, n)), omega=om, phase=ph))
+    return State(q=tuple(qs), qd=tuple(qds)), (tuple(ds) if any(x is not None for x in ds) else None)
