@@ -24,6 +24,12 @@ def explicit(robots):
     return bool(getattr(type(robots), "explicit_dynamics", False))
 
 
+def scan_stages(robots):
+    """True for robots whose evaluation is large enough to run RK4's stages as one lax.scan
+    (sim.integrate): MJX and MJCF trees (class flag ``scan_stages``), so the program holds it once."""
+    return explicit(robots) or bool(getattr(type(robots), "scan_stages", False))
+
+
 def to_slabs(robots, batched=None):
     """Stacked leaves (p, *r) → (*r, p, 1) for joint-major robots; batched leaves (B, p, *r) → (*r, p, B).
 

@@ -328,23 +328,30 @@ def _pattern(a, signs):
 # ----------------------------------------------------------------------------- the robot
 
 
-def _tree_matrices(parent):
-    """Static 0/1 matrices of the tree: up[k, j] = 1 if j is k or an ancestor of k; down = upᵀ."""
-    n = len(parent)
-    up = np.zeros((n, n))
-    for k in range(n):
-        j = k
-        while j >= 0:
-            up[k, j] = 1.0
-            j = parent[j]
-    return up, up.T.copy()
+def _once(tree, one):
+    """Every slab of ``tree`` divided by ``one`` (a runtime 1.0): computed once, not per consumer.
+
+    XLA:CPU has no multi-output fusion: an elementwise value used by several fusions is fused
+    into, and recomputed by, each of them (it does so for cos and sin too).  Over a 7-link tree
+    every M entry and every step of the engine's Cholesky solve would recompute the kinematics.
+    A division is an op XLA never duplicates, so its result is stored once and read; by an exact
+    1.0 it changes no value (x / 1 = x) and no derivative.  Applied at the layers of the
+    algorithms (sines, frames, bodies, velocities, forces, outputs); measured in
+    benchmarks/README.md ("MJCF tree backend").  Constants and parameter-only values pass.
+    """
+    shape = jnp.shape(one)
+
+    def f(x):
+        return x / one if x is not None and not isinstance(x, float) and jnp.shape(x) == shape else x
+
+    return jax.tree_util.tree_map(f, tree, is_leaf=lambda x: x is None)
 
 
 @pytree_dataclass
 class TreeRobot(AbstractRobot):
     """A fully actuated hinge/slide MJCF robot in closed form over its kinematic tree (module docstring)."""
 
-    # Component-major: the link axis (n) comes after the components.
+    # Component-major: the link axis (n) after the components, so every entry used is rot[i, j, k].
     rot: jnp.ndarray  # (3, 3, n) joint frame in the parent link's frame
     pos: jnp.ndarray  # (3, n) its origin (on the joint axis)
     link_mass: jnp.ndarray  # (n,)
@@ -363,16 +370,16 @@ class TreeRobot(AbstractRobot):
     # is (exact zeros; ±1 in rotations) or None where the array's value is used.  Entries that are
     # structural are not read: gradients with respect to them are zero; ``scaled`` keeps them.
     pattern: tuple = static_field(default=())
-    # Which evaluator runs (see _per_link / _over_links below); both compute the same M, C v, g.
-    vectorized: bool = static_field(default=False)
     dof: int = static_field(default=1)
     name: str = static_field(default="mjcf")
 
     joint_major = True  # the *_entries methods broadcast over trailing batch axes
+    # RK4's four stages as one lax.scan (robots/_batched.scan_stages): the tree's evaluation then
+    # appears once in the program; measured to compile 2-5x faster at the same run time.
+    scan_stages = True
 
     @classmethod
-    def from_mjmodel(cls, m, dtype=jnp.float32, key="robot.file", armature=None, gravity=None, drop_damping=False, name="mjcf",
-                     vectorized=None):
+    def from_mjmodel(cls, m, dtype=jnp.float32, key="robot.file", armature=None, gravity=None, drop_damping=False, name="mjcf"):
         """Check a mujoco.MjModel (as MJXRobot does) and read its tree; returns one robot."""
         from jaxsync.robots.mjx import check_mjmodel
 
@@ -387,12 +394,9 @@ class TreeRobot(AbstractRobot):
         check_mjmodel(m, key, drop_damping=drop_damping)
         why = unsupported_reason(m)
         if why is not None:
-            raise JaxsyncError(f"{key}: the tree backend cannot simulate this model: {why}; set robot.backend = \"mjx\"")
+            raise JaxsyncError(f"{key}: the tree backend cannot simulate this model: {why}; set robot.backend = 'mjx'")
         arrays, static = tree_arrays(m)
-        if vectorized is None:
-            vectorized = _default_vectorized(int(m.nv))
-        return cls(**{k: jnp.asarray(v, dtype) for k, v in arrays.items()}, **static, vectorized=bool(vectorized),
-                   dof=int(m.nv), name=name)
+        return cls(**{k: jnp.asarray(v, dtype) for k, v in arrays.items()}, **static, dof=int(m.nv), name=name)
 
     @classmethod
     def from_file(cls, file, dtype=jnp.float32, key="robot.file", **kwargs):
@@ -406,7 +410,7 @@ class TreeRobot(AbstractRobot):
     def dtype(self):
         return self.link_mass.dtype
 
-    # ------------------------------------------------------------------ parameters
+    # ------------------------------------------------------------------ parameters and slabs
 
     def _entry(self, name, *idx):
         """One entry of a data field (component indices, then the link): its structural constant,
@@ -418,15 +422,8 @@ class TreeRobot(AbstractRobot):
             return getattr(self, name)[idx]
         return None if c == 0.0 else c
 
-    def _component(self, name, *idx):
-        """One component over all links, an (n, ...) array; a structural constant when every
-        link shares it."""
-        c = self.pattern[_LEAVES.index(name)]
-        for i in idx:
-            c = c[i]
-        if all(x is not None and x == c[0] for x in c):
-            return None if c[0] == 0.0 else c[0]
-        return getattr(self, name)[idx] if idx else getattr(self, name)
+    def _vec(self, name, k, size=3):
+        return [self._entry(name, i, k) for i in range(size)]
 
     def _shape(self, q):
         return jnp.broadcast_shapes(jnp.shape(q[0]), jnp.shape(self.link_mass[0]))
@@ -436,25 +433,129 @@ class TreeRobot(AbstractRobot):
             return jnp.full(shape, x or 0.0, self.dtype)
         return jnp.broadcast_to(x, shape)
 
+    @staticmethod
+    def _one(q):
+        return q[0] * 0.0 + 1.0  # a 1.0 XLA cannot fold (x · 0 is not folded for floats)
+
+    # ------------------------------------------------------------------ kinematics
+
+    def _frames(self, q, one):
+        """Per link: world rotation R (3 rows), origin p and motion subspace S = (ω-part, v-part)."""
+        trig = _once([None if self.slide[k] else list(sincos(q[k])) for k in range(self.dof)], one)  # one pair per hinge
+        R, p, S = [], [], []
+        for k in range(self.dof):
+            F = [[self._entry("rot", i, j, k) for j in range(3)] for i in range(3)]
+            t = self._vec("pos", k)
+            par = self.parent[k]
+            if par < 0:
+                A, o = F, t
+            else:
+                A, o = _matmul(R[par], F), _vadd(p[par], _matvec(R[par], t))
+            axis = [A[i][2] for i in range(3)]
+            if self.slide[k]:
+                Rk, o = A, _vadd(o, _vscale(q[k], axis))
+                S.append((list(ZERO), axis))
+            else:
+                c, s = trig[k]
+                Rk = [[_add(_mul(c, A[i][0]), _mul(s, A[i][1])), _sub(_mul(c, A[i][1]), _mul(s, A[i][0])), A[i][2]] for i in range(3)]
+                S.append((axis, _cross(o, axis)))
+            R.append(Rk)
+            p.append(o)
+        return _once((R, p, S), one)
+
+    def _bodies(self, R, p, one):
+        """Per link: (m, centre of mass c, inertia about c in world axes (6)); None if massless."""
+        out = []
+        for k in range(self.dof):
+            if self.massless[k]:
+                out.append(None)
+                continue
+            c = _vadd(p[k], _matvec(R[k], self._vec("com", k)))
+            out.append((self._entry("link_mass", k), c, _rotate_sym(R[k], self._vec("inertia", k, 6))))
+        return _once(out, one)
+
+    def _weights(self, R, p):
+        """Per link: world first moment G of its weight and the weight W (gravcomp applied)."""
+        G, W = [], []
+        for k in range(self.dof):
+            if self.massless[k]:
+                G.append(list(ZERO))
+                W.append(None)
+                continue
+            W.append(self._entry("grav_mass", k))
+            G.append(_vadd(_vscale(W[k], p[k]), _matvec(R[k], self._vec("grav_com", k))))
+        return G, W
+
     # ------------------------------------------------------------------ the contract
 
     def mass_entries(self, q):
         """M(q) by the composite-rigid-body algorithm in world coordinates (Featherstone ch. 6)."""
-        M = (self._over_links_mass if self.vectorized else self._per_link_mass)(q)
+        n = self.dof
+        one = self._one(q)
+        R, p, S = self._frames(q, one)
+        # Spatial inertia about the world origin (m, h = m c, I0), summed over each subtree.
+        Ic = [None if body is None else _origin_inertia(*body) for body in self._bodies(R, p, one)]
+        for k in reversed(range(n)):  # children are numbered after their parents
+            par = self.parent[k]
+            if par >= 0 and Ic[k] is not None:
+                Ic[par] = Ic[k] if Ic[par] is None else (
+                    _add(Ic[par][0], Ic[k][0]), _vadd(Ic[par][1], Ic[k][1]), _vadd(Ic[par][2], Ic[k][2]))
+        M = [[None] * n for _ in range(n)]
+        for k in range(n):
+            if Ic[k] is not None:
+                F = _inertia_apply(Ic[k], S[k])  # the force that moves subtree k along joint k
+                j = k
+                while j >= 0:  # M_jk = S_j · Ic_k S_k for j = k and every ancestor j of k
+                    M[j][k] = M[k][j] = _mdot(S[j], F)
+                    j = self.parent[j]
+            M[k][k] = _add(M[k][k], self._entry("armature", k))
         shape = self._shape(q)
-        return [[self._full(x, shape) for x in row] for row in M]
+        return _once([[self._full(x, shape) for x in row] for row in M], one)
 
     def coriolis_entries(self, q, qd, v):
         """C(q, q̇) v, Christoffel form: the symmetric bilinear recursive Newton-Euler (module docstring)."""
-        cv = (self._over_links_coriolis if self.vectorized else self._per_link_coriolis)(q, qd, v)
+        n = self.dof
+        one = self._one(q)
+        R, p, S = self._frames(q, one)
+        bodies = self._bodies(R, p, one)
+        Vw, Vv, acc = [None] * n, [None] * n, [None] * n
+        for k in range(n):
+            par = self.parent[k]
+            Vw_par, Vv_par, acc_par = (_MZERO, _MZERO, _MZERO) if par < 0 else (Vw[par], Vv[par], acc[par])
+            # a_k = a_parent + (v_k V^w_parent + w_k V^v_parent) × S_k   (S_k × S_k = 0)
+            mix = _madd(_mscale(v[k], Vw_par), _mscale(qd[k], Vv_par))
+            acc[k] = _madd(acc_par, _mcross(mix, S[k]))
+            Vw[k] = _madd(Vw_par, _mscale(qd[k], S[k]))
+            Vv[k] = _madd(Vv_par, _mscale(v[k], S[k]))
+        Vw, Vv, acc = _once((Vw, Vv, acc), one)
+        f = _once([_MZERO if bodies[k] is None else _body_force(bodies[k], Vw[k], Vv[k], acc[k]) for k in range(n)], one)
+        for k in reversed(range(n)):
+            par = self.parent[k]
+            if par >= 0:
+                f[par] = _madd(f[par], f[k])
         shape = self._shape(q)
-        return [self._full(x, shape) for x in cv]
+        return _once([self._full(_mul(0.5, _mdot(S[k], f[k])), shape) for k in range(n)], one)
 
     def gravity_entries(self, q):
         """g(q): gravity on the compensated weights plus joint springs (MuJoCo's bias − passive at rest)."""
-        g = (self._over_links_gravity if self.vectorized else self._per_link_gravity)(q)
+        n = self.dof
+        R, p, S = self._frames(q, self._one(q))
+        G, W = self._weights(R, p)
+        for k in reversed(range(n)):
+            par = self.parent[k]
+            if par >= 0:
+                G[par] = _vadd(G[par], G[k])
+                W[par] = _add(W[par], W[k])
+        g = [self._entry("gravity_acc", i) for i in range(3)]
         shape = self._shape(q)
-        return [self._full(x, shape) for x in g]
+        out = []
+        for k in range(n):
+            if self.slide[k]:  # −a · (W g)
+                gk = _neg(_mul(W[k], _dot(S[k][1], g)))
+            else:  # −a · ((G − W p) × g)
+                gk = _neg(_dot(S[k][0], _cross(_vsub(G[k], _vscale(W[k], p[k])), g)))
+            out.append(self._full(_add(gk, _mul(self._entry("stiffness", k), _sub(q[k], self._entry("springref", k)))), shape))
+        return out
 
     def mass(self, q):
         return jnp.stack([jnp.stack(row) for row in self.mass_entries(q)])
@@ -467,8 +568,8 @@ class TreeRobot(AbstractRobot):
 
     def potential(self, q):
         """V(q) = −gᵀ Σ_b m_b (1 − gravcomp_b) c_b + ½ Σ_k k_k (q_k − q_spring,k)², with ∇V = g(q)."""
-        R, p, _ = self._per_link_frames(q)
-        G, _ = self._per_link_weights(R, p)
+        R, p, _ = self._frames(q, self._one(q))
+        G, _ = self._weights(R, p)
         g = [self._entry("gravity_acc", i) for i in range(3)]
         V = None
         for k in range(self.dof):
@@ -480,273 +581,6 @@ class TreeRobot(AbstractRobot):
         """Masses, rotational inertias and armature multiplied by ``factor`` (as MJXRobot.scaled)."""
         f = jnp.asarray(factor, self.dtype)
         return replace(self, **{k: getattr(self, k) * f for k in _SCALED})
-
-    # ------------------------------------------------------------------ evaluator 1: per link
-    # The recursions unrolled over the static tree, every quantity a Python list of slabs, one
-    # scalar per link and component: structural zeros and ±1 of each link fold at trace time.
-    # Smallest arithmetic; the program grows with the number of links.
-
-    def _per_link_frames(self, q):
-        """Per link: world rotation R (3 rows), origin p and motion subspace S = (ω-part, v-part)."""
-        R, p, S = [], [], []
-        for k in range(self.dof):
-            F = [[self._entry("rot", i, j, k) for j in range(3)] for i in range(3)]
-            t = [self._entry("pos", i, k) for i in range(3)]
-            par = self.parent[k]
-            if par < 0:
-                A, o = F, t
-            else:
-                A, o = _matmul(R[par], F), _vadd(p[par], _matvec(R[par], t))
-            axis = [A[i][2] for i in range(3)]
-            if self.slide[k]:
-                Rk, o = A, _vadd(o, _vscale(q[k], axis))
-                S.append((list(ZERO), axis))
-            else:
-                c, s = sincos(q[k])  # the link's only transcendental pair
-                Rk = [[_add(_mul(c, A[i][0]), _mul(s, A[i][1])), _sub(_mul(c, A[i][1]), _mul(s, A[i][0])), A[i][2]] for i in range(3)]
-                S.append((axis, _cross(o, axis)))
-            R.append(Rk)
-            p.append(o)
-        return R, p, S
-
-    def _per_link_bodies(self, R, p):
-        """Per link: (m, centre of mass c, inertia about c in world axes (6)); None if massless."""
-        out = []
-        for k in range(self.dof):
-            if self.massless[k]:
-                out.append(None)
-                continue
-            c = _vadd(p[k], _matvec(R[k], [self._entry("com", i, k) for i in range(3)]))
-            out.append((self._entry("link_mass", k), c, _rotate_sym(R[k], [self._entry("inertia", i, k) for i in range(6)])))
-        return out
-
-    def _per_link_mass(self, q):
-        n = self.dof
-        R, p, S = self._per_link_frames(q)
-        # Spatial inertia about the world origin: mass m, first moment h = m c, rotational I0.
-        Ic = [None] * n
-        for k, body in enumerate(self._per_link_bodies(R, p)):
-            if body is not None:
-                Ic[k] = _origin_inertia(*body)
-        for k in reversed(range(n)):  # composite inertias: children are numbered after parents
-            par = self.parent[k]
-            if par >= 0 and Ic[k] is not None:
-                Ic[par] = Ic[k] if Ic[par] is None else (
-                    _add(Ic[par][0], Ic[k][0]), _vadd(Ic[par][1], Ic[k][1]), _vadd(Ic[par][2], Ic[k][2]))
-        M = [[None] * n for _ in range(n)]
-        for k in range(n):
-            if Ic[k] is not None:
-                F = _inertia_apply(Ic[k], S[k])
-                j = k
-                while j >= 0:
-                    M[j][k] = M[k][j] = _mdot(S[j], F)
-                    j = self.parent[j]
-            M[k][k] = _add(M[k][k], self._entry("armature", k))
-        return M
-
-    def _per_link_coriolis(self, q, qd, v):
-        n = self.dof
-        R, p, S = self._per_link_frames(q)
-        bodies = self._per_link_bodies(R, p)
-        Vw, Vv, acc, f = [None] * n, [None] * n, [None] * n, [None] * n
-        for k in range(n):
-            par = self.parent[k]
-            Vw_par, Vv_par, acc_par = (_MZERO, _MZERO, _MZERO) if par < 0 else (Vw[par], Vv[par], acc[par])
-            # a_k = a_parent + (v_k V^w_parent + w_k V^v_parent) × S_k   (S_k × S_k = 0)
-            mix = _madd(_mscale(v[k], Vw_par), _mscale(qd[k], Vv_par))
-            acc[k] = _madd(acc_par, _mcross(mix, S[k]))
-            Vw[k] = _madd(Vw_par, _mscale(qd[k], S[k]))
-            Vv[k] = _madd(Vv_par, _mscale(v[k], S[k]))
-            f[k] = _MZERO if bodies[k] is None else _body_force(bodies[k], Vw[k], Vv[k], acc[k])
-        for k in reversed(range(n)):
-            par = self.parent[k]
-            if par >= 0:
-                f[par] = _madd(f[par], f[k])
-        return [_mul(0.5, _mdot(S[k], f[k])) for k in range(n)]
-
-    def _per_link_weights(self, R, p):
-        """Per link: world first moment G of its weight and the weight W (gravcomp applied)."""
-        G, W = [], []
-        for k in range(self.dof):
-            if self.massless[k]:
-                G.append(list(ZERO))
-                W.append(None)
-                continue
-            W.append(self._entry("grav_mass", k))
-            G.append(_vadd(_vscale(W[k], p[k]), _matvec(R[k], [self._entry("grav_com", i, k) for i in range(3)])))
-        return G, W
-
-    def _per_link_gravity(self, q):
-        n = self.dof
-        R, p, S = self._per_link_frames(q)
-        G, W = self._per_link_weights(R, p)
-        for k in reversed(range(n)):
-            par = self.parent[k]
-            if par >= 0:
-                G[par] = _vadd(G[par], G[k])
-                W[par] = _add(W[par], W[k])
-        g = [self._entry("gravity_acc", i) for i in range(3)]
-        out = []
-        for k in range(n):
-            if self.slide[k]:  # −a · (W g)
-                gk = _neg(_mul(W[k], _dot(S[k][1], g)))
-            else:  # −a · ((G − W p) × g)
-                gk = _neg(_dot(S[k][0], _cross(_vsub(G[k], _vscale(W[k], p[k])), g)))
-            out.append(_add(gk, _mul(self._entry("stiffness", k), _sub(q[k], self._entry("springref", k)))))
-        return out
-
-    # ------------------------------------------------------------------ evaluator 2: over links
-    # The same algorithms with every link of one component in one (n, ...) array: the program no
-    # longer grows with the number of links (XLA compiles a 7-link tree in a fraction of the
-    # time, see benchmarks/README.md).  Sums over subtrees and paths are products with the static
-    # 0/1 tree matrices; world frames come from the joint frames by pointer jumping (each round
-    # composes every link with the ancestor 2^r links up, ⌈log2 depth⌉ rounds).  Structural
-    # constants fold where all links share them.
-
-    def _lead(self, q):
-        return (self.dof,) + (1,) * (jnp.ndim(q) - 1)
-
-    def _const(self, values, q):
-        """A static per-link constant (n,) as an array that broadcasts against q."""
-        return jnp.asarray(np.reshape(np.asarray(values, np.float64), self._lead(q)), self.dtype)
-
-    def _tree_sum(self, xs, mat, q):
-        """Σ_j mat[k, j] x_j for every component x of ``xs`` (None: zero), along the link axis."""
-        live = [i for i, x in enumerate(xs) if x is not None]
-        if not live:
-            return list(xs)
-        vals = [xs[i] if not isinstance(xs[i], float) else self._const(np.full(self.dof, xs[i]), q) for i in live]
-        shape = jnp.broadcast_shapes(*(jnp.shape(x) for x in vals))
-        stacked = jnp.stack([jnp.broadcast_to(x, shape) for x in vals])
-        summed = jnp.einsum("kj,cj...->ck...", jnp.asarray(mat, self.dtype), stacked)
-        out = list(xs)
-        for j, i in enumerate(live):
-            out[i] = summed[j]
-        return out
-
-    def _over_links_frames(self, q):
-        """World rotation R, origin p and motion subspace S of every link, each component (n, ...)."""
-        n = self.dof
-        hinge = [not x for x in self.slide]
-        F = [[self._component("rot", i, j) for j in range(3)] for i in range(3)]
-        t = [self._component("pos", i) for i in range(3)]
-        if any(hinge):
-            c, s = sincos(q)  # one pair for every joint at once
-            if not all(hinge):
-                c = jnp.where(self._const(self.slide, q) > 0, 1.0, c)
-                s = jnp.where(self._const(self.slide, q) > 0, 0.0, s)
-            R = [[_add(_mul(c, F[i][0]), _mul(s, F[i][1])), _sub(_mul(c, F[i][1]), _mul(s, F[i][0])), F[i][2]] for i in range(3)]
-        else:
-            R = F
-        if any(self.slide):
-            dq = q if all(self.slide) else q * self._const(self.slide, q)
-            t = _vadd(t, _vscale(dq, [F[i][2] for i in range(3)]))
-        # Pointer jumping: (R, p)_k ← (R, p)_{a(k)} ∘ (R, p)_k, a(k) ← a(a(k)), until every
-        # transform reaches the world.
-        p = t
-        anc = list(self.parent)
-        while any(a >= 0 for a in anc):
-            Ra = [[self._gather(R[i][j], anc, 1.0 if i == j else None, q) for j in range(3)] for i in range(3)]
-            pa = [self._gather(p[i], anc, None, q) for i in range(3)]
-            p = _vadd(pa, _matvec(Ra, p))
-            R = _matmul(Ra, R)
-            anc = [anc[a] if a >= 0 else -1 for a in anc]
-        axis = [R[i][2] for i in range(3)]
-        pa = _cross(p, axis)
-        if all(hinge):
-            S = (axis, pa)
-        else:
-            h, sl = self._const(hinge, q), self._const(self.slide, q)
-            S = (_vscale(h, axis), _vadd(_vscale(h, pa), _vscale(sl, axis)))
-        return R, p, S
-
-    def _gather(self, x, idx, fill, q):
-        """x of link idx[k] for every link k, ``fill`` (a constant) where idx[k] < 0 (the world)."""
-        none = [i < 0 for i in idx]
-        if x is None or isinstance(x, float):
-            vals = [fill if w else x for w in none]
-            if all(v == vals[0] for v in vals):
-                return vals[0]
-            return self._const([v or 0.0 for v in vals], q)
-        g = jnp.take(x, np.maximum(np.asarray(idx), 0), axis=0)
-        if any(none):
-            g = jnp.where(self._const(none, q) > 0, fill or 0.0, g)
-        return g
-
-    def _over_links_bodies(self, R, p):
-        m = self._component("link_mass")
-        c = _vadd(p, _matvec(R, [self._component("com", i) for i in range(3)]))
-        return m, c, _rotate_sym(R, [self._component("inertia", i) for i in range(6)])
-
-    def _over_links_mass(self, q):
-        n = self.dof
-        up, down = _tree_matrices(self.parent)
-        R, p, S = self._over_links_frames(q)
-        m, h, I0 = _origin_inertia(*self._over_links_bodies(R, p))
-        summed = self._tree_sum([m, *h, *I0], down, q)
-        F = _inertia_apply((summed[0], summed[1:4], summed[4:10]), S)
-        # M_jk = S_j · F_k for j an ancestor of k (or k): all pairs at once, read where needed.
-        pairs = _sum(*(_mul(_link_axis(x, 1), _link_axis(y, 0)) for x, y in zip(S[0] + S[1], F[0] + F[1])))
-        arm = self._component("armature")
-        M = [[None] * n for _ in range(n)]
-        for k in range(n):
-            for j in range(n):
-                if up[k, j]:
-                    M[j][k] = M[k][j] = None if pairs is None else pairs[j, k]
-            M[k][k] = _add(M[k][k], None if arm is None else (arm if isinstance(arm, float) else arm[k]))
-        return M
-
-    def _over_links_coriolis(self, q, qd, v):
-        up, down = _tree_matrices(self.parent)
-        R, p, S = self._over_links_frames(q)
-        body = self._over_links_bodies(R, p)
-        Sw, Sv = _mscale(qd, S), _mscale(v, S)
-        vel = self._tree_sum(Sw[0] + Sw[1] + Sv[0] + Sv[1], up, q)
-        Vw, Vv = (vel[0:3], vel[3:6]), (vel[6:9], vel[9:12])
-        # a_k = Σ_{j ⪯ k} (v_j V^w_parent(j) + w_j V^v_parent(j)) × S_j, V_parent(j) = V_j − S_j q̇_j
-        mix = _madd(_mscale(v, _msub(Vw, Sw)), _mscale(qd, _msub(Vv, Sv)))
-        X = _mcross(mix, S)
-        acc = self._tree_sum(X[0] + X[1], up, q)
-        f = _body_force(body, Vw, Vv, (acc[0:3], acc[3:6]))
-        Fs = self._tree_sum(f[0] + f[1], down, q)
-        tau = _mul(0.5, _mdot(S, (Fs[0:3], Fs[3:6])))
-        return [None if tau is None else (tau if isinstance(tau, float) else tau[k]) for k in range(self.dof)]
-
-    def _over_links_gravity(self, q):
-        up, down = _tree_matrices(self.parent)
-        R, p, S = self._over_links_frames(q)
-        W = self._component("grav_mass")
-        G = _vadd(_vscale(W, p), _matvec(R, [self._component("grav_com", i) for i in range(3)]))
-        summed = self._tree_sum([W, *G], down, q)
-        W, G = summed[0], summed[1:4]
-        g = [self._entry("gravity_acc", i) for i in range(3)]
-        hinge = _neg(_dot(S[0], _cross(_vsub(G, _vscale(W, p)), g)))  # −a · ((G − W p) × g)
-        out = hinge
-        if any(self.slide):
-            slide = _neg(_mul(W, _dot(S[1], g)))  # −a · (W g)
-            out = _add(_mul(self._const([not x for x in self.slide], q), hinge), _mul(self._const(self.slide, q), slide))
-        out = _add(out, _mul(self._component("stiffness"), _sub(q, self._component("springref"))))
-        return [None if out is None else (out if isinstance(out, float) else out[k]) for k in range(self.dof)]
-
-
-def _default_vectorized(dof):
-    # Chosen by measurement (benchmarks/README.md, "MJCF tree backend"): per link is fastest to run
-    # and to compile for small trees; over links compiles a 7-link arm several times faster.
-    return dof > VECTORIZE_ABOVE
-
-
-VECTORIZE_ABOVE = 3
-
-
-def _link_axis(x, axis):
-    """x (n, ...) with a new axis inserted after (axis=1) or before (axis=0) the link axis."""
-    if x is None or isinstance(x, float):
-        return x
-    return x[:, None] if axis == 1 else x[None]
-
-
-def _msub(a, b):
-    return (_vsub(a[0], b[0]), _vsub(a[1], b[1]))
 
 
 def _origin_inertia(m, c, Icm):

@@ -93,7 +93,7 @@ def _step(net, cfg, t, q, qd, ctrl, dist, weights=None):
         qdd, dots, cost = derivatives(net, t + c * cfg.dt, c, qq, vv, full, dist, weights)
         return (vv, qdd, dots), cost
 
-    scan_stages = any(R.explicit(g.robots) for g in net.groups)
+    scan_stages = any(R.scan_stages(g.robots) for g in net.groups)
     (q, qd, ode), cost = integrate.step(f, (tuple(q), tuple(qd), _ode(ctrl)), cfg.dt, cfg.integrator, scan_stages)
     ctrl = tuple(Ctrl(a_hat=o.a_hat, filt=o.filt, hist=b[0], k=b[1]) for o, b in zip(ode, bufs))
     return q, qd, ctrl, cost
