@@ -139,11 +139,12 @@ def scipy_rollout(sc, seed, T, method="RK45", rtol=1e-6, atol=1e-9):
 # ----------------------------------------------------------------------------- MuJoCo
 
 
-def mujoco_rollout(sc, seed, T, xml_name, ref_fn=None):
+def mujoco_rollout(sc, seed, T, xml_name, ref_fn=None, armature=None):
     """mj_step per robot with the law in Python; semi-implicit Euler at the workload's dt.
 
     Returns (q, qd, wall_s).  ``ref_fn(t)`` gives (q_d, q̇_d, q̈_d) as NumPy arrays; by default
-    the scenario's own Reference is tabulated beforehand (outside the timed loop).
+    the scenario's own Reference is tabulated beforehand (outside the timed loop).  ``armature``
+    (a number or one per joint) is set on the model, as a scenario's robot.params.armature.
     """
     import importlib.resources
 
@@ -156,6 +157,8 @@ def mujoco_rollout(sc, seed, T, xml_name, ref_fn=None):
     m = mujoco.MjModel.from_xml_path(str(path))
     m.opt.timestep = dt
     m.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
+    if armature is not None:
+        m.dof_armature[:] = np.broadcast_to(np.asarray(armature, np.float64), (m.nv,))
     assert m.nv == n, (m.nv, n)
     datas = [mujoco.MjData(m) for _ in range(p)]
     for i, d in enumerate(datas):

@@ -4,7 +4,8 @@
   the synchronization law with the four-robot gains K1 = 5I, K2 = 2I, Λ = 5I, reference
   q_d = (sin πt, 2(1 − cos 0.6πt)), dt = 1 ms (our choice), seeds spread ±0.5 rad, ±0.1 rad/s.
 * ``four-robot``: the paper's four cart-double-pendulums (jaxsync/scenarios/four-robot.toml),
-  optionally through MJX (``four-robot-mjx``), at dt = 2 ms instead of the scenario's 5 ms:
+  optionally as the MJCF twin (``four-robot-mjx``, through MJX unless ``backend="tree"``), at dt = 2 ms
+  instead of the scenario's 5 ms:
   semi-implicit Euler at 5 ms diverges on 43 of 64 seeds; at 2 ms both integrators are stable.
 
 Every workload runs T steps with logging out of the way (one log point at the end,
@@ -19,8 +20,9 @@ TWO_LINK_REF = ["sin(pi*t)", "2*(1-cos(0.6*pi*t))"]
 DT = {"two-link-ring": 0.001, "four-robot": 0.002, "four-robot-mjx": 0.002}
 
 
-def spec(name, B, T, dtype="float32", integrator="semi-implicit-euler", p=4, graph="ring", log_every=None):
-    """The scenario dict of a workload (see module docstring)."""
+def spec(name, B, T, dtype="float32", integrator="semi-implicit-euler", p=4, graph="ring", log_every=None, backend=None):
+    """The scenario dict of a workload (see module docstring); ``backend`` picks the MJCF robot's
+    backend (four-robot-mjx: "mjx" unless told otherwise, so the MJX rows stay MJX's)."""
     log_every = T if log_every is None else log_every
     if name == "two-link-ring":
         d = S.load("four-robot")
@@ -31,6 +33,8 @@ def spec(name, B, T, dtype="float32", integrator="semi-implicit-euler", p=4, gra
         d["initial"] = {"q_spread": 0.5, "qd_spread": 0.1}
     elif name in ("four-robot", "four-robot-mjx"):
         d = S.load(name)
+        if name == "four-robot-mjx":
+            d["robot"]["backend"] = backend or "mjx"
     else:
         raise ValueError(f"unknown workload {name!r}")
     dt = DT[name]
@@ -38,9 +42,10 @@ def spec(name, B, T, dtype="float32", integrator="semi-implicit-euler", p=4, gra
     return d
 
 
-def build(name, B, T, dtype="float32", integrator="semi-implicit-euler", p=4, graph="ring", log_states=False, log_every=None):
+def build(name, B, T, dtype="float32", integrator="semi-implicit-euler", p=4, graph="ring", log_states=False, log_every=None,
+          backend=None):
     """(scenario, cfg) with exactly T steps; cfg logs once at the end unless told otherwise."""
-    sc = S.build(spec(name, B, T, dtype, integrator, p, graph, log_every))
+    sc = S.build(spec(name, B, T, dtype, integrator, p, graph, log_every, backend))
     cfg = sim.SimConfig(dt=sc.cfg.dt, steps=int(T), integrator=integrator,
                         log_every=int(T if log_every is None else log_every), log_states=log_states)
     assert cfg.steps == T and sc.cfg.steps == T, (cfg.steps, sc.cfg.steps, T)

@@ -222,7 +222,7 @@ def test_builder_errors_name_the_key():
         build_robot({"model": "mjcf", "file": "two_link.xml", "params": {"mass": 2}}, jnp.float64, "robot")
     with pytest.raises(JaxsyncError, match=r"params.armature"):
         build_robot({"model": "mjcf", "file": "two_link.xml", "params": {"armature": [1, 2, 3]}}, jnp.float64, "robot")
-    drop = build_robot({"model": "mjcf", "file": "two_link.xml", "params": {"drop_damping": True, "armature": [0.1, 0.2]}}, jnp.float64, "robot")
+    drop = build_robot({"model": "mjcf", "file": "two_link.xml", "backend": "mjx", "params": {"drop_damping": True, "armature": [0.1, 0.2]}}, jnp.float64, "robot")
     assert np.allclose(np.asarray(drop.model.dof_armature), [0.1, 0.2])
 
 
@@ -230,7 +230,8 @@ def test_builder_errors_name_the_key():
 
 
 def _four_robot(model, seconds, seeds=2):
-    d = S.load("four-robot-mjx" if model == "mjcf" else "four-robot", [f"sim.duration={seconds}", f"sim.seeds={seeds}", "sim.dtype='float64'", "sim.log_every=40"])
+    extra = ["robot.backend='mjx'"] if model == "mjcf" else []  # this file tests the MJX backend
+    d = S.load("four-robot-mjx" if model == "mjcf" else "four-robot", [f"sim.duration={seconds}", f"sim.seeds={seeds}", "sim.dtype='float64'", "sim.log_every=40", *extra])
     return S.build(d)
 
 
@@ -261,7 +262,7 @@ def test_four_robot_rollout_agrees_between_backends(four_robot_pair):
 
 
 def test_gain_gradient_through_mjx_matches_finite_differences():
-    d = S.load("four-robot-mjx", ["sim.duration=0.25", "sim.seeds=1", "sim.dtype='float64'", "sim.log_every=10", "robot.count=3"])
+    d = S.load("four-robot-mjx", ["sim.duration=0.25", "sim.seeds=1", "sim.dtype='float64'", "sim.log_every=10", "robot.count=3", "robot.backend='mjx'"])
     sc = S.build(d)
     group = sc.network.groups[0]
 
@@ -285,7 +286,7 @@ def test_gain_gradient_through_mjx_matches_finite_differences():
 
 def test_four_arms_synchronize_and_track(tmp_path):
     """The shipped ring of four Panda arms, run like `jaxsync run` (shorter, fewer seeds)."""
-    sc = S.build(S.load("four-arm-mjx", ["sim.seeds=2", "sim.duration=6.0"]))
+    sc = S.build(S.load("four-arm-mjx", ["sim.seeds=2", "sim.duration=6.0", "robot.backend='mjx'"]))
     assert sc.network.groups[0].robots.dof == 7
     tr = _roll(sc)
     sync, track = np.asarray(tr.sync_error), np.asarray(tr.tracking_error)
