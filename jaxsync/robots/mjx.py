@@ -43,6 +43,7 @@ import numpy as np
 
 from jaxsync._tree import pytree_dataclass, replace, static_field
 from jaxsync.errors import JaxsyncError
+from jaxsync.robots import tree
 from jaxsync.robots.base import AbstractRobot
 
 # mujoco.mjx prints "Failed to import warp" to stdout when the optional warp backend is absent;
@@ -426,8 +427,6 @@ def build_robot(spec, dtype, where):
     name = pathlib.Path(spec["file"]).stem
     if backend == "mjx":
         return MJXRobot.from_mjmodel(m, dtype, key, name=name, **kwargs)
-    from jaxsync.robots import tree
-
     why = tree.unsupported_reason(m)
     if why is not None:
         raise JaxsyncError(f"scenario key '{where}.backend' = 'tree' (the default) cannot simulate {spec['file']!r}: {why}; set {where}.backend = 'mjx'")

@@ -27,14 +27,16 @@ like the closed-form models (``joint_major``):
 - **g(q)** = ∂V/∂q: gravity on every body's weight m (1 − gravcomp) at its centre of mass, plus
   joint springs k (q − q_spring): MuJoCo's qfrc_bias − qfrc_passive at rest, as ``MJXRobot.gravity``.
 
-Data (arrays, a leading link axis; the engine may append broadcast batch axes, so the entry
-methods index leading axes only and use elementwise ops): kinematics ``rot`` (n, 3, 3), ``pos``
-(n, 3); inertia ``link_mass`` (n,), ``com`` (n, 3), ``inertia`` (n, 6) = (xx, yy, zz, xy, xz, yz) about
-the centre of mass in link axes; ``armature``, ``stiffness``, ``springref`` (n,); gravity
-``grav_mass`` (n,), ``grav_com`` (n, 3) (the first moment of the weight), ``gravity_acc`` (3,).  Static:
-the topology ``parent``, the joint kinds ``slide`` and which links carry no mass.  Spatial
-quantities are Python lists of slabs (3-vectors, 3×3 rotations) over the static tree, unrolled
-at trace time: one sincos per hinge, no stacking or matmul inside.
+Data (arrays, component-major with the link axis last — ``rot`` (3, 3, n), ``pos`` (3, n); inertia
+``link_mass`` (n,), ``com`` (3, n), ``inertia`` (6, n) = (xx, yy, zz, xy, xz, yz) about the centre of
+mass in link axes; ``armature``, ``stiffness``, ``springref`` (n,); gravity ``grav_mass`` (n,),
+``grav_com`` (3, n) (first moment of the weight), ``gravity_acc`` (3,) — so that every entry used
+is an index of leading axes and the engine's trailing (p, 1) batch axes broadcast).  Static: the
+topology ``parent``, the joint kinds ``slide``, the massless links, and ``pattern``: which entries
+are exact zeros (and ±1 in rotations), folded at trace time.  Spatial quantities are Python lists
+of slabs over the static tree, unrolled at trace time: one sincos per hinge, no stacking or
+matmul.  Two XLA:CPU-specific choices, measured in benchmarks/README.md: intermediate layers are
+stored once (``_once``), and the class asks the engine to run RK4's stages as one scan.
 """
 from __future__ import annotations
 
