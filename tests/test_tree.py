@@ -275,8 +275,9 @@ def test_derivatives_match_finite_differences(name):
     # parameters: every array leaf moved along a random direction (structural zeros stay zero)
     leaves, treedef = jax.tree_util.tree_flatten(robot)
     dirs = [jnp.where(x != 0, jax.random.normal(jax.random.PRNGKey(10 + i), x.shape, x.dtype), 0.0) for i, x in enumerate(leaves)]
-    along = jit(lambda eps: terms(q0, jax.tree_util.tree_unflatten(treedef, [x + eps * d for x, d in zip(leaves, dirs)])))
-    jvp_p = jit(lambda e: jax.jvp(along, (e,), (jnp.ones_like(e),))[1])(jnp.zeros((), jnp.float64))
+    along_fn = lambda eps: terms(q0, jax.tree_util.tree_unflatten(treedef, [x + eps * d for x, d in zip(leaves, dirs)]))
+    along = jit(along_fn)
+    jvp_p = jit(lambda e: jax.jvp(along_fn, (e,), (jnp.ones_like(e),))[1])(jnp.zeros((), jnp.float64))
     fd_p = (along(jnp.asarray(FD_STEP)) - along(jnp.asarray(-FD_STEP))) / (2 * FD_STEP)
     close(jvp_p, fd_p, TOL_FD, f"{name} d/dparameters (M, C v, g)")
 
