@@ -13,7 +13,7 @@ from jaxsync.errors import JaxsyncError
 
 _GROUP_KEYS = {
     "name": None,
-    "robot": {"model": None, "count": None, "params": "any", "scale": None, "file": None},
+    "robot": {"model": None, "count": None, "params": "any", "scale": None, "file": None, "backend": None},
     "graph": {"kind": None, "edges": None, "weights": None, "directed": None, "schedule": None},
     "gains": {"k1": None, "k2": None, "lam": None, "mask": None},
     "initial": {"q": None, "qd": None, "q_spread": None, "qd_spread": None},
