@@ -247,11 +247,11 @@ def test_two_processes_equal_one_process(mp_sweep, tmp_path):
     res = subprocess.run(_cmd(f, out, 2), env=_env(), capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]
     run = json.loads((out / "run.json").read_text())
-    assert run["processes"] == 2 and run["coordinator"].startswith("127.0.0.1:")
+    assert run["processes"] == 2 and run["schedule"] == "claims"
     recs = store.read_compute_log(out)
-    # Chunks were striped over both jax.distributed processes: chunk k by process k mod 2.
+    # Both workers claimed chunks from the folder, and each chunk was computed once.
     assert sorted(r["chunk"] for r in recs) == list(range(12))
-    assert all(r["process"] == r["chunk"] % 2 for r in recs) and len({r["pid"] for r in recs}) == 2
+    assert len({r["pid"] for r in recs}) == 2
     # Each CPU worker ran pinned to one core, and (with two cores to give) to different ones.
     assert all(len(r["cpus"]) == 1 for r in recs), {r["pid"]: r["cpus"] for r in recs}
     if len(os.sched_getaffinity(0)) >= 2:
@@ -280,7 +280,7 @@ def test_sigkill_mid_run_then_resume_equals_uninterrupted(mp_sweep, tmp_path):
         time.sleep(0.02)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
-    workers = json.loads((out / "log" / "workers.json").read_text())["pids"]
+    workers = json.loads((out / "log" / "workers-0.json").read_text())["pids"]
     while any(_alive(pid) for pid in workers):  # they die with the parent (PR_SET_PDEATHSIG)
         assert time.time() < deadline
         time.sleep(0.02)

@@ -8,15 +8,22 @@ module of jaxsync does) starts none, so the verbs may import the library first a
 from __future__ import annotations
 
 import ctypes
+import dataclasses
+import json
 import os
 import pathlib
 import signal
+import socket
+import sys
+import threading
+import uuid
 
 import jax
+from jax._src import clusters, distributed
 
 from jaxsync import _program_cache
 from jaxsync.errors import JaxsyncError
-from jaxsync.sweep.launch import CORE_ENV, PARENT_ENV
+from jaxsync.sweep.launch import CORE_ENV, PARENT_ENV, Job
 
 # XLA:CPU's fusion emitters make 6+-link MJX models ~50× slower per call (measured on the Panda:
 # 6–12 ms vs 0.13 ms for M(q)), so the command turns them off for scenarios with MJCF robots.
@@ -84,19 +91,125 @@ def setup_sweep_worker():
         os.sched_setaffinity(0, {int(core)})
 
 
-def join_job(coordinator, n, i, local_devices=None):
-    """``jax.distributed.initialize`` as process i of n, coordinator "HOST:PORT" (validated by the verb)."""
-    host, _, port = coordinator.rpartition(":")
+def set_local_devices(ids):
+    """Make only accelerators ``ids`` visible to this process (what jax.distributed's local_device_ids does)."""
+    visible = ",".join(str(int(i)) for i in ids)
+    jax.config.update("jax_cuda_visible_devices", visible)
+    jax.config.update("jax_rocm_visible_devices", visible)
+
+
+# --------------------------------------------------------------------------- jobs across hosts
+# The schedulers whose tasks a plain `jaxsync sweep` joins without being asked (`--cluster auto`).
+# Others that jax.distributed knows (mpi4py, Kubernetes, Cloud TPU) only by name (`--cluster k8s`),
+# so that a sweep inside a single pod or on one TPU VM does not wait for a job that is not there.
+AUTO_CLUSTERS = ("slurm", "ompi")
+JOIN_TIMEOUT_S = 300  # jax.distributed's own default initialization_timeout
+
+
+@dataclasses.dataclass(frozen=True)
+class JobRequest:
+    """Process ``index`` of ``count`` joining at ``coordinator``, found by ``method`` ("flags" or a cluster)."""
+
+    coordinator: str
+    count: int
+    index: int
+    method: str
+    local_device_ids: tuple | None = None  # the accelerators the scheduler gives this task (one per task)
+
+
+def _cluster_names():
+    return sorted({env.name for env in clusters.ClusterEnv._cluster_types if env.name})
+
+
+def find_job(coordinator=None, count=None, index=None, cluster="auto"):
+    """The job this process belongs to, or None: the flags, else the scheduler jax.distributed detects.
+
+    Detection is jax.distributed's own (``jax._src.clusters``: SLURM's ``SLURM_*`` variables of an
+    ``srun`` task, Open MPI's ``OMPI_*`` of an ``mpirun`` rank, …); a job of one task is no job.
+    """
+    given = [x is not None for x in (coordinator, count, index)]
+    if any(given) and not all(given):
+        raise JaxsyncError("--coordinator HOST:PORT, --num-processes N and --process-id I go together (one process per host); "
+                           "under srun or mpirun leave all three out")
+    if all(given):
+        if count < 1:
+            raise JaxsyncError(f"--num-processes must be a positive integer; got {count}")
+        if not 0 <= index < count:
+            raise JaxsyncError(f"--process-id must be in 0 … {count - 1}; got {index}")
+        host, _, port = coordinator.rpartition(":")
+        if not host or not port.isdigit() or not 0 < int(port) < 65536:
+            raise JaxsyncError(f"--coordinator must be HOST:PORT; got {coordinator!r}")
+        return JobRequest(coordinator, count, index, "flags") if count > 1 else None
+    if cluster == "none":
+        return None
+    envs = clusters.ClusterEnv._cluster_types
+    if cluster == "auto":
+        env = next((e for e in envs if e.name in AUTO_CLUSTERS and e.is_env_present()), None)
+        if env is None:
+            return None
+    else:
+        env = next((e for e in envs if e.name == cluster), None)
+        if env is None:
+            raise JaxsyncError(f"--cluster must be auto, none or one of jax.distributed's: {', '.join(_cluster_names())}; "
+                               f"got {cluster!r}")
+        if not env.is_env_present():
+            raise JaxsyncError(f"--cluster {cluster}: jax.distributed finds no {cluster} job around this process")
+    coord, n, i, ids = clusters.ClusterEnv.auto_detect_unset_distributed_params(
+        os.environ.get("JAX_COORDINATOR_ADDRESS"), None, None, None, env.name, JOIN_TIMEOUT_S)
+    if n is None or n <= 1:
+        return None
+    return JobRequest(coord, int(n), int(i), env.name, tuple(int(d) for d in ids) if ids else None)
+
+
+def join_job(req, sweep_hash, timeout=JOIN_TIMEOUT_S):
+    """Join the other processes of job ``req`` with ``jax.distributed.initialize``, agree, and leave; returns a Job.
+
+    The processes exchange their host names and the hash of the sweep they run through the
+    runtime's key-value store, then shut jax.distributed down again, before any computation:
+    the sweep exchanges no arrays, and with the runtime left up its heartbeats would terminate
+    every process once one host is lost (after heartbeat_timeout_seconds), and its shutdown
+    barrier would hold the others on a dead one.  A job that does not form within ``timeout``
+    seconds (a process not started, a wrong address) ends this process with one line (exit 2)
+    rather than jax.distributed's abort.
+    """
+    host, _, port = req.coordinator.rpartition(":")
     kw = {}
-    if local_devices:
-        kw["local_device_ids"] = [int(x) for x in local_devices.split(",")]
+    if req.local_device_ids:
+        kw["local_device_ids"] = list(req.local_device_ids)
     if host in ("127.0.0.1", "localhost"):
         kw["coordinator_bind_address"] = f"127.0.0.1:{port}"  # the service listens on loopback only
-        if os.environ.get("JAX_PLATFORMS") == "cpu":
-            # The sweep exchanges no arrays between processes: no CPU collectives (gloo would
-            # open sockets of its own); the runtime's coordination service is all it needs.
-            jax.config.update("jax_cpu_collectives_implementation", None)
-    jax.distributed.initialize(coordinator_address=coordinator, num_processes=n, process_id=i,
-                               shutdown_timeout_seconds=3600, **kw)
-    if jax.process_count() != n or jax.process_index() != i:
-        raise JaxsyncError(f"jax.distributed reports process {jax.process_index()} of {jax.process_count()}; expected {i} of {n}")
+    where = f"process {req.index} of {req.count} ({req.method}, coordinator {req.coordinator})"
+
+    def give_up():
+        hint = ("start one per task with srun (or pass --cluster none to run on this node alone)" if req.method != "flags"
+                else "start the same command on every host with --process-id 0 … N-1, process 0 on the coordinator's host")
+        print(f"jaxsync: error: {where}: the job did not form within {timeout:g} s; {hint}", file=sys.stderr, flush=True)
+        os._exit(2)
+
+    dog = threading.Timer(timeout, give_up)
+    dog.daemon = True
+    dog.start()
+    try:
+        jax.distributed.initialize(coordinator_address=req.coordinator, num_processes=req.count, process_id=req.index,
+                                   cluster_detection_method="deactivate", initialization_timeout=int(timeout) + 60,
+                                   shutdown_timeout_seconds=int(timeout) + 60, **kw)
+        client = distributed.global_state.client
+        wait_ms = int(timeout * 1000)
+        if req.index == 0:
+            client.key_value_set("jaxsync/token", uuid.uuid4().hex[:16])
+        client.key_value_set(f"jaxsync/process/{req.index}",
+                             json.dumps({"host": socket.gethostname(), "pid": os.getpid(), "sweep": sweep_hash}))
+        token = client.blocking_key_value_get("jaxsync/token", wait_ms)
+        members = [json.loads(client.blocking_key_value_get(f"jaxsync/process/{j}", wait_ms)) for j in range(req.count)]
+        jax.distributed.shutdown()
+    finally:
+        dog.cancel()
+    # From here each process computes alone: let the backends it starts see one process (JAX would
+    # otherwise number this process's devices as node i of n, with no runtime behind them).
+    distributed.global_state.process_id, distributed.global_state.num_processes = 0, 1
+    other = [(j, m) for j, m in enumerate(members) if m["sweep"] != sweep_hash]
+    if other:
+        j, m = other[0]
+        raise JaxsyncError(f"{where}: process {j} on {m['host']} runs another sweep (sweep hash {m['sweep']}, this one "
+                           f"{sweep_hash}); start every process with the same sweep file, --set items and --out")
+    return Job(req.index, req.count, req.coordinator, req.method, token, tuple(m["host"] for m in members))

@@ -1,68 +1,82 @@
-"""``jaxsync sweep SWEEP_FILE --out DIR [--processes N]``: sweep.run, or one worker of a sweep job.
+"""``jaxsync sweep SWEEP_FILE --out DIR [--processes N]``: sweep.run, as one process or one of a job across hosts.
 
-A sweep's parent starts its workers as this command with the hidden flags ``--process-id``,
-``--coordinator``, ``--local-devices`` and ``--worker``; an external launcher (one process per
-host, say) starts them without ``--worker``, and process 0 then writes the results.
+The job flags (``--coordinator``, ``--num-processes``, ``--process-id``), or the scheduler's
+environment that jax.distributed detects (``srun``, ``mpirun``), make this process one of
+several sharing DIR (setup.find_job, setup.join_job).  A sweep's process starts its local
+workers as this command with the hidden flags ``--worker``, ``--local-devices`` and
+``--schedule``.
 """
 from __future__ import annotations
 
 import argparse
 
-import jax
-
 from jaxsync import sweep
-from jaxsync.cli.setup import join_job, setup_jax, setup_sweep_worker
+from jaxsync.cli.setup import find_job, join_job, set_local_devices, setup_jax, setup_sweep_worker
 from jaxsync.errors import JaxsyncError
-from jaxsync.sweep.launch import parse_processes
+from jaxsync.sweep.claims import LEASE_S
 
 
 def add_parser(subparsers):
     p = subparsers.add_parser(
-        "sweep", help="grid of scenario keys × seeds, chunked, resumable, on every core/device",
+        "sweep", help="grid of scenario keys × seeds, chunked, resumable, on every core/device, across hosts",
         description="Run a sweep file: a grid over scenario keys × Monte-Carlo seeds. Results go to DIR in "
-                    "chunks written atomically; rerunning the same command resumes.")
+                    "chunks written atomically; rerunning the same command resumes. Workers claim chunks from DIR, "
+                    "so several hosts sharing DIR on a network file system run one sweep together.")
     p.add_argument("sweep_file", help="sweep TOML file (see the README: 'Sweep files')")
     p.add_argument("--out", required=True, help="output folder (chunks, results.npz/.csv, summary, heat maps)")
     p.add_argument("--processes", default="auto",
-                   help="worker processes joined by jax.distributed on 127.0.0.1: 'auto' (default) = one per CPU core, "
-                        "or one per accelerator; 1 = run in this process")
+                   help="worker processes of this command: 'auto' (default) = one per CPU core, or one per accelerator; "
+                        "1 = compute in this process")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a key of the sweep file (e.g. --set seeds=1024 --set chunk=4096)")
     p.add_argument("--no-figures", action="store_true", help="skip the heat-map PNGs")
-    # Advanced: run as one process of an externally launched job (e.g. one per host).
-    p.add_argument("--process-id", type=int, default=None, help=argparse.SUPPRESS)
-    p.add_argument("--coordinator", default=None, help=argparse.SUPPRESS)
+    g = p.add_argument_group(
+        "sweeps across hosts",
+        "Start the same command on every host, with one --out folder on a shared file system. By hand, give each "
+        "host the three flags below; under SLURM (srun) or Open MPI (mpirun) leave them out: jax.distributed "
+        "detects the job. Each host uses all its local cores or accelerators (--processes auto); chunks are claimed "
+        "from DIR, so fast hosts take more, a lost host's chunk is taken over, and one process writes the results.")
+    g.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                   help="address of process 0's host and a free port there, the same on every host "
+                        "(jax.distributed's coordination service, used while the processes join)")
+    g.add_argument("--num-processes", type=int, default=None, metavar="N", help="processes in the job (one per host)")
+    g.add_argument("--process-id", type=int, default=None, metavar="I", help="this process's index, 0 … N-1")
+    g.add_argument("--cluster", default="auto", metavar="METHOD",
+                   help="'auto' (default): join the SLURM or Open MPI job jax.distributed detects; 'none': ignore it "
+                        "and run on this host alone; or a jax.distributed cluster_detection_method (e.g. mpi4py, k8s)")
+    g.add_argument("--lease", type=float, default=LEASE_S, metavar="SECONDS",
+                   help=f"a worker on another host whose heartbeat is older than this counts as lost, and its chunk "
+                        f"is computed by another (default {LEASE_S:g}; keep it above the NFS attribute cache time)")
+    # Set by a sweep's process for the workers it starts; --schedule stripe is kept to measure against.
+    p.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     p.add_argument("--local-devices", default=None, help=argparse.SUPPRESS)
-    p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--schedule", default="claims", help=argparse.SUPPRESS)
     p.set_defaults(func=main)
     return p
 
 
 def main(args):
     spec = sweep.load(args.sweep_file, args.set or ())
-    if args.process_id is not None:
+    if args.worker is not None:
         return _worker(args, spec)
-    processes = sweep.resolve_processes(args.processes)
-    # A parent of several workers only plans: on the CPU, leaving every accelerator to them.
+    req = find_job(args.coordinator, args.num_processes, args.process_id, args.cluster)
+    processes = sweep.resolve_processes(args.processes, req.local_device_ids if req else None)
+    # A process that starts workers only plans: on the CPU, leaving every accelerator to them.
     setup_jax(sweep.base_scenario(spec), platform="cpu" if processes.n > 1 else None)
-    sweep.run(spec, args.out, processes=processes, figures=not args.no_figures)
+    job = join_job(req, sweep.job_fingerprint(spec)) if req is not None else None
+    sweep.run(spec, args.out, processes=processes, figures=not args.no_figures, job=job, lease=args.lease,
+              schedule=args.schedule)
     return 0
 
 
 def _worker(args, spec):
-    """One process of a jax.distributed job."""
-    if args.coordinator is None or args.processes in (None, "auto"):
-        raise JaxsyncError("--process-id needs --coordinator HOST:PORT and --processes N")
-    n = parse_processes(args.processes)
+    """One worker a sweep's process started (on its host)."""
     setup_sweep_worker()
-    i = args.process_id
-    if not 0 <= i < n:
-        raise JaxsyncError(f"--process-id must be in 0 … {n - 1}; got {i}")
-    host, _, port = args.coordinator.rpartition(":")
-    if not host or not port.isdigit():
-        raise JaxsyncError(f"--coordinator must be HOST:PORT; got {args.coordinator!r}")
+    member, _, worker = args.worker.partition(".")
+    if not (member.isdigit() and worker.isdigit()):
+        raise JaxsyncError(f"--worker must be PROCESS.WORKER; got {args.worker!r}")
     setup_jax(sweep.base_scenario(spec))
-    join_job(args.coordinator, n, i, args.local_devices)
-    sweep.run_worker(spec, args.out, consolidate=not args.worker, figures=not args.no_figures)
-    jax.distributed.shutdown()
+    if args.local_devices:
+        set_local_devices(args.local_devices.split(","))
+    sweep.run_worker(spec, args.out, int(member), int(worker), lease=args.lease, schedule=args.schedule)
     return 0

@@ -1,7 +1,8 @@
 """Computing a sweep's chunks: the rows of one program vmapped in one call, saved one file a chunk.
 
-Chunk k is computed by process k mod N and saved atomically (store.py) with its per-row
-metrics.  Seed s of grid point g is drawn from fold_in(PRNGKey(sim.seed), s)
+A worker computes the chunks it claims from the output folder (claims.py: any number of
+workers on any number of hosts, each taking the next free chunk, a lost worker's chunk taken
+over) and saves each atomically (store.py) with its per-row metrics.  Seed s of grid point g is drawn from fold_in(PRNGKey(sim.seed), s)
 (``common_seeds = true``, the default: the same initial states at every grid point, so seed s
 of a sweep is seed s of ``jaxsync run`` with the same overrides) or from the global index
 g·S + s (``common_seeds = false``).  A restarted sweep skips the chunk files present.
@@ -18,7 +19,7 @@ from jaxsync import _program_cache
 from jaxsync import scenario as S
 from jaxsync import sim
 from jaxsync.analysis import fit_rate
-from jaxsync.sweep import store
+from jaxsync.sweep import claims, store
 from jaxsync.sweep.grid import fingerprint
 
 TRACES = collections.Counter()  # program tracing counter (tests assert gains do not retrace)
@@ -109,17 +110,59 @@ def my_chunks(plan, process_index, process_count):
     return [k for k in range(len(plan.chunks)) if k % process_count == process_index]
 
 
-def run_chunks(plan, out, process_index=0, process_count=1, devices=None, on_chunk=None, depth=None):
-    """Compute and save the missing chunks of this process; returns the chunk ids computed.
+class Stripe:
+    """A fixed schedule: this worker computes chunks k = index (mod count), then waits for the others.
 
-    Chunks go round-robin to this process's local ``devices`` (default jax.local_devices());
-    up to ``depth`` chunks (default: 2 per device) are in flight at once, so the host prepares
-    and saves one chunk while a device computes the next.
+    The schedule sweeps used before claims, kept to measure against (benchmarks/multihost_bench.py):
+    a slow worker sets the finishing time, and a lost one's chunks wait for a rerun.
+    """
+
+    def __init__(self, plan, out, index, count, poll=0.5):
+        self.out, self.n, self.poll = out, len(plan.chunks), poll
+        self.todo = collections.deque(my_chunks(plan, index, count))
+
+    def next(self):
+        done = store.done_chunks(self.out)
+        while self.todo:
+            k = self.todo.popleft()
+            if k not in done:
+                return k
+        return None
+
+    def settled(self):
+        return len(store.done_chunks(self.out)) >= self.n
+
+    def wait(self):
+        time.sleep(self.poll)
+
+
+def _save(out, k, arrays):
+    """Write chunk k unless another worker already did (a chunk taken over from a slow owner that then finished)."""
+    if store.chunk_path(out, k).exists():
+        return False
+    try:
+        store.write_chunk(out, k, arrays)
+    except FileNotFoundError:  # our temporary was removed by a process starting on this folder: write it again
+        store.write_chunk(out, k, arrays)
+    return True
+
+
+def run_chunks(plan, out, schedule=None, devices=None, on_chunk=None, depth=None, process=0, delay=0.0):
+    """Compute and save the chunks ``schedule`` hands this worker until every chunk file exists; returns those computed here.
+
+    ``schedule``: a claims.Claims (default: this process's claims in ``out``) or a Stripe.
+    Chunks go round-robin to this process's local ``devices`` (default jax.local_devices()); up
+    to ``depth`` are in flight at once (default: 2 per accelerator, so the host prepares and
+    saves one chunk while the device computes the next; 1 per CPU device, where host and XLA
+    share the worker's core and a deeper queue only holds claims longer).  ``process``: the
+    job process index for the compute log; ``delay``: seconds slept per chunk before saving it
+    (a test hook that makes a worker as slow as a slower host).
     """
     devices = list(devices or jax.local_devices())
-    depth = depth or 2 * len(devices)
-    done = store.done_chunks(out)
-    todo = [k for k in my_chunks(plan, process_index, process_count) if k not in done]
+    depth = depth or (1 if devices[0].platform == "cpu" else 2) * len(devices)
+    if schedule is None:
+        with claims.Claims(out, len(plan.chunks), member=process) as mine:
+            return run_chunks(plan, out, mine, devices, on_chunk, depth, process, delay)
     draws = _Draws(plan)
     programs = {}  # one Program per (program, argument shapes): loaded from the program cache or traced
     inflight = collections.deque()
@@ -130,16 +173,29 @@ def run_chunks(plan, out, process_index=0, process_count=1, devices=None, on_chu
         e_sync, e_track, div = jax.device_get(res)
         arrays = _chunk_metrics(plan, prog, rows, e_sync, e_track, div)
         arrays.update(plan_hash=np.array(plan.hash), chunk=np.array(k, np.int64))
-        store.write_chunk(out, k, arrays)
-        store.log_computed(out, k, process_index, len(rows), time.perf_counter() - t0, dev, origin)
-        computed.append(k)
+        if delay:
+            time.sleep(delay)
+        if _save(out, k, arrays):
+            store.log_computed(out, k, process, len(rows), time.perf_counter() - t0, dev, origin)
+            computed.append(k)
         if on_chunk is not None:
             on_chunk(k)
 
-    for n, k in enumerate(todo):
+    n = 0
+    while True:
+        k = schedule.next()
+        if k is None:
+            if inflight:
+                finish()
+            elif schedule.settled():
+                return computed
+            else:  # what is left is being computed by live workers elsewhere: look again soon
+                schedule.wait()
+            continue
         t0 = time.perf_counter()
         prog, rows, var, cfg, x0, dist = _chunk_inputs(plan, k, draws)
         dev = devices[n % len(devices)]
+        n += 1
         args = jax.device_put((prog.const, var, cfg, x0, dist), dev)
         sig = (plan.chunks[k][0], tuple(np.shape(x) for x in jax.tree_util.tree_leaves(args)))
         if sig not in programs:
@@ -148,6 +204,3 @@ def run_chunks(plan, out, process_index=0, process_count=1, devices=None, on_chu
         inflight.append((k, prog, rows, res, t0, dev, programs[sig].origin))
         if len(inflight) >= depth:
             finish()
-    while inflight:
-        finish()
-    return computed

@@ -1,14 +1,18 @@
-"""How a sweep runs: in this process, or as local workers joined by ``jax.distributed`` on 127.0.0.1.
+"""How a sweep runs: in this process, as local workers, and as one process of a job across hosts.
 
-``run`` is the library entry behind ``jaxsync sweep``.  With one process it plans, computes the
-chunks here and consolidates.  With N, this process (the parent) plans, starts N workers of
-the command (``python -m jaxsync.cli sweep … --process-id i --coordinator 127.0.0.1:PORT``),
-shows progress from the chunk files, and consolidates when every worker has exited cleanly.
-Each worker (``run_worker``, after the command has called ``jax.distributed.initialize``:
-process 0 hosts the coordination service, bound to the loopback address only) takes the
-chunks k with k mod N = jax.process_index(), and waits at a barrier of the runtime before
-shutting down.  The command plans the parent on the CPU, so that it never takes memory on an
-accelerator a worker needs; a Python caller of ``run`` chooses its own platform.
+``run`` is the library entry behind ``jaxsync sweep``.  It plans, then computes the chunks here
+(one process) or starts N local workers of the command (``python -m jaxsync.cli sweep …
+--worker I.J``), shows progress from the chunk files, and consolidates once every chunk file
+exists.  Every worker, local or on another host, takes its chunks from the output folder
+(claims.py): the next free chunk, or one whose owner was lost, until every chunk is saved, so
+workers of unequal speed finish together and a lost one's chunks are finished by the others.
+
+A job is several such processes, one per host (or per scheduler task), sharing the output
+folder: the command joins them with ``jax.distributed.initialize`` (the flags, or the
+scheduler's environment as JAX detects it: jaxsync.cli.setup) and describes the result as a
+``Job``; each process then uses all its local devices through its own workers, and one of
+them (the first to claim it) writes the results.  The computation exchanges nothing between
+processes, so no host waits on another.
 
 On CPU worker i is pinned to core i (the command calls ``os.sched_setaffinity`` before JAX starts;
 XLA:CPU sizes its thread pool from the affinity, so each worker computes on one thread and N
@@ -16,34 +20,36 @@ workers on N cores do not fight over them).  Measured on the idle 2-core machine
 (benchmarks/sweep_bench.py, results/sweep-cpu-idle.json): pinned 1.95× one process in steady
 state; unpinned as fast in that run but 1.45× in an earlier one.  On a machine shared with other
 jobs a pinned worker cannot leave a busy core; JAXSYNC_SWEEP_CPU_PIN=0 turns pinning off.  On GPU
-each worker gets its share of the local devices (``local_device_ids``).
+each worker gets its share of the local devices (``--local-devices``).
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import importlib.metadata
 import importlib.util
 import os
 import pathlib
-import socket
 import subprocess
 import sys
 import time
 
 import jax
-from jax._src import distributed
 
 from jaxsync._console import Progress
 from jaxsync.errors import JaxsyncError
-from jaxsync.sweep import grid, report, store
-from jaxsync.sweep.compute import run_chunks
-from jaxsync.sweep.spec import SweepSpec, load
+from jaxsync.sweep import claims, grid, report, store
+from jaxsync.sweep.compute import Stripe, run_chunks
+from jaxsync.sweep.grid import fingerprint
+from jaxsync.sweep.spec import SweepSpec, base_scenario, load
 
 CPU_PIN_MODES = ("core", "0")
-BARRIER_TIMEOUT_MS = 7 * 24 * 3600 * 1000
+SCHEDULES = ("claims", "stripe")
 # Environment of a spawned worker, read by the command's process set-up (jaxsync.cli.setup):
 PARENT_ENV = "JAXSYNC_SWEEP_PARENT"  # the parent's pid: the worker dies with it
 CORE_ENV = "JAXSYNC_SWEEP_CORE"  # the CPU core the worker pins itself to
+# Test hook: seconds every worker of this process sleeps per chunk (a slower host, emulated).
+DELAY_ENV = "JAXSYNC_SWEEP_TEST_DELAY"
 
 
 def parse_processes(text):
@@ -94,93 +100,183 @@ def _devices():
 
 @dataclasses.dataclass(frozen=True)
 class Processes:
-    """How a sweep runs: ``n`` processes, on ``platform`` with ``devices`` local devices (None: not asked)."""
+    """How this process computes: ``n`` workers, on ``platform`` with ``devices`` local devices (None: not asked).
+
+    ``device_ids``: the accelerators the workers share out (None: all ``devices``).
+    """
 
     n: int
     platform: str | None = None
     devices: int | None = None
+    device_ids: tuple | None = None
 
 
-def resolve_processes(processes):
-    """A Processes for ``processes``: a count, "auto" (one per CPU core or per accelerator) or a Processes."""
+def resolve_processes(processes, device_ids=None):
+    """A Processes for ``processes``: a count, "auto" (one per CPU core or per accelerator) or a Processes.
+
+    ``device_ids``: the accelerators a job gives this process (a scheduler's task: one), if any.
+    """
     if isinstance(processes, Processes):
         return processes
     text = None if processes is None else str(processes)
+    ids = tuple(int(d) for d in device_ids) if device_ids else None
     if text in (None, "auto"):
         platform, n_dev = _devices()
         if platform == "cpu":
             return Processes(len(os.sched_getaffinity(0)), platform, n_dev)
+        if ids:
+            return Processes(len(ids), platform, len(ids), ids)
         return Processes(n_dev, platform, n_dev)
     n = parse_processes(text)
     if n == 1:
         return Processes(1)
     platform, n_dev = _devices()
-    return Processes(n, platform, n_dev)
+    return Processes(n, platform, n_dev, ids if platform != "cpu" else None)
 
 
-def _free_port():
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+@dataclasses.dataclass(frozen=True)
+class Job:
+    """This process as process ``index`` of a job of ``count`` (hosts or scheduler tasks) sharing the output folder.
+
+    Made by the command once the processes have joined (jaxsync.cli.setup.join_job).
+    ``method``: "flags" or the cluster environment jax.distributed detected ("slurm", "ompi", …);
+    ``token``: the same in every process of one job; ``hosts``: each process's host name.
+    """
+
+    index: int
+    count: int
+    coordinator: str
+    method: str = "flags"
+    token: str = ""
+    hosts: tuple = ()
+
+    def describe(self):
+        return {"process": self.index, "processes": self.count, "coordinator": self.coordinator,
+                "method": self.method, "hosts": list(self.hosts)}
 
 
-def run(sweep, out, processes=1, figures=True, overrides=()):
+def job_fingerprint(spec):
+    """A hash of what a sweep computes, read without JAX: the processes of a job check that they agree on it."""
+    return fingerprint({"base": base_scenario(spec), "axes": [[k, list(v)] for k, v in spec.axes], "seeds": spec.seeds,
+                        "chunk": spec.chunk, "common_seeds": spec.common_seeds})[:16]
+
+
+def _schedule(text):
+    if text not in SCHEDULES:
+        raise JaxsyncError(f"schedule must be one of {', '.join(SCHEDULES)}; got {text!r}")
+    return text
+
+
+def _delay():
+    text = os.environ.get(DELAY_ENV, "")
+    try:
+        return float(text) if text else 0.0
+    except ValueError:
+        raise JaxsyncError(f"{DELAY_ENV}={text!r}: expected seconds per chunk") from None
+
+
+def run(sweep, out, processes=1, figures=True, overrides=(), job=None, lease=claims.LEASE_S, schedule="claims"):
     """Run (or resume) a sweep into folder ``out``; returns the run description (run.json).
 
     ``sweep``: a sweep file path (``overrides``: ``KEY=VALUE`` items on its keys) or a SweepSpec;
-    ``processes``: a count, "auto" (one per CPU core or per accelerator) or a Processes.
+    ``processes``: this process's workers: a count, "auto" (one per CPU core or per accelerator)
+    or a Processes; ``job``: a Job when this process is one of several sharing ``out`` (hosts);
+    ``lease``: seconds after its last heartbeat that a worker on another host counts as lost and
+    its chunk is taken over; ``schedule``: "claims" (default) or "stripe" (chunk k to worker
+    k mod N, kept to measure against).  Returns the run description of the process that wrote
+    the results; another process of a job returns ``{"results_by": …}``.
     64-bit JAX must be on for a float64 scenario (jax.config.update("jax_enable_x64", True)).
     """
     if isinstance(sweep, SweepSpec) and overrides:
         raise JaxsyncError("sweep.run: overrides apply to a sweep file; apply them before parsing a SweepSpec")
     spec = sweep if isinstance(sweep, SweepSpec) else load(sweep, overrides)
+    schedule, delay = _schedule(schedule), _delay()
+    if not lease > 0:
+        raise JaxsyncError(f"--lease must be a positive number of seconds; got {lease!r}")
     procs = resolve_processes(processes)
+    if procs.n > 1:
+        _check_launchable(spec, procs)
+    p = grid.plan(spec)
+    _prepare(p, out)
+    t0 = time.perf_counter()
     if procs.n == 1:
-        return _run_here(spec, out, figures)
-    return _launch(spec, out, procs, figures)
+        _run_here(p, out, job, lease, schedule, delay)
+    else:
+        _launch(spec, p, out, procs, job, lease, schedule)
+    info = {"processes": procs.n, "platform": procs.platform or jax.default_backend(), "wall_s": time.perf_counter() - t0,
+            "schedule": schedule}
+    if job is not None:
+        info["job"] = job.describe()
+        if not claims.take_results(out, job.token, job.index):  # another process of this job writes them
+            by = claims.results_holder(out, job.token) or {}
+            print(f"process {job.index}/{job.count}: every chunk is saved; process {by.get('member', '?')} on "
+                  f"{by.get('host', '?')} writes the results", flush=True)
+            return {"results_by": by, **info}
+    result = report.consolidate(p, out, figures=figures, run_info=info)
+    claims.clear(out)
+    return result
+
+
+def _prepare(p, out):
+    """grid.prepare_out, on a folder other processes may be preparing or writing into at the same time."""
+    try:
+        grid.prepare_out(p, out)
+    except FileNotFoundError:  # a temporary of ours removed by another process's start-up clean: once more
+        grid.prepare_out(p, out)
 
 
 def _chunk_progress(plan, out):
-    """The progress line of a sweep, counting the chunk files in ``out``."""
+    """The progress line of a sweep, counting the chunk files in ``out`` (those of every host)."""
     bar = Progress(len(plan.chunks), label=f"sweep {plan.spec.name}", unit=" chunks")
     bar.update(len(store.done_chunks(out)))
     return bar
 
 
-def _run_here(spec, out, figures):
-    p = grid.plan(spec)
-    grid.prepare_out(p, out)
-    t0 = time.perf_counter()
-    with _chunk_progress(p, out) as bar:
-        run_chunks(p, out, 0, 1, on_chunk=lambda k: bar.update(len(store.done_chunks(out))))
-    wall = time.perf_counter() - t0
-    return report.consolidate(p, out, figures=figures, run_info={"processes": 1, "platform": jax.default_backend(), "wall_s": wall})
+def _schedule_for(plan, out, schedule, slot, slots, lease, member, worker):
+    if schedule == "stripe":
+        return contextlib.nullcontext(Stripe(plan, out, slot, slots))
+    return claims.Claims(out, len(plan.chunks), lease=lease, member=member, worker=worker)
+
+
+def _run_here(p, out, job, lease, schedule, delay):
+    member = job.index if job else 0
+    slots = job.count if job else 1
+    with _chunk_progress(p, out) as bar, _schedule_for(p, out, schedule, member, slots, lease, member, 0) as sched:
+        run_chunks(p, out, sched, process=member, delay=delay, on_chunk=lambda k: bar.update(len(store.done_chunks(out))))
+        if bar.done != len(p.chunks):  # the last chunks were saved by other processes
+            bar.update(len(p.chunks))
 
 
 def _package_root():
     return str(pathlib.Path(__file__).resolve().parents[2])
 
 
-def _launch(spec, out, procs, figures):
-    """Start the local workers of this sweep, wait for them, then consolidate (the parent side)."""
-    n, platform, n_dev = procs.n, procs.platform, procs.devices
+def _check_launchable(spec, procs):
+    """What a launch needs, checked before anything is planned or written."""
     pin = os.environ.get("JAXSYNC_SWEEP_CPU_PIN", "core")
-    if platform == "cpu" and pin not in CPU_PIN_MODES:  # before anything is planned or written
+    if procs.platform == "cpu" and pin not in CPU_PIN_MODES:
         raise JaxsyncError(f"JAXSYNC_SWEEP_CPU_PIN={pin!r}: expected one of {', '.join(CPU_PIN_MODES)}")
     if not pathlib.Path(spec.source).is_file():
-        raise JaxsyncError(f"a sweep in {n} processes needs a sweep file for its workers; got {spec.source!r}")
-    p = grid.plan(spec)
-    grid.prepare_out(p, out)
-    coordinator = f"127.0.0.1:{_free_port()}"
+        raise JaxsyncError(f"a sweep in {procs.n} processes needs a sweep file for its workers; got {spec.source!r}")
+
+
+def _launch(spec, p, out, procs, job, lease, schedule):
+    """Start this process's local workers, wait until they have saved every chunk (the parent side)."""
+    n, platform = procs.n, procs.platform
+    pin = os.environ.get("JAXSYNC_SWEEP_CPU_PIN", "core")
+    member = job.index if job else 0
+    slots = (job.count if job else 1) * n  # stripe only: every process of the job starts n workers
+    ids = list(procs.device_ids or range(procs.devices or 0))
     cpus = sorted(os.sched_getaffinity(0))
     workers, logs = [], []
-    t0 = time.perf_counter()
     try:
-        for i in range(n):
+        for j in range(n):
             env = dict(os.environ)
             env["PYTHONPATH"] = os.pathsep.join([_package_root()] + [x for x in env.get("PYTHONPATH", "").split(os.pathsep) if x])
             cmd = [sys.executable, "-m", "jaxsync.cli", "sweep", spec.source, "--out", str(out),
-                   "--processes", str(n), "--process-id", str(i), "--coordinator", coordinator, "--worker"]
+                   "--worker", f"{member}.{j}", "--lease", repr(float(lease))]
+            if schedule == "stripe":
+                cmd += ["--schedule", f"stripe:{member * n + j}:{slots}"]
             cmd += [f"--set={item}" for item in spec.overrides]
             env[PARENT_ENV] = str(os.getpid())
             if platform == "cpu":
@@ -188,23 +284,23 @@ def _launch(spec, out, procs, figures):
                 # JAXSYNC_SWEEP_CPU_PIN: "core" (default) pins worker i to core i, "0" leaves
                 # placement to the OS and XLA's thread pools (see the module docstring).
                 if pin == "core":
-                    env[CORE_ENV] = str(cpus[i % len(cpus)])
-            elif n_dev:
-                mine = [d for d in range(n_dev) if d % n == i] or [i % n_dev]
+                    env[CORE_ENV] = str(cpus[j % len(cpus)])
+            elif ids:
+                mine = [d for i, d in enumerate(ids) if i % n == j] or [ids[j % len(ids)]]
                 cmd += ["--local-devices", ",".join(map(str, mine))]
-                if n > n_dev:  # several workers share a device: no up-front memory grab
+                if n > len(ids):  # several workers share a device: no up-front memory grab
                     env["XLA_PYTHON_CLIENT_PREALLOCATE"] = "false"
-            log = open(pathlib.Path(out) / store.LOG_DIR / f"worker-{i}.log", "ab")
+            log = open(pathlib.Path(out) / store.LOG_DIR / f"worker-{member}.{j}.log", "ab")
             logs.append(log)
             workers.append(subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL))
-        store.write_json(pathlib.Path(out) / store.LOG_DIR / "workers.json",
-                         {"parent": os.getpid(), "coordinator": coordinator, "pids": [q.pid for q in workers]})
+        store.write_json(pathlib.Path(out) / store.LOG_DIR / f"workers-{member}.json",
+                         {"parent": os.getpid(), "process": member, "pids": [q.pid for q in workers]})
         failed = None
         with _chunk_progress(p, out) as bar:
             while True:
                 codes = [q.poll() for q in workers]
                 bar.update(len(store.done_chunks(out)))
-                bad = [(i, c) for i, c in enumerate(codes) if c not in (None, 0)]
+                bad = [(j, c) for j, c in enumerate(codes) if c not in (None, 0)]
                 if bad:
                     failed = bad[0]
                     break
@@ -219,13 +315,12 @@ def _launch(spec, out, procs, figures):
             log.close()
     if failed is not None:
         _stop(workers)
-        i, code = failed
-        tail = _last_line(pathlib.Path(out) / store.LOG_DIR / f"worker-{i}.log")
-        raise JaxsyncError(f"sweep worker {i} exited with code {code} ({tail}); finished chunks are kept in "
-                           f"{out}/chunks — rerun the same command to resume (log: {out}/log/worker-{i}.log)")
-    wall = time.perf_counter() - t0
-    return report.consolidate(p, out, figures=figures,
-                              run_info={"processes": n, "platform": platform, "wall_s": wall, "coordinator": coordinator})
+        j, code = failed
+        name = f"worker-{member}.{j}.log"
+        tail = _last_line(pathlib.Path(out) / store.LOG_DIR / name)
+        others = " (the other processes of the job carry on with them)" if job is not None and job.count > 1 else ""
+        raise JaxsyncError(f"sweep worker {member}.{j} exited with code {code} ({tail}); finished chunks are kept in "
+                           f"{out}/chunks{others} — rerun the same command to resume (log: {out}/log/{name})")
 
 
 def _stop(procs):
@@ -253,31 +348,20 @@ def _last_line(path):
     return lines[-1][:300] if lines else "no output"
 
 
-def run_worker(spec, out, consolidate=False, figures=True):
-    """One process of a sweep job, after ``jax.distributed.initialize``: compute chunks k ≡ i (mod n), barrier.
+def run_worker(spec, out, member=0, worker=0, lease=claims.LEASE_S, schedule="claims"):
+    """One worker a sweep's process started: compute claimed chunks until every chunk file exists.
 
-    ``consolidate``: process 0 also prepares ``out`` and, once every process has finished,
-    writes the results (a job started by an external launcher, not by ``run``).
+    ``member``: the job process that started it (0 outside a job), ``worker``: its index there;
+    ``schedule``: "claims", or "stripe:SLOT:SLOTS" (chunks k = SLOT mod SLOTS, to measure against).
     """
-    i, n = jax.process_index(), jax.process_count()
     t0 = time.perf_counter()
     p = grid.plan(spec)
-    if consolidate and i == 0:
-        grid.prepare_out(p, out)
+    if schedule.startswith("stripe:"):
+        _, slot, slots = schedule.split(":")
+        sched = contextlib.nullcontext(Stripe(p, out, int(slot), int(slots)))
     else:
-        pathlib.Path(out, store.CHUNK_DIR).mkdir(parents=True, exist_ok=True)
-        pathlib.Path(out, store.LOG_DIR).mkdir(parents=True, exist_ok=True)
-    computed = run_chunks(p, out, i, n)
-    print(f"process {i}/{n} on {jax.local_devices()}: computed {len(computed)} chunks in {time.perf_counter() - t0:.2f} s", flush=True)
-    _barrier("jaxsync-sweep-done")
-    if consolidate and i == 0:
-        report.consolidate(p, out, figures=figures, run_info={"processes": n, "platform": jax.default_backend(),
-                                                              "wall_s": time.perf_counter() - t0})
-    _barrier("jaxsync-sweep-consolidated")
-
-
-def _barrier(name):
-    """Wait until every process of the job reaches ``name`` (the runtime's coordination service)."""
-    client = distributed.global_state.client
-    if client is not None:
-        client.wait_at_barrier(name, BARRIER_TIMEOUT_MS)
+        sched = claims.Claims(out, len(p.chunks), lease=lease, member=member, worker=worker)
+    with sched as mine:
+        computed = run_chunks(p, out, mine, process=member, delay=_delay())
+    print(f"worker {member}.{worker} on {jax.local_devices()}: computed {len(computed)} chunks in "
+          f"{time.perf_counter() - t0:.2f} s", flush=True)

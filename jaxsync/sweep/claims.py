@@ -1,0 +1,304 @@
+"""Chunks claimed from the shared output folder, so that workers on any number of hosts share one sweep.
+
+A worker takes chunk k by making the claim file ``DIR/claims/chunk-00000k.G.claim`` (G: the
+claim's generation, 0 first) with ``link(2)`` from a private file holding its owner record:
+the link either succeeds for exactly one worker or fails with EEXIST, on a local disk and on
+NFS alike (open(2), "O_EXCL": the link count of the private file tells a success whose reply
+was lost), and the claim appears with its content complete.  A claim belongs to a live owner
+until
+
+* the owner ran on this machine (same boot and pid namespace) and its process is gone (its pid
+  no longer exists, or now names a process started at another time): taken over at once; or
+* the owner ran elsewhere and its heartbeat file ``DIR/claims/alive/OWNER`` is missing or was
+  last touched more than ``lease`` seconds ago (mtimes are compared with the mtime of this
+  worker's own freshly touched heartbeat file, so the file server's clock serves every host).
+
+A claim that is no longer held is taken over by making generation G + 1 (again one winner).
+Finished chunks are never claimed: a chunk file (written atomically by store.py) ends every
+claim of its chunk, and ``next`` skips it, so a chunk is recomputed only when its owner was
+lost before writing it.  The lease must exceed the heartbeat period plus the attribute-cache
+time of the network file system (NFS actimeo: at most 60 s by default); the default is 120 s.
+"""
+from __future__ import annotations
+
+import dataclasses
+import errno
+import hashlib
+import json
+import os
+import pathlib
+import re
+import socket
+import threading
+import time
+
+from jaxsync.sweep import store
+
+CLAIM_DIR = "claims"
+ALIVE_DIR = "alive"
+LEASE_S = 120.0
+_CLAIM = re.compile(r"^chunk-(\d+)\.(\d+)\.claim$")
+
+
+def _machine():
+    """What makes pids comparable: this boot of this machine and this pid namespace."""
+    try:
+        boot = pathlib.Path("/proc/sys/kernel/random/boot_id").read_text().strip()
+    except OSError:  # pragma: no cover - not Linux: the host name is the best we have
+        boot = socket.gethostname()
+    try:
+        ns = os.readlink("/proc/self/ns/pid")
+    except OSError:  # pragma: no cover
+        ns = ""
+    return f"{boot}/{ns}"
+
+
+def _start_time(pid):
+    """The start time of process ``pid`` (clock ticks since boot), or None if it is gone or a zombie."""
+    try:
+        stat = pathlib.Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = stat[stat.rindex(")") + 2:].split()  # after "pid (comm) "
+    return None if fields[0] in ("Z", "X") else fields[19]
+
+
+@dataclasses.dataclass(frozen=True)
+class Owner:
+    """Who holds a claim: a process (``pid``, started at ``start``) on ``machine`` (host name ``host``)."""
+
+    host: str
+    machine: str
+    pid: int
+    start: str
+    member: int = 0  # its process index in a job (0 outside one)
+    worker: int = 0  # its index among the workers its member started
+
+    @classmethod
+    def this_process(cls, member=0, worker=0):
+        return cls(socket.gethostname(), _machine(), os.getpid(), _start_time(os.getpid()) or "", int(member), int(worker))
+
+    @property
+    def id(self):
+        """A file name unique to this process among every host sharing the folder."""
+        tag = hashlib.sha256(f"{self.machine}/{self.pid}/{self.start}".encode()).hexdigest()[:12]
+        return f"{re.sub(r'[^A-Za-z0-9.-]', '_', self.host)[:40]}-{self.pid}-{tag}"
+
+    def alive_here(self):
+        """Whether this owner's process still runs (a question only its own machine can answer)."""
+        return _start_time(self.pid) == self.start
+
+
+def _claim_name(k, g):
+    return f"chunk-{k:06d}.{g}.claim"
+
+
+def _make(folder, name, record, tag):
+    """Make file ``folder/name`` holding ``record`` if it does not exist: True for exactly one caller."""
+    folder.mkdir(parents=True, exist_ok=True)
+    tmp = folder / f".{tag}.tmp"
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+    try:
+        os.write(fd, record.encode())
+    finally:
+        os.close(fd)
+    try:
+        os.link(tmp, folder / name)
+        return True
+    except FileExistsError:
+        return os.stat(tmp).st_nlink == 2  # NFS: the link was made but its reply was lost
+    except OSError as err:  # pragma: no cover - a file system without hard links: O_EXCL instead
+        if err.errno not in (errno.EPERM, errno.ENOTSUP, errno.EOPNOTSUPP):
+            raise
+        try:
+            fd = os.open(folder / name, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        except FileExistsError:
+            return False
+        try:
+            os.write(fd, record.encode())
+        finally:
+            os.close(fd)
+        return True
+    finally:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+
+
+class Claims:
+    """This process's claims on the chunks of a sweep in ``out`` (``n_chunks`` chunks), with its heartbeat.
+
+    ``next()`` claims an unfinished chunk (free first, then one whose owner is gone) or returns
+    None when every unfinished chunk is held by a live owner; ``settled()`` is True once every
+    chunk file exists; ``wait()`` sleeps before looking again.  Use as a context manager: the
+    heartbeat thread starts on entry and the heartbeat file is removed on exit.
+    """
+
+    def __init__(self, out, n_chunks, lease=LEASE_S, member=0, worker=0, heartbeat=None, poll=None):
+        if not lease > 0:
+            raise ValueError(f"lease must be positive; got {lease!r}")
+        self.out = pathlib.Path(out)
+        self.n = int(n_chunks)
+        self.lease = float(lease)
+        self.heartbeat = float(heartbeat if heartbeat is not None else min(self.lease / 8, 15.0))
+        self.poll = float(poll if poll is not None else min(self.lease / 4, 2.0))
+        self.owner = Owner.this_process(member, worker)
+        self.dir = self.out / CLAIM_DIR
+        self.alive_dir = self.dir / ALIVE_DIR
+        self.alive = self.alive_dir / f"{self.owner.id}.alive"
+        self.record = json.dumps(dataclasses.asdict(self.owner)) + "\n"
+        self.taken_over = []  # (chunk, previous owner record) of every claim taken from a lost owner
+        self._stop = threading.Event()
+        self._thread = None
+
+    # -------------------------------------------------------------- lifetime
+    def __enter__(self):
+        self.alive_dir.mkdir(parents=True, exist_ok=True)
+        self._touch()
+        self._thread = threading.Thread(target=self._beat, name="jaxsync-claims-heartbeat", daemon=True)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def close(self):
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+        try:
+            os.unlink(self.alive)
+        except OSError:
+            pass
+
+    def _touch(self):
+        """Refresh the heartbeat file (recreated if a cleaner removed it); returns its mtime: the folder's now."""
+        try:
+            os.utime(self.alive)
+        except FileNotFoundError:
+            self.alive_dir.mkdir(parents=True, exist_ok=True)
+            fd = os.open(self.alive, os.O_WRONLY | os.O_CREAT, 0o644)
+            os.write(fd, self.record.encode())
+            os.close(fd)
+        return os.stat(self.alive).st_mtime
+
+    def _beat(self):
+        while not self._stop.wait(self.heartbeat):
+            try:
+                self._touch()
+            except OSError:  # pragma: no cover - a passing file-system error: the next beat retries
+                pass
+
+    # -------------------------------------------------------------- claims
+    def _listing(self):
+        """{chunk: highest claim generation present}."""
+        held = {}
+        try:
+            names = os.listdir(self.dir)
+        except FileNotFoundError:
+            return held
+        for name in names:
+            m = _CLAIM.match(name)
+            if m:
+                k, g = int(m.group(1)), int(m.group(2))
+                held[k] = max(g, held.get(k, -1))
+        return held
+
+    def _link(self, k, g):
+        """Make claim generation g of chunk k; True if this process made it."""
+        return _make(self.dir, _claim_name(k, g), self.record, f"{self.owner.id}.{k}.{g}")
+
+    def holder(self, k, g):
+        """The owner record of claim generation g of chunk k (None if it is gone or unreadable)."""
+        try:
+            return json.loads((self.dir / _claim_name(k, g)).read_text())
+        except (OSError, ValueError):
+            return None
+
+    def is_lost(self, rec, now):
+        """Whether the owner of claim record ``rec`` is gone (see the module docstring)."""
+        if rec is None:
+            return False  # a claim being removed: look again next time
+        try:
+            owner = Owner(**{f.name: rec[f.name] for f in dataclasses.fields(Owner)})
+        except (KeyError, TypeError):
+            return False
+        if owner == self.owner:
+            return False
+        if owner.machine == self.owner.machine:
+            return not owner.alive_here()
+        try:
+            beat = os.stat(self.alive_dir / f"{owner.id}.alive").st_mtime
+        except FileNotFoundError:
+            return True  # its heartbeat file is made before its first claim and removed when it exits
+        return now - beat > self.lease
+
+    def _done(self, k):
+        return store.chunk_path(self.out, k).exists()
+
+    def next(self):
+        """Claim an unfinished chunk and return its index, or None if none is free or lost now."""
+        done = store.done_chunks(self.out)
+        held = self._listing()
+        for k in range(self.n):
+            if k not in done and k not in held and self._link(k, 0):
+                if not self._done(k):  # finished between the listing and the claim
+                    return k
+        now = self._touch()
+        for k, g in sorted(held.items()):
+            if k in done or k >= self.n:
+                continue
+            rec = self.holder(k, g)
+            if self.is_lost(rec, now) and not self._done(k) and self._link(k, g + 1):
+                self.taken_over.append((k, rec))
+                self._log(k, g + 1, rec)
+                return k
+        return None
+
+    def _log(self, k, g, rec):
+        """One line in log/claims.log per claim taken over (O_APPEND, as log/computed.log)."""
+        how = "process gone" if rec.get("machine") == self.owner.machine else f"no heartbeat for {self.lease:g} s"
+        line = json.dumps({"chunk": k, "generation": g, "from": {n: rec.get(n) for n in ("host", "pid", "member", "worker")},
+                           "by": {"host": self.owner.host, "pid": self.owner.pid, "member": self.owner.member,
+                                  "worker": self.owner.worker}, "why": how, "time": time.time()}) + "\n"
+        fd = os.open(self.out / store.LOG_DIR / "claims.log", os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+        try:
+            os.write(fd, line.encode())
+        finally:
+            os.close(fd)
+
+    def settled(self):
+        """True once every chunk file exists."""
+        return len(store.done_chunks(self.out)) >= self.n
+
+    def wait(self):
+        time.sleep(self.poll)
+
+
+def take_results(out, token, member=0):
+    """Claim the writing of the results of job ``token`` (one process of a job consolidates); True if this one got it."""
+    owner = Owner.this_process(member)
+    return _make(pathlib.Path(out) / CLAIM_DIR, f"results-{token}.claim", json.dumps(dataclasses.asdict(owner)) + "\n",
+                 f"{owner.id}.results")
+
+
+def results_holder(out, token):
+    try:
+        return json.loads((pathlib.Path(out) / CLAIM_DIR / f"results-{token}.claim").read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def clear(out):
+    """Remove the chunk claims of a finished sweep (every chunk file exists: they hold nothing)."""
+    d = pathlib.Path(out) / CLAIM_DIR
+    if not d.is_dir():
+        return
+    for name in os.listdir(d):
+        if _CLAIM.match(name):
+            try:
+                os.unlink(d / name)
+            except OSError:
+                pass
