@@ -96,7 +96,7 @@ def _claim_name(k, g):
 def _make(folder, name, record, tag):
     """Make file ``folder/name`` holding ``record`` if it does not exist: True for exactly one caller."""
     folder.mkdir(parents=True, exist_ok=True)
-    tmp = folder / f".{tag}.tmp"
+    tmp = folder / f".{tag}.{threading.get_ident()}.tmp"
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
     try:
         os.write(fd, record.encode())
