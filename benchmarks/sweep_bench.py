@@ -1,7 +1,7 @@
 """Sweep throughput with 1 and 2 worker processes on the CPU, measured in one run.
 
 Runs the same four-robot (K1, K2) sweep with ``jaxsync sweep --processes 1`` (one JAX process)
-and ``--processes 2`` (two jax.distributed workers on 127.0.0.1, each pinned to a core),
+and ``--processes 2`` (two worker processes claiming chunks from the folder, each pinned to a core),
 alternating, each into a fresh output folder, and reports for each:
 
 * ``wall_s`` / ``robot_steps_per_s_wall``: the whole command, start-up and compiles included;
@@ -44,10 +44,10 @@ chunk = {chunk}
 
 
 def _steady(recs, plan_steps_per_row):
-    """Steady-state robot-steps/s from the compute log: per process, skip its first chunk."""
+    """Steady-state robot-steps/s from the compute log: per worker process (pid), skip its first chunk."""
     by_proc = {}
     for r in recs:
-        by_proc.setdefault(r["process"], []).append(r)
+        by_proc.setdefault(r["pid"], []).append(r)
     total_rate, compile_s = 0.0, {}
     for proc, rs in by_proc.items():
         rs.sort(key=lambda r: r["time"])

@@ -58,7 +58,15 @@ def _start_time(pid):
     try:
         stat = pathlib.Path(f"/proc/{pid}/stat").read_text()
     except OSError:
-        return None
+        if os.path.isdir("/proc/self"):
+            return None
+        try:  # pragma: no cover - no /proc (macOS): whether the pid exists is all we can tell
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return None
+        except PermissionError:
+            pass
+        return "?"
     fields = stat[stat.rindex(")") + 2:].split()  # after "pid (comm) "
     return None if fields[0] in ("Z", "X") else fields[19]
 
