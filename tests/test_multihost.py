@@ -426,3 +426,16 @@ def test_lost_owners_lose_their_chunks_live_ones_keep_them(tmp_path):
             store.chunk_path(tmp_path, k).write_bytes(b"")
         assert c.next() is None and c.settled()
     assert not alive.joinpath(f"{c.owner.id}.alive").exists()
+
+
+def test_clearing_a_finished_sweep_keeps_live_heartbeats(tmp_path):
+    (tmp_path / "chunks").mkdir()
+    (tmp_path / "log").mkdir()
+    _fake_claim(tmp_path, 0, 0, claims.Owner("far", "m", 1, "1"))
+    alive = tmp_path / claims.CLAIM_DIR / claims.ALIVE_DIR
+    alive.mkdir()
+    (alive / "dead.alive").write_text("")
+    os.utime(alive / "dead.alive", (time.time() - 7200, time.time() - 7200))
+    (alive / "live.alive").write_text("")
+    claims.clear(tmp_path)
+    assert sorted(p.name for p in (tmp_path / claims.CLAIM_DIR).rglob("*") if p.is_file()) == ["live.alive"]

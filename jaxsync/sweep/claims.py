@@ -299,14 +299,22 @@ def results_holder(out, token):
         return None
 
 
-def clear(out):
-    """Remove the chunk claims of a finished sweep (every chunk file exists: they hold nothing)."""
+def clear(out, stale_after=3600.0):
+    """Remove the chunk claims of a finished sweep (every chunk file exists: they hold nothing).
+
+    Also the heartbeat files of workers that were killed (untouched for ``stale_after`` s; a
+    live worker touches its own every heartbeat).
+    """
     d = pathlib.Path(out) / CLAIM_DIR
     if not d.is_dir():
         return
-    for name in os.listdir(d):
-        if _CLAIM.match(name):
-            try:
-                os.unlink(d / name)
-            except OSError:
-                pass
+    old = time.time() - stale_after
+    paths = [d / n for n in os.listdir(d) if _CLAIM.match(n)]
+    if (d / ALIVE_DIR).is_dir():
+        paths += [d / ALIVE_DIR / n for n in os.listdir(d / ALIVE_DIR) if n.endswith(".alive")]
+    for path in paths:
+        try:
+            if path.suffix == ".claim" or path.stat().st_mtime < old:
+                os.unlink(path)
+        except OSError:
+            pass
