@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsync import _program_cache
-from jaxsync.graphs import analyze, split_spectrum
+from jaxsync.graphs import analyze
 from jaxsync.robots.point_mass import PointMass
 
 
@@ -98,37 +98,87 @@ def theory_rates(network, m_bounds=None):
     s-modes decay at least as fast as D/λ_max(M) (contraction in the metric M) and at most
     as D/λ_min(M); q errors add the filter rate Λ: rate = min(Λ, D/m).  For a constant
     diagonal inertia the per-joint rates are exact: min_k min(Λ_k, D_k / m_k).
+
+    A rate is given only where a theorem covers every group and every graph of its schedule:
+    tracking needs L > 0 (Theorem tracking_sync_conv), synchronization Theorem tracking_sync
+    (L > 0, D2 > 0, a regular graph) or tracking_sync_unstable (D1 = 0, L + U > 0).  Otherwise,
+    or without finite inertia bounds (every seed diverged), the rate is NaN (null in JSON) and
+    ``theory_note`` says why.  Computed in float64 whatever the scenario's dtype.
     """
-    track_lo, sync_lo, track_hi, sync_hi = [], [], [], []
-    exact = True
-    for group in network.groups:
-        W = np.asarray(group.graph.W[0], np.float64)
-        k1 = group.gains.k1
-        D1, D2 = (np.asarray(x, np.float64) for x in split_spectrum(jnp.asarray(W, k1.dtype), k1, group.gains.k2))
-        lam = np.asarray(group.gains.lam, np.float64)
-        if isinstance(group.robots, PointMass):
-            m = np.asarray(group.robots.m, np.float64)  # (p, n)
-            m_max = m.max(axis=0)
-            m_min = m.min(axis=0)
-            track_lo.append(np.min(np.minimum(lam, D1 / m_max)))
-            track_hi.append(np.min(np.minimum(lam, D1 / m_min)))
-            if D2.size:
-                sync_lo.append(np.min(np.minimum(lam, D2.min(axis=1) / m_max)))
-                sync_hi.append(np.min(np.minimum(lam, D2.min(axis=1) / m_min)))
-            exact = exact and bool(np.allclose(m_max, m_min))
-        else:
-            exact = False
-            mlo, mhi = m_bounds if m_bounds is not None else (np.nan, np.nan)
-            track_lo.append(min(lam.min(), D1.min() / mhi))
-            track_hi.append(min(lam.min(), D1.min() / mlo))
-            if D2.size:
-                sync_lo.append(min(lam.min(), D2.min() / mhi))
-                sync_hi.append(min(lam.min(), D2.min() / mlo))
     nan = float("nan")
-    return {
-        "tracking_rate_theory": float(min(track_lo)) if track_lo else nan,
-        "tracking_rate_theory_upper": float(min(track_hi)) if track_hi else nan,
-        "sync_rate_theory": float(min(sync_lo)) if sync_lo else nan,
-        "sync_rate_theory_upper": float(min(sync_hi)) if sync_hi else nan,
+    track_lo, sync_lo, track_hi, sync_hi = [], [], [], []
+    exact, notes = True, []
+    track_ok = sync_ok = True
+    for group in network.groups:
+        W_all = np.asarray(group.graph.W, np.float64)
+        k1 = np.asarray(group.gains.k1, np.float64)
+        k2 = np.asarray(group.gains.k2, np.float64)
+        lam = np.asarray(group.gains.lam, np.float64)
+        for k, Wk in enumerate(W_all):
+            tag = f"group '{group.name}'" + (f" (schedule graph {k})" if W_all.shape[0] > 1 else "")
+            if not (np.all(np.isfinite(Wk)) and np.all(np.isfinite(k1 * k2))):
+                track_ok = sync_ok = False
+                notes.append(f"{tag}: non-finite gains or weights")
+                continue
+            a = analyze(Wk, k1, k2)
+            cond = a["conditions"]
+            if not cond["tracking_sync_conv"]:
+                track_ok = False
+                notes.append(f"{tag}: L is not positive definite (min eig {min(map(min, a['eig_L_sym'])):.4g}), "
+                             "so no tracking rate (Theorem tracking_sync_conv)")
+            if not (cond["tracking_sync"] or cond["tracking_sync_unstable"]):
+                sync_ok = False
+                why = "the graph is not regular" if not a["regular"] else "L or D2 is not positive definite"
+                notes.append(f"{tag}: {why}, so no synchronization rate (Theorems tracking_sync, tracking_sync_unstable)")
+        with np.errstate(all="ignore"):
+            D1, D2 = _split_float64(W_all[0], k1, k2)
+            if isinstance(group.robots, PointMass):
+                m = np.asarray(group.robots.m, np.float64)  # (p, n)
+                m_max = m.max(axis=0)
+                m_min = m.min(axis=0)
+                track_lo.append(np.min(np.minimum(lam, D1 / m_max)))
+                track_hi.append(np.min(np.minimum(lam, D1 / m_min)))
+                if D2.size:
+                    sync_lo.append(np.min(np.minimum(lam, D2.min(axis=1) / m_max)))
+                    sync_hi.append(np.min(np.minimum(lam, D2.min(axis=1) / m_min)))
+                exact = exact and bool(np.allclose(m_max, m_min))
+            else:
+                exact = False
+                mlo, mhi = m_bounds if m_bounds is not None else (nan, nan)
+                if not (np.isfinite(mlo) and np.isfinite(mhi) and 0 < mlo <= mhi):
+                    track_ok = sync_ok = False
+                    notes.append(f"group '{group.name}': no bounds on M(q) (every seed diverged, or no states were given), "
+                                 "so no rate")
+                    continue
+                track_lo.append(min(lam.min(), D1.min() / mhi))
+                track_hi.append(min(lam.min(), D1.min() / mlo))
+                if D2.size:
+                    sync_lo.append(min(lam.min(), D2.min() / mhi))
+                    sync_hi.append(min(lam.min(), D2.min() / mlo))
+    pick = lambda xs, ok: float(min(xs)) if ok and xs and np.all(np.isfinite(xs)) else nan
+    out = {
+        "tracking_rate_theory": pick(track_lo, track_ok),
+        "tracking_rate_theory_upper": pick(track_hi, track_ok),
+        "sync_rate_theory": pick(sync_lo, sync_ok),
+        "sync_rate_theory_upper": pick(sync_hi, sync_ok),
         "theory_exact": exact,
     }
+    if notes:
+        out["theory_note"] = "; ".join(dict.fromkeys(notes))
+    return out
+
+
+def _split_float64(W, k1, k2):
+    """graphs.split_spectrum in NumPy float64 (whatever JAX's precision): D1 (n,), D2 (n, p − 1)."""
+    p = W.shape[-1]
+    Lk = k1[:, None, None] * np.eye(p) - k2[:, None, None] * W
+    Ls = 0.5 * (Lk + np.swapaxes(Lk, -1, -2))
+    one = np.ones(p) / np.sqrt(p)
+    V = np.zeros((p, p - 1))  # the Helmert basis of graphs.sync_basis
+    for k in range(1, p):
+        V[:k, k - 1] = 1.0
+        V[k, k - 1] = -k
+        V[:, k - 1] /= np.sqrt(k * (k + 1))
+    D1 = np.einsum("i,kij,j->k", one, Ls, one)
+    D2 = np.linalg.eigvalsh(np.einsum("ia,kij,jb->kab", V, Ls, V)) if p > 1 else np.zeros((k1.shape[0], 0))
+    return D1, D2

@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import json
-import pathlib
 import sys
 import time
 
@@ -18,10 +16,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsync import _program_cache, analysis, scenario, sim
+from jaxsync import _io, _program_cache, analysis, scenario, sim
 from jaxsync import figures as figs
 from jaxsync._console import Progress, warn
-from jaxsync._records import json_default, json_safe, versions
+from jaxsync._records import json_safe, versions
 from jaxsync.robots import CartDoublePendulum, TwoLinkArm
 
 
@@ -113,7 +111,12 @@ def summarize(sc, traj, compile_s, run_s):
                        "schedule_spectra": specs if len(specs) > 1 else None})
     ok = traj.diverged_at < 0
     m_bounds = analysis.inertia_bounds(sc.network, jax.tree_util.tree_map(lambda x: x[ok] if x.ndim and x.shape[0] == ok.shape[0] else x, traj)) if ok.any() else (float("nan"), float("nan"))
+    # Rates only where a theorem covers the network (analysis.theory_rates: L > 0, D2 > 0 on a
+    # regular graph, finite inertia bounds); otherwise null with a theory_note, never min(Λ, NaN).
     theory = analysis.theory_rates(sc.network, m_bounds)
+    if not ok.any():
+        theory = {k: (float("nan") if isinstance(v, float) else v) for k, v in theory.items()}
+        theory["theory_note"] = "; ".join(x for x in (f"every one of the {sc.seeds} seeds diverged", theory.get("theory_note")) if x)
     laws = {getattr(getattr(g, "ext", None), "law", "sync") for g in sc.network.groups}
     special = [g.name for g in sc.network.groups if getattr(g, "ext", None) is not None and (
         getattr(g.ext, "law", "sync") != "sync" or getattr(g.ext, "delay", None) is not None or getattr(g.ext, "inhibition", None) is not None)]
@@ -165,9 +168,19 @@ def simulate(sc, progress=False):
 
 
 def save(result, out, figures=True):
-    """Write summary.json, trajectory.npz and the PNG figures into directory ``out``; returns paths."""
-    out = pathlib.Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    """Write summary.json, trajectory.npz and the PNG figures into directory ``out``; returns paths.
+
+    ``out``: a folder path or an open ``_io.Output``.  Every file is staged first and renamed in
+    with summary.json last (it lists the size and SHA-256 of every file it was written with),
+    so the folder never holds a summary beside a trajectory of another run or a half-written
+    file; a second writer of the same folder is refused (``_io.Output``).
+    """
+    writer = out if isinstance(out, _io.Output) else _io.Output(out)
+    with writer:
+        return _stage(result, writer, figures)
+
+
+def _stage(result, o, figures):
     sc, traj, summary = result.scenario, result.traj, result.summary
     t = np.asarray(traj.t)
     q_des = np.asarray(jax.vmap(sc.network.reference.position)(jnp.asarray(t, sc.dtype)))
@@ -183,17 +196,19 @@ def save(result, out, figures=True):
             arrays[f"qd_{g.name}"] = traj.qd[k]
     for name, value in (getattr(traj, "extras", None) or {}).items():
         arrays[f"extra_{name}"] = np.asarray(value)
-    paths = {"summary": out / "summary.json", "trajectory": out / "trajectory.npz"}
-    np.savez_compressed(paths["trajectory"], **arrays)
-    paths["summary"].write_text(json.dumps(json_safe(summary), indent=2, default=json_default) + "\n")
+    paths = {"summary": o.path / "summary.json", "trajectory": o.path / "trajectory.npz"}
+    np.savez_compressed(o.file("trajectory.npz"), **arrays)
     if figures:
         names = [g.name for g in sc.network.groups]
         labels = _joint_labels(sc)
-        paths["fig_tracking"] = figs.tracking_errors(t, traj.q, q_des, names, out / "tracking_errors.png", joint_labels=labels)
-        paths["fig_errors"] = figs.error_decay(t, traj.sync_error[traj.diverged_at < 0], traj.tracking_error[traj.diverged_at < 0], summary, out / "errors.png")
-        paths["fig_trajectories"] = figs.trajectories(t, traj.q, q_des, names, out / "trajectories.png", joint_labels=labels)
-        for k, p in enumerate(figs.extra_figures(sc, traj, out)):
-            paths[f"fig_extra_{k}"] = p
+        ok = traj.diverged_at < 0
+        paths["fig_tracking"] = o.final(figs.tracking_errors(t, traj.q, q_des, names, o.file("tracking_errors.png"), joint_labels=labels))
+        paths["fig_errors"] = o.final(figs.error_decay(t, traj.sync_error[ok], traj.tracking_error[ok], summary, o.file("errors.png")))
+        paths["fig_trajectories"] = o.final(figs.trajectories(t, traj.q, q_des, names, o.file("trajectories.png"), joint_labels=labels))
+        for k, p in enumerate(figs.extra_figures(sc, traj, o.staging)):
+            paths[f"fig_extra_{k}"] = o.final(p)
+    o.write_json("summary.json", json_safe(summary))
+    o.commit()
     return paths
 
 
@@ -213,16 +228,19 @@ def run(spec, out, name=None, figures=True, progress=True):
     progress line unless ``progress`` is False); ``name`` labels that line when the dict has no
     ``name``.  Returns (Result, paths of the files written); the summary holds the warnings.
     """
+    writer = out if isinstance(out, _io.Output) else _io.Output(out)  # --out checked before any work
     sc = scenario.build(spec)
     found = scenario.warnings(sc)
     for w in found:
         warn(w)
     n_robots = sum(g.p for g in sc.network.groups)
-    print(f"jaxsync run {spec.get('name', name)}: {sc.seeds} seeds × {n_robots} robots × {sc.cfg.steps} steps "
-          f"({sc.cfg.integrator}, dt = {float(sc.cfg.dt):g} s, {spec.get('sim', {}).get('dtype', 'float32')})", file=sys.stderr)
-    result = simulate(sc, progress=progress)
-    result.summary["warnings"] = found
-    return result, save(result, out, figures=figures)
+    # The folder is created and locked before the simulation: a second writer is refused now, not after it.
+    with writer:
+        print(f"jaxsync run {spec.get('name', name)}: {sc.seeds} seeds × {n_robots} robots × {sc.cfg.steps} steps "
+              f"({sc.cfg.integrator}, dt = {float(sc.cfg.dt):g} s, {spec.get('sim', {}).get('dtype', 'float32')})", file=sys.stderr)
+        result = simulate(sc, progress=progress)
+        result.summary["warnings"] = found
+        return result, save(result, writer, figures=figures)
 
 
 def spectrum(spec):

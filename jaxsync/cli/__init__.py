@@ -3,15 +3,40 @@
 One module per verb, each with ``add_parser(subparsers)`` and ``main(args)``: it parses and
 validates the flags, sets up JAX for the process (``setup.py``) and calls one library function.
 This file only dispatches.  Bad input raises JaxsyncError, printed as one line with exit code 2
-— never a traceback.
+— never a traceback.  Ctrl-C or SIGTERM at any moment ends the command cleanly with 130 / 143
+and no half-written output (``_signals.py``).
 """
 from __future__ import annotations
 
-import argparse
+import os
+import signal
 import sys
 
-from jaxsync.cli import bench, run, spectrum, sweep, tune
-from jaxsync.errors import JaxsyncError
+
+def _interrupted_while_starting(signum, frame):  # the library is still importing: nothing is written yet
+    os.write(2, b"jaxsync: interrupted\n")
+    os._exit(128 + signum)
+
+
+# As a command (the console script, or `python -m jaxsync.cli` for a sweep's workers), a Ctrl-C
+# during the seconds the imports below take must not end in a traceback either.
+def _as_command():
+    if os.path.basename(sys.argv[0] or "") == "jaxsync":
+        return True
+    argv = list(getattr(sys, "orig_argv", ()))
+    return "-m" in argv and argv[argv.index("-m") + 1:argv.index("-m") + 2] == ["jaxsync.cli"]
+
+
+AS_COMMAND = _as_command()
+if AS_COMMAND:
+    for _sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(_sig, _interrupted_while_starting)
+
+import argparse  # noqa: E402
+
+from jaxsync import _io  # noqa: E402
+from jaxsync.cli import _signals, bench, run, spectrum, sweep, tune  # noqa: E402
+from jaxsync.errors import JaxsyncError  # noqa: E402
 
 VERBS = (run, spectrum, tune, sweep, bench)
 
@@ -29,14 +54,54 @@ def build_parser():
     return parser
 
 
-def main(argv=None):
-    parser = build_parser()
-    args = parser.parse_args(argv)
+def _one_line(err):
+    return " ".join(str(err).split()) or type(err).__name__
+
+
+def _dispatch(argv, intr):
     try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
         return int(args.func(args) or 0)
     except JaxsyncError as err:
-        print(f"jaxsync: error: {err}", file=sys.stderr)
+        print(f"jaxsync: error: {_one_line(err)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("jaxsync: interrupted", file=sys.stderr)
-        return 130
+        _io.cleanup()
+        signum = intr.signum or signal.SIGINT
+        print(_signals.message(signum), file=sys.stderr)
+        return 128 + signum
+    except MemoryError:
+        _io.cleanup()
+        print("jaxsync: error: out of memory; lower sim.seeds, raise sim.log_every or use fewer robots "
+              "(JAXSYNC_MEMORY_LIMIT sets the size jaxsync refuses up front)", file=sys.stderr)
+        return 1
+    except Exception as err:  # noqa: BLE001 - a failure that is not bad input: still one line
+        _io.cleanup()
+        if os.environ.get("JAXSYNC_TRACEBACK"):
+            raise
+        print(f"jaxsync: error: {type(err).__name__}: {_one_line(err)[:500]} "
+              "(an internal error, not your input; JAXSYNC_TRACEBACK=1 shows where)", file=sys.stderr)
+        return 1
+
+
+def main(argv=None):
+    """The command; ``argv=None`` reads sys.argv and, after an interrupt, ends the process at once."""
+    as_script = argv is None
+    with _signals.Interrupts(hard_exit=as_script) as intr:
+        try:
+            code = _dispatch(argv, intr)
+        except KeyboardInterrupt:  # a second one, while the first was being handled
+            _io.cleanup()
+            code = 128 + (intr.signum or signal.SIGINT)
+        intr.finished.set()
+    if as_script and intr.signum is not None:
+        # Skip the interpreter's teardown: with a compile or an XLA call still running in another
+        # thread it crashed (segmentation fault) after a Ctrl-C.
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except Exception:  # noqa: BLE001
+                pass
+        os._exit(code)
+    return code

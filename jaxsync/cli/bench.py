@@ -8,8 +8,11 @@ the installed wheel; from an installed copy without it the verb says so and exit
 from __future__ import annotations
 
 import pathlib
+import re
 import sys
 
+from jaxsync import _io
+from jaxsync.cli import _checks
 from jaxsync.errors import JaxsyncError
 
 
@@ -39,8 +42,23 @@ def add_parser(subparsers):
     return p
 
 
+def _check_args(args, suite):
+    _checks.integer(args.repeats, "--repeats", lo=1, hi=1000)
+    known = tuple(getattr(suite, "SECTIONS", ()))
+    for flag in ("only", "skip"):
+        if getattr(args, flag) is not None and known:
+            _checks.sections(getattr(args, flag), f"--{flag}", known)
+    if args.batches is not None:
+        _checks.int_list(args.batches, "--batches", lo=1, hi=1 << 24)
+    if args.tag is not None and not re.fullmatch(r"[A-Za-z0-9_.-]{1,64}", args.tag):
+        raise JaxsyncError(f"--tag {args.tag!r}: use letters, digits, '_', '.' or '-' (it names files)")
+    if args.out is not None:
+        _io.check_out_dir(args.out)
+
+
 def main(args):
     suite = _suite()
+    _check_args(args, suite)
     argv = ["--quick"] if args.quick else []
     for flag in ("out", "only", "skip", "batches", "repeats", "tag"):
         v = getattr(args, flag)

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import math
 
-from jaxsync import experiment, scenario
+from jaxsync import _io, experiment, scenario
 from jaxsync.cli.setup import setup_jax
 
 
@@ -22,9 +22,10 @@ def _fmt(x):
 
 
 def main(args):
+    out = _io.Output(args.out)  # --out checked before any work; created and locked by experiment.run
     spec = scenario.load(args.scenario, args.set or [])
     setup_jax(spec)
-    result, paths = experiment.run(spec, args.out, name=args.scenario, figures=not args.no_figures, progress=not args.quiet)
+    result, paths = experiment.run(spec, out, name=args.scenario, figures=not args.no_figures, progress=not args.quiet)
     s = result.summary
     how = " (program from the cache)" if s.get("program") == "loaded" else ""
     print(f"compiled in {s['compile_s']:.2f} s{how}, ran in {s['wall_s']:.2f} s ({s['robot_steps_per_s']:.3g} robot-steps/s)")

@@ -7,10 +7,12 @@ host, say) starts them without ``--worker``, and process 0 then writes the resul
 from __future__ import annotations
 
 import argparse
+import os
 
 import jax
 
-from jaxsync import sweep
+from jaxsync import _io, sweep
+from jaxsync.cli import _checks
 from jaxsync.cli.setup import join_job, setup_jax, setup_sweep_worker
 from jaxsync.errors import JaxsyncError
 from jaxsync.sweep.launch import parse_processes
@@ -38,7 +40,30 @@ def add_parser(subparsers):
     return p
 
 
+def _check_args(args):
+    _io.check_out_dir(args.out)
+    if args.process_id is None:
+        if args.processes != "auto":
+            n = parse_processes(args.processes)
+            most = max(64, 4 * (os.cpu_count() or 1))
+            if n > most:
+                raise JaxsyncError(f"--processes {n}: this machine would start {n} workers; at most {most} here "
+                                   "(one per CPU core or accelerator is what helps)")
+        for flag in ("coordinator", "local_devices"):
+            if getattr(args, flag) is not None:
+                raise JaxsyncError(f"{_checks.flag_name(flag)} is for one process of a job (with --process-id)")
+        return
+    _checks.integer(args.process_id, "--process-id", lo=0)
+    if args.local_devices is not None:
+        _checks.int_list(args.local_devices, "--local-devices", lo=0, hi=65535)
+    if args.coordinator is not None:
+        host, _, port = args.coordinator.rpartition(":")
+        if not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+            raise JaxsyncError(f"--coordinator must be HOST:PORT (port 1 … 65535); got {args.coordinator!r}")
+
+
 def main(args):
+    _check_args(args)
     spec = sweep.load(args.sweep_file, args.set or ())
     if args.process_id is not None:
         return _worker(args, spec)

@@ -4,9 +4,13 @@ from __future__ import annotations
 import json
 import math
 
-from jaxsync import scenario, tune
+from jaxsync import _io, scenario, tune
+from jaxsync.cli import _checks
 from jaxsync.cli.setup import setup_jax
 from jaxsync.errors import JaxsyncError
+
+
+MAX_STEPS = 1_000_000  # optimizer steps: the history holds one record each
 
 
 def add_parser(sub):
@@ -38,26 +42,15 @@ def add_parser(sub):
 
 
 def _per_joint_arg(text, name):
-    try:
-        v = json.loads(text)
-    except (json.JSONDecodeError, TypeError):
-        raise JaxsyncError(f"--{name} must be a number or a JSON list of numbers; got {text!r}") from None
-    if isinstance(v, list):
-        if not v or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
-            raise JaxsyncError(f"--{name} must be a number or a JSON list of numbers; got {text!r}")
-        return [float(x) for x in v]
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise JaxsyncError(f"--{name} must be a number or a JSON list of numbers; got {text!r}")
-    return float(v)
+    return _checks.numbers(text, f"--{name}")
 
 
 def _check_args(args):
     if args.objective not in tune.OBJECTIVES:
         raise JaxsyncError(f"--objective {args.objective!r}: expected one of {', '.join(tune.OBJECTIVES)}")
-    for name in ("steps", "seeds", "held_out", "chunk"):
-        v = getattr(args, name)
-        if v is not None and v < 1:
-            raise JaxsyncError(f"--{name.replace('_', '-')} must be a positive integer; got {v}")
+    _checks.integer(args.steps, "--steps", hi=MAX_STEPS)
+    for name in ("seeds", "held_out", "chunk"):
+        _checks.integer(getattr(args, name), _checks.flag_name(name))
     if args.truncate < 0 or (args.truncate and args.truncate % args.chunk):
         raise JaxsyncError(f"--truncate must be 0 or a positive multiple of --chunk = {args.chunk}; got {args.truncate}")
     for name in ("lr", "temperature", "horizon", "w_max"):
@@ -70,10 +63,13 @@ def _check_args(args):
             raise JaxsyncError(f"--{name.replace('_', '-')} must be a non-negative number; got {v}")
     if not math.isfinite(args.d1_min) or args.d1_min <= 0:
         raise JaxsyncError(f"--d1-min must be a positive number (the required tracking gain D1); got {args.d1_min}")
+    _per_joint_arg(args.k_max, "k-max")
+    _per_joint_arg(args.lam_max, "lam-max")
 
 
 def main(args):
     _check_args(args)
+    _io.check_out_dir(args.out)  # before any work: tune.run creates and locks it
     spec = scenario.load(args.scenario, args.set or [])
     setup_jax(spec)
     summary = tune.run(

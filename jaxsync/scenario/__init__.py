@@ -1,16 +1,20 @@
 """Scenario files: one TOML file describes a simulation completely (the README documents each key).
 
 ``load`` reads a shipped name or a path and applies ``--set`` overrides (``_load.py``);
-``build`` validates every key and turns the dict into arrays: a Network, a SimConfig, the
-sampled initial states and disturbances of every seed (``_build.py``); ``checks.warnings``
-says where the paper's theorems do not cover a built scenario.
+``schema.validate`` checks every key and the type of every value (``schema.py``); ``build``
+validates, checks what the run asks of the machine and of its time grid (``budget.py``) and
+turns the dict into arrays: a Network, a SimConfig, the sampled initial states and disturbances
+of every seed (``_build.py``); ``checks.warnings`` says where the paper's theorems do not cover
+a built scenario.
 """
-from jaxsync.scenario import checks
+from jaxsync.scenario import budget, checks, schema
 from jaxsync.scenario._build import ROBOT_BUILDERS, Scenario, build, sample, seed_keys
-from jaxsync.scenario._load import SCHEMA, apply_overrides, check_keys, list_scenarios, load, parse_value, set_key, with_sim
+from jaxsync.scenario._load import (SCHEMA, apply_overrides, check_keys, list_scenarios, load, parse_toml, parse_value,
+                                    set_key, with_sim)
 from jaxsync.scenario.checks import warnings
+from jaxsync.scenario.schema import validate
 
 __all__ = [
-    "ROBOT_BUILDERS", "SCHEMA", "Scenario", "apply_overrides", "build", "check_keys", "checks", "list_scenarios", "load",
-    "parse_value", "sample", "seed_keys", "set_key", "warnings", "with_sim",
+    "ROBOT_BUILDERS", "SCHEMA", "Scenario", "apply_overrides", "budget", "build", "check_keys", "checks", "list_scenarios",
+    "load", "parse_toml", "parse_value", "sample", "schema", "seed_keys", "set_key", "validate", "warnings", "with_sim",
 ]

@@ -8,6 +8,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import importlib
+import inspect
 import math
 
 import jax
@@ -21,6 +22,7 @@ from jaxsync.errors import JaxsyncError
 from jaxsync.graphs import GRAPH_KINDS, make_graph, schedule
 from jaxsync.reference import Reference
 from jaxsync.robots import MODELS, stack
+from jaxsync.scenario import budget, schema
 from jaxsync.sim import INTEGRATORS, Disturbance, Group, Network, SimConfig, State
 
 
@@ -107,6 +109,9 @@ def _build_robot(spec, dtype, where):
         for k, v in params.items():
             _number(v, f"{where}.params.{k}", positive=(k != "delta_e"))
         return cls.create(dtype=dtype, **params)
+    except TypeError:  # a parameter the model does not have
+        known = ", ".join(k for k in inspect.signature(cls.create).parameters if k not in ("cls", "dtype"))
+        raise JaxsyncError(f"scenario key '{where}.params' = {schema.show(spec.get('params'))}: {model} takes the parameters {known}") from None
     except ValueError as err:
         raise JaxsyncError(f"{where}.params: {err}") from None
 
@@ -131,7 +136,7 @@ def _build_graph(spec, p, dtype, where):
     if kind == "edges" and edges is None:
         raise JaxsyncError(f"scenario key '{where}.edges' is required when kind = 'edges'")
     try:
-        return make_graph(kind, p, edges=edges, weights=spec.get("weights"), directed=bool(spec.get("directed", True)), dtype=dtype)
+        return make_graph(kind, p, edges=edges, weights=spec.get("weights"), directed=spec.get("directed", True), dtype=dtype)
     except JaxsyncError as err:  # name the scenario key (e.g. an edge to a robot the group does not have)
         raise JaxsyncError(f"scenario key '{where}': {err}") from None
 
@@ -159,29 +164,28 @@ def build(d, draw=True):
     ``draw=False`` skips sampling the seeds (x0 and dist are None; ``sampling`` still holds
     what scenario.sample needs): a sweep validates many grid points and draws seeds itself.
     """
+    schema.validate(d)  # every key and the type of every value, before anything is built
     sim = d.get("sim", {})
     dtype_name = sim.get("dtype", "float32")
-    if dtype_name not in ("float32", "float64"):
-        raise JaxsyncError(f"scenario key 'sim.dtype' = {dtype_name!r}; expected 'float32' or 'float64'")
     if dtype_name == "float64" and not jax.config.jax_enable_x64:
         raise JaxsyncError("sim.dtype = 'float64' needs 64-bit JAX: call jax.config.update('jax_enable_x64', True) first (the jaxsync command does this for you)")
     dtype = jnp.float64 if dtype_name == "float64" else jnp.float32
-    dt = _number(sim.get("dt", 0.01), "sim.dt", positive=True)
-    duration = _number(sim.get("duration", 10.0), "sim.duration", positive=True)
     integrator = sim.get("integrator", "rk4")
     if integrator not in INTEGRATORS:
         raise JaxsyncError(f"scenario key 'sim.integrator' = {integrator!r}; expected one of {', '.join(INTEGRATORS)}")
     seeds = _number(sim.get("seeds", 16), "sim.seeds", positive=True, integer=True)
     seed = _number(sim.get("seed", 0), "sim.seed", integer=True)
-    log_every = _number(sim.get("log_every", 1), "sim.log_every", positive=True, integer=True)
-    steps = int(round(duration / dt))
-    steps = max(log_every, (steps // log_every) * log_every)
+    # A step or a log interval longer than the run, too many steps, or more memory than the
+    # machine has are refused here, before any array is allocated.
+    dt, duration, steps, log_every = budget.time_grid(d)
+    budget.check_memory(d, seeds if draw else 1)
 
     ref_q = _get(d.get("reference", {}), "q", None, "reference")
     if not isinstance(ref_q, list) or not ref_q:
         raise JaxsyncError(f"scenario key 'reference.q' must be a list of per-joint expressions of t; got {ref_q!r}")
     reference = Reference.create(ref_q)
     n_ref = reference.dof
+    budget.check_reference(reference, dt, steps, dtype)
 
     groups, inits, dists = [], [], []
     for g, (spec, where) in enumerate(_group_specs(d)):

@@ -7,122 +7,142 @@ from __future__ import annotations
 
 import importlib.resources
 import pathlib
+import re
 import tomllib
 
+from jaxsync import _io
 from jaxsync.errors import JaxsyncError
+from jaxsync.scenario import schema
 
-_GROUP_KEYS = {
-    "name": None,
-    "robot": {"model": None, "count": None, "params": "any", "scale": None, "file": None},
-    "graph": {"kind": None, "edges": None, "weights": None, "directed": None, "schedule": None},
-    "gains": {"k1": None, "k2": None, "lam": None, "mask": None},
-    "initial": {"q": None, "qd": None, "q_spread": None, "qd_spread": None},
-    "disturbance": {"amplitude": None, "omega_min": None, "omega_max": None},
-    # extensions (jaxsync/control/extension.py documents each): law variants, adaptation, inhibition, delay,
-    # and references taken from a group above (concurrent synchronization)
-    "law": None,
-    "adaptive": {"gamma": None, "a0": None},
-    "inhibition": {"a": None, "b": None, "k": None},
-    "delay": {"T": None},
-    "follow": {"group": None, "robots": None, "map": None, "qdd": None, "omega": None},
-}
-SCHEMA = {
-    "name": None,
-    "description": None,
-    "sim": {"dt": None, "duration": None, "integrator": None, "dtype": None, "seeds": None, "seed": None, "log_every": None},
-    "reference": {"q": None},
-    "groups": "groups",
-    **{k: v for k, v in _GROUP_KEYS.items() if k != "name"},
-}
+SCHEMA = schema._keys(schema.SCENARIO)  # the keys alone (nested dicts; None: a value); types: schema.py
+
+
 def list_scenarios():
     """Names of the scenarios shipped with the package."""
     root = importlib.resources.files("jaxsync") / "scenarios"
     return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
 
 
-def check_keys(d, schema=None, where=""):
-    """Refuse any key of ``d`` that ``schema`` (default: the scenario schema) does not hold."""
-    schema = SCHEMA if schema is None else schema
+def check_keys(d, schema_=None, where=""):
+    """Refuse any key of ``d`` the scenario schema does not hold, and any value of the wrong type (schema.py).
+
+    ``schema_`` (a key-only dict like SCHEMA) checks the keys of a sub-table at ``where`` only.
+    """
+    if schema_ is None and not where:
+        schema.validate(d)
+        return
+    sch = SCHEMA if schema_ is None else schema_
     if not isinstance(d, dict):
-        raise JaxsyncError(f"scenario key '{where}' must be a table; got {d!r}")
+        raise JaxsyncError(f"scenario key '{where}' must be a table; got {schema.show(d)}")
     for k, v in d.items():
         path = f"{where}.{k}" if where else k
-        if k not in schema:
-            known = ", ".join(sorted(schema))
-            raise JaxsyncError(f"unknown scenario key '{path}' (known here: {known})")
-        sub = schema[k]
-        if isinstance(sub, dict):
-            check_keys(v, sub, path)
-        elif sub == "groups":
-            if not isinstance(v, list) or not v:
-                raise JaxsyncError(f"scenario key '{path}' must be a non-empty array of tables [[groups]]")
-            for i, g in enumerate(v):
-                check_keys(g, _GROUP_KEYS, f"{path}.{i}")
+        if k not in sch:
+            raise JaxsyncError(f"unknown scenario key '{path}' (known here: {', '.join(sorted(sch))})")
+        if isinstance(sch[k], dict):
+            check_keys(v, sch[k], path)
 
 
-def parse_value(text):
-    """A --set VALUE: a TOML value (numbers, arrays, quoted strings, booleans); a bare word is a string."""
+_BARE_WORD = re.compile(r"[A-Za-z_][A-Za-z0-9_.+/-]*")  # float64, rk4, semi-implicit-euler, assets/arm.xml
+
+
+def parse_value(text, item=None):
+    """A --set VALUE: a TOML value (numbers, arrays, quoted strings, booleans); a bare word is a string.
+
+    Anything else that is not TOML (``5=6``, ``1 2``, an empty value) is refused, naming ``item``.
+    """
+    shown = repr(item) if item is not None else repr(text)
+    if not text.strip():
+        raise JaxsyncError(f"--set {shown}: the VALUE after '=' is empty; give a TOML value (a number, [list], 'string' or true/false)")
     try:
         return tomllib.loads(f"v = {text}")["v"]
     except tomllib.TOMLDecodeError:
-        return text
+        pass
+    except RecursionError:
+        raise JaxsyncError(f"--set {shown}: the VALUE nests too deeply") from None
+    if _BARE_WORD.fullmatch(text.strip()):
+        return text.strip()
+    raise JaxsyncError(f"--set {shown}: {text!r} is not a TOML value; quote a string (KEY='text'), "
+                       "write lists as [1.0, 2.0] and tables as {a = 1}")
 
 
-def set_key(d, dotted, value):
-    """Set a dotted path (numeric parts index arrays) in a nested dict, creating tables as needed."""
+def _who(item, dotted):
+    return f"--set {item!r}" if item is not None else f"key '{dotted}'"
+
+
+def _index(node, part, item, dotted):
+    """``int(part)`` as an index into list ``node``, refusing anything else in one line."""
+    if not part.isdigit() or int(part) >= len(node):
+        raise JaxsyncError(f"{_who(item, dotted)}: '{part}' is not an index into the {len(node)} entries there (0 … {len(node) - 1})")
+    return int(part)
+
+
+def set_key(d, dotted, value, item=None):
+    """Set a dotted path (numeric parts index arrays) in a nested dict, creating tables as needed.
+
+    Refuses (one line) an empty part, a path through a value (``sim.dt.x``), a bad index.
+    """
     parts = dotted.split(".")
+    if not dotted or any(not p.strip() for p in parts):
+        raise JaxsyncError(f"{_who(item, dotted)}: the key {dotted!r} has an empty part; write a dotted key such as gains.k1")
     node = d
     for i, part in enumerate(parts[:-1]):
         nxt = parts[i + 1]
+        here = ".".join(parts[:i + 1])
         if isinstance(node, list):
-            try:
-                node = node[int(part)]
-            except (ValueError, IndexError):
-                raise JaxsyncError(f"--set {dotted}: '{part}' is not an index into the {len(node)} entries there") from None
-            continue
-        if part not in node:
-            node[part] = [] if nxt.isdigit() else {}
-        node = node[part]
+            node = node[_index(node, part, item, here)]
+        elif isinstance(node, dict):
+            if part not in node:
+                node[part] = [] if nxt.isdigit() else {}
+            node = node[part]
+        if not isinstance(node, (dict, list)):
+            raise JaxsyncError(f"{_who(item, dotted)}: scenario key '{here}' holds the value {schema.show(node)}, "
+                               f"not a table, so it has no '{nxt}'")
     last = parts[-1]
     if isinstance(node, list):
-        try:
-            node[int(last)] = value
-        except (ValueError, IndexError):
-            raise JaxsyncError(f"--set {dotted}: '{last}' is not an index into the {len(node)} entries there") from None
+        node[_index(node, last, item, dotted)] = value
     else:
         node[last] = value
 
 
 def load(name_or_path, overrides=()):
-    """The scenario dict for a shipped name or a TOML path, with ``KEY=VALUE`` overrides applied."""
+    """The scenario dict for a shipped name or a TOML path, with ``KEY=VALUE`` overrides applied, validated."""
+    if not isinstance(name_or_path, (str, pathlib.Path)) or not str(name_or_path).strip():
+        raise JaxsyncError(f"scenario must be a shipped name or a .toml path; got {schema.show(name_or_path)}")
     path = pathlib.Path(str(name_or_path))
-    if path.suffix == ".toml" or path.exists():
-        if not path.exists():
-            raise JaxsyncError(f"scenario file {str(path)!r} does not exist")
-        text = path.read_text()
+    if path.suffix == ".toml" or path.exists() or "/" in str(name_or_path):
+        text = _io.read_text_file(path, "scenario file")
         source = str(path)
     else:
         res = importlib.resources.files("jaxsync") / "scenarios" / f"{name_or_path}.toml"
         if not res.is_file():
-            raise JaxsyncError(f"unknown scenario {name_or_path!r}; shipped: {', '.join(list_scenarios())}, or give a .toml path")
+            raise JaxsyncError(f"unknown scenario {str(name_or_path)!r}; shipped: {', '.join(list_scenarios())}, or give a .toml path")
         text = res.read_text()
         source = f"jaxsync/scenarios/{name_or_path}.toml"
-    try:
-        d = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise JaxsyncError(f"scenario {source}: not valid TOML ({err})") from None
+    d = parse_toml(text, f"scenario {source}")
     apply_overrides(d, overrides)
     check_keys(d)
     return d
 
 
+def parse_toml(text, what):
+    """tomllib.loads, every failure one line naming ``what``."""
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise JaxsyncError(f"{what}: not valid TOML ({err})") from None
+    except RecursionError:
+        raise JaxsyncError(f"{what}: not valid TOML (nested too deeply)") from None
+
+
 def apply_overrides(d, overrides):
     """Apply ``KEY=VALUE`` items (``--set``) to the nested dict ``d`` in place; returns ``d``."""
+    if isinstance(overrides, str):
+        overrides = [overrides]
     for item in overrides:
-        if "=" not in item:
+        if not isinstance(item, str) or "=" not in item:
             raise JaxsyncError(f"--set expects KEY=VALUE; got {item!r}")
         key, text_value = item.split("=", 1)
-        set_key(d, key.strip(), parse_value(text_value.strip()))
+        set_key(d, key.strip(), parse_value(text_value.strip(), item), item)
     return d
 
 

@@ -12,17 +12,18 @@ import dataclasses
 import json
 import math
 import pathlib
-import tomllib
 
 import numpy as np
 
-from jaxsync import scenario
+from jaxsync import _io, scenario
 from jaxsync.errors import JaxsyncError
+from jaxsync.scenario import budget
 
 TOP_KEYS = ("name", "description", "scenario", "seeds", "chunk", "common_seeds", "set", "axes", "plot")
 RANGE_KEYS = ("start", "stop", "num", "step", "log")
 DEFAULT_CHUNK = 64
 MAX_GRID = 1_000_000
+ROW_BYTES = 600  # one grid point × seed row of results.npz / results.csv / the tables in memory
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,6 +77,8 @@ def _range_values(key, r, where):
         num = r["num"]
         if isinstance(num, bool) or not isinstance(num, int) or num < 1:
             raise JaxsyncError(f"{where}: axis '{key}' range 'num' must be a positive integer; got {num!r}")
+        if num > MAX_GRID:
+            raise JaxsyncError(f"{where}: axis '{key}' range 'num' = {num} asks for more than {MAX_GRID} points; split the sweep")
         if log:
             if start <= 0 or stop <= 0:
                 raise JaxsyncError(f"{where}: axis '{key}' log range needs positive start and stop; got {start}, {stop}")
@@ -90,8 +93,14 @@ def _range_values(key, r, where):
             raise JaxsyncError(f"{where}: axis '{key}' range 'step' must be a positive number; got {step!r}")
         if stop < start:
             raise JaxsyncError(f"{where}: axis '{key}' range has stop = {stop} < start = {start}")
-        n = int(math.floor((stop - start) / step + 1e-9)) + 1
+        count = (stop - start) / step + 1e-9
+        if not math.isfinite(count) or count + 1 > MAX_GRID:  # counted before anything is allocated
+            raise JaxsyncError(f"{where}: axis '{key}' range from {start:g} to {stop:g} in steps of {step:g} has "
+                               f"{count + 1:.3g} points, more than {MAX_GRID}; raise 'step' or split the sweep")
+        n = int(math.floor(count)) + 1
         vals = start + step * np.arange(n)
+    if not np.all(np.isfinite(vals)):
+        raise JaxsyncError(f"{where}: axis '{key}' range overflows (a value is not finite); give a smaller range")
     # 12 significant digits: 0.30000000000000004 becomes 0.3 in tables, plots and --set values.
     return tuple(float(f"{float(v):.12g}") for v in vals)
 
@@ -105,19 +114,35 @@ def _axis_values(key, v, where):
         raise JaxsyncError(f"{where}: axis '{key}' must be a list of values or a range {{start, stop, num}}; got {v!r}")
     if not vals:
         raise JaxsyncError(f"{where}: axis '{key}' is empty; give at least one value")
+    if len(vals) > MAX_GRID:
+        raise JaxsyncError(f"{where}: axis '{key}' has {len(vals)} values, more than {MAX_GRID}; split the sweep")
     for x in vals:
-        if isinstance(x, float) and not math.isfinite(x):
+        if not _finite_value(x):
             raise JaxsyncError(f"{where}: axis '{key}' holds a non-finite value {x!r}")
-        if isinstance(x, dict):
-            raise JaxsyncError(f"{where}: axis '{key}' values must be numbers, strings or lists; got a table {x!r}")
+        if _has_table(x):
+            raise JaxsyncError(f"{where}: axis '{key}' values must be numbers, strings, booleans or lists of them; got {x!r}")
     if len(set(map(repr, vals))) != len(vals):
         raise JaxsyncError(f"{where}: axis '{key}' repeats a value: {list(vals)}")
     return vals
 
 
-def _positive_int(v, key, where):
+def _finite_value(x):
+    if isinstance(x, float):
+        return math.isfinite(x)
+    if isinstance(x, list):
+        return all(_finite_value(v) for v in x)
+    return True
+
+
+def _has_table(x):
+    return isinstance(x, dict) or (isinstance(x, list) and any(_has_table(v) for v in x))
+
+
+def _positive_int(v, key, where, most=2**31 - 1):
     if isinstance(v, bool) or not isinstance(v, int) or v < 1:
         raise JaxsyncError(f"{where}: '{key}' must be a positive integer; got {v!r}")
+    if v > most:
+        raise JaxsyncError(f"{where}: '{key}' = {v} is too large (at most {most})")
     return v
 
 
@@ -150,7 +175,7 @@ def parse(d, source="<dict>", base_dir=None):
             raise JaxsyncError(f"{where}: axis '{k}' is not allowed: seeds are set by the sweep's 'seeds' (sim.seed is the base of every key)")
         if any(k == f for f, _ in fixed):
             raise JaxsyncError(f"{where}: '{k}' is both an axis and a fixed [set] key")
-    n_points = int(np.prod([len(v) for _, v in axes]))
+    n_points = math.prod(len(v) for _, v in axes)  # Python integers: no int64 overflow
     if n_points > MAX_GRID:
         raise JaxsyncError(f"{where}: the grid has {n_points} points (more than {MAX_GRID}); split the sweep")
     seeds = d.get("seeds")
@@ -176,6 +201,9 @@ def parse(d, source="<dict>", base_dir=None):
         plot = (keys[1], keys[0])
     else:
         plot = ()
+    for k in ("name", "description"):
+        if k in d and not isinstance(d[k], str):
+            raise JaxsyncError(f"{where}: '{k}' must be a string; got {d[k]!r}")
     name = str(d.get("name", pathlib.Path(source).stem if source != "<dict>" else "sweep"))
     return SweepSpec(source=source, scenario=scen, fixed=fixed, axes=axes, seeds=seeds, chunk=chunk,
                      common_seeds=common, plot=plot, name=name)
@@ -194,12 +222,7 @@ def _flatten_fixed(table, prefix, out):
 def load(path, overrides=()):
     """Read and parse a sweep TOML file; ``overrides`` are ``KEY=VALUE`` on the sweep file's own keys."""
     p = pathlib.Path(str(path))
-    if not p.is_file():
-        raise JaxsyncError(f"sweep file {str(p)!r} does not exist")
-    try:
-        d = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as err:
-        raise JaxsyncError(f"sweep file {p}: not valid TOML ({err})") from None
+    d = scenario.parse_toml(_io.read_text_file(p, "sweep file"), f"sweep file {p}")
     scenario.apply_overrides(d, overrides)
     return dataclasses.replace(parse(d, source=str(p), base_dir=p.parent), overrides=tuple(overrides))
 
@@ -210,8 +233,29 @@ def _toml_value(v):
 
 
 def base_scenario(spec):
-    """The base scenario dict of a SweepSpec, its fixed [set] overrides applied."""
+    """The base scenario dict of a SweepSpec, its fixed [set] overrides applied.
+
+    Also refuses, before anything is built, a sweep whose table (grid points × seeds rows) or
+    whose chunks (``chunk`` rollouts at once, at any single axis value) would not fit in memory.
+    """
     try:
-        return scenario.load(spec.scenario, [f"{k}={_toml_value(v)}" for k, v in spec.fixed])
+        base = scenario.load(spec.scenario, [f"{k}={_toml_value(v)}" for k, v in spec.fixed])
     except JaxsyncError as err:
         raise JaxsyncError(f"sweep file {spec.source}: base scenario: {err}") from None
+    where = f"sweep file {spec.source}"
+    seeds = spec.seeds if spec.seeds is not None else int(base.get("sim", {}).get("seeds", 16))
+    rows = math.prod(len(v) for _, v in spec.axes) * seeds
+    need, (limit, how) = rows * ROW_BYTES, budget.memory_limit()
+    if need > limit:
+        raise JaxsyncError(f"{where}: 'seeds' = {seeds} × {rows // seeds} grid points = {rows} rows need about {budget.human(need)} "
+                           f"for the results, more than the limit {budget.human(limit)} ({how}); use fewer seeds or grid points")
+    for key, vals in spec.axes:
+        for v in dict.fromkeys(map(_toml_value, vals)):
+            d = json.loads(json.dumps(base))
+            try:
+                scenario.set_key(d, key, json.loads(v))
+                scenario.check_keys(d)
+                budget.check_memory(d, min(spec.chunk, rows), log_states=False, what="chunk")
+            except JaxsyncError as err:
+                raise JaxsyncError(f"{where}: axis '{key}' = {v}: {err}") from None
+    return base

@@ -1,53 +1,63 @@
-"""Crash-safe files of a sweep: atomic writes, chunk files, the compute log.
+"""Crash-safe files of a sweep: atomic writes, checked chunk files, the compute log.
 
-Every file a sweep writes goes through ``atomic_write``: a temporary file in the same folder,
-flushed and fsynced, then ``os.replace``d over the final name (and the folder fsynced), so a
-reader (or a restarted sweep) sees either the whole previous file, the whole new one, or
-nothing — never half a chunk, whatever moment a SIGKILL or power loss hits.
+Every file a sweep writes goes through ``atomic_write`` (jaxsync._io: a temporary file in the
+same folder, flushed and fsynced, then ``os.replace``d over the final name, the folder fsynced),
+so a reader (or a restarted sweep) sees either the whole previous file, the whole new one, or
+nothing, whatever moment a SIGKILL hits.  Each chunk file also carries a SHA-256 of its arrays
+(``checksum``): a chunk truncated or overwritten by something else (a full disk, a copy cut
+short, another program) is found when the sweep resumes, named in one warning line, removed and
+recomputed; ``read_chunk`` refuses one in one line.
 """
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import os
 import pathlib
+import threading
 import time
+import zipfile
 
 import numpy as np
 
+from jaxsync import _io
+from jaxsync._console import warn
 from jaxsync._records import json_default
+from jaxsync.errors import JaxsyncError
 
 CHUNK_DIR = "chunks"
 LOG_DIR = "log"
+CHECKSUM = "checksum"  # the array of a chunk file holding the SHA-256 of the others
+
+
+class CorruptChunk(JaxsyncError):
+    """A chunk file that does not read back as written (truncated, garbage, checksum mismatch)."""
 
 
 def _fsync_dir(path):
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:  # pragma: no cover - some filesystems refuse to open folders
-        return
-    try:
-        os.fsync(fd)
-    except OSError:  # pragma: no cover
-        pass
-    finally:
-        os.close(fd)
+    _io.fsync_dir(path)
 
 
 def atomic_write(path, data: bytes):
     """Write ``data`` to ``path`` atomically (temp file, flush, fsync, rename, fsync folder)."""
-    path = pathlib.Path(path)
-    tmp = path.with_name(f".{path.name}.tmp.{os.getpid()}")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    _fsync_dir(path.parent)
+    _io.atomic_write(path, data)
 
 
 def write_json(path, obj):
     atomic_write(path, (json.dumps(obj, indent=2, sort_keys=False, default=json_default) + "\n").encode())
+
+
+def checksum(arrays):
+    """SHA-256 (hex) of a chunk's arrays: names, dtypes, shapes and bytes, in name order."""
+    h = hashlib.sha256()
+    for name in sorted(arrays):
+        if name == CHECKSUM:
+            continue
+        a = np.ascontiguousarray(arrays[name])
+        h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
 
 
 def chunk_path(out, k):
@@ -55,29 +65,96 @@ def chunk_path(out, k):
 
 
 def write_chunk(out, k, arrays):
-    """Save one chunk's arrays (an .npz) atomically."""
+    """Save one chunk's arrays (an .npz with their checksum) atomically."""
+    arrays = dict(arrays)
+    arrays[CHECKSUM] = np.array(checksum(arrays))
     buf = io.BytesIO()
     np.savez(buf, **arrays)
     atomic_write(chunk_path(out, k), buf.getvalue())
 
 
+def _load_checked(path):
+    """The arrays of a chunk file, or CorruptChunk naming it and what is wrong."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {name: z[name] for name in z.files}
+    except FileNotFoundError:
+        raise
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError, RuntimeError) as err:
+        what = "truncated or not an .npz" if isinstance(err, (zipfile.BadZipFile, EOFError)) else f"unreadable ({type(err).__name__}: {err})"
+        raise CorruptChunk(f"chunk file {str(path)!r} is {what}") from None
+    if CHECKSUM not in arrays:
+        raise CorruptChunk(f"chunk file {str(path)!r} has no checksum (written by another program or an older jaxsync)")
+    if str(arrays[CHECKSUM]) != checksum(arrays):
+        raise CorruptChunk(f"chunk file {str(path)!r} does not match its checksum")
+    arrays.pop(CHECKSUM)
+    return arrays
+
+
 def read_chunk(out, k):
-    with np.load(chunk_path(out, k), allow_pickle=False) as z:
-        return {name: z[name] for name in z.files}
+    """The arrays of chunk k, checked against their checksum; a bad file is removed and refused in one line."""
+    path = chunk_path(out, k)
+    try:
+        return _load_checked(path)
+    except CorruptChunk as err:
+        _discard(path)
+        raise CorruptChunk(f"{err}; it was removed: rerun the same command to recompute it") from None
+
+
+_verified = {}  # path -> (inode, size, mtime_ns) of a chunk file that read back as written
+_verified_lock = threading.Lock()
+
+
+def _stamp(st):
+    return (st.st_ino, st.st_size, st.st_mtime_ns)
+
+
+def _discard(path, stamp=None):
+    """Remove a bad chunk file — only the one we checked (a writer may have just renamed a good one in)."""
+    try:
+        if stamp is None or _stamp(os.stat(path)) == stamp:
+            os.unlink(path)
+    except OSError:
+        pass
 
 
 def done_chunks(out):
-    """Indices of the chunk files present (complete by construction: they are renamed into place)."""
+    """Indices of the chunk files present and intact.
+
+    A chunk file is read back once (then remembered by inode, size and time); one that does not
+    match its checksum is named in a warning, removed and left out, so the sweep recomputes it.
+    """
     d = pathlib.Path(out) / CHUNK_DIR
     if not d.is_dir():
         return set()
     done = set()
     for name in os.listdir(d):
-        if name.startswith("chunk-") and name.endswith(".npz"):
+        if not (name.startswith("chunk-") and name.endswith(".npz")):
+            continue
+        try:
+            k = int(name[6:-4])
+        except ValueError:
+            continue
+        path = d / name
+        try:
+            stamp = _stamp(os.stat(path))
+        except OSError:
+            continue
+        key = str(path)
+        with _verified_lock:
+            known = _verified.get(key) == stamp
+        if not known:
             try:
-                done.add(int(name[6:-4]))
-            except ValueError:
+                _load_checked(path)
+            except FileNotFoundError:
                 continue
+            except CorruptChunk as err:
+                warn(f"{err}; recomputing chunk {k}")
+                _discard(path, stamp)
+                continue
+            with _verified_lock:
+                _verified[key] = stamp
+        done.add(k)
     return done
 
 

@@ -1,9 +1,19 @@
 """The feasible set of a gain design, reached by construction (no barrier, no projection).
 
-Per joint, 0 < K2 and K1 ≤ k_max, the tracking gain D1 = K1 − c K2 ≥ d1_min (c = Σ W / p, so
-D1 = [1]ᵀ L_sym [1] of graphs.split_spectrum), and 0 < Λ ≤ lam_max; designed edge weights
-0 < w ≤ w_max.  Unconstrained logits θ map onto that set by sigmoids (``gains_from_theta``), so
-every optimizer iterate is feasible and D1 > 0 at every iterate.
+Per joint, 0 < K2 and K1 ≤ k_max, the tracking gain D1 = K1 − c K2 ≥ d1_min, and 0 < Λ ≤ lam_max;
+designed edge weights 0 < w ≤ w_max.  Unconstrained logits θ map onto that set by sigmoids
+(``gains_from_theta``), so every optimizer iterate is feasible.
+
+Every iterate stays inside a theorem of the paper.  c is the largest absolute row sum of the
+symmetric part of W (Gershgorin: λ_max(W_sym) ≤ c), so K1 − c K2 ≥ d1_min makes every eigenvalue
+of L_sym = K1 − K2 W_sym at least d1_min: L > 0 (Theorem tracking_sync_conv) on any graph.  On a
+regular graph with non-negative weights c = Σ W / p exactly and D1 = [1]ᵀ L_sym [1] is the
+tracking eigenvalue.  Designed edge weights would make a regular graph irregular (where the
+Rayleigh quotient [1]ᵀ L [1] / p is not an eigenvalue and the D1/D2 split of Theorem
+tracking_sync does not hold): each designed W gets self-loops that equalize its row sums
+(the inline-end law of Corollary CorollaryInline, "connecting K2 back to itself"), so the
+design is regular by construction.  A spectral design on a fixed irregular graph is refused
+(``regular=True``): min D2 / max D1 means nothing there.
 """
 from __future__ import annotations
 
@@ -15,6 +25,7 @@ import numpy as np
 
 from jaxsync._tree import pytree_dataclass, replace, static_field
 from jaxsync.errors import JaxsyncError
+from jaxsync.graphs import analyze, is_regular
 
 
 @pytree_dataclass
@@ -33,8 +44,12 @@ class GainBox:
     symmetric: bool = static_field(default=True)
 
 
-def make_box(W, dof, k_max=10.0, d1_min=1.0, lam_max=10.0, w_max=2.0, tune_edges=False, dtype=jnp.float32, key="tune"):
-    """A validated GainBox for coupling matrices W (S, p, p) and robots of ``dof`` joints."""
+def make_box(W, dof, k_max=10.0, d1_min=1.0, lam_max=10.0, w_max=2.0, tune_edges=False, dtype=jnp.float32, key="tune",
+             regular=False):
+    """A validated GainBox for coupling matrices W (S, p, p) and robots of ``dof`` joints.
+
+    ``regular``: refuse a fixed graph that is not regular (the spectral design's D1/D2 split needs one).
+    """
     vals = {}
     for name, v in (("k_max", k_max), ("lam_max", lam_max)):
         a = np.asarray(v, np.float64)
@@ -49,7 +64,16 @@ def make_box(W, dof, k_max=10.0, d1_min=1.0, lam_max=10.0, w_max=2.0, tune_edges
     if np.any(vals["k_max"] <= d1_min):
         raise JaxsyncError(f"{key}: k-max {vals['k_max'].tolist()} must exceed d1-min = {d1_min} (D1 = K1 − c K2 ≤ K1 ≤ k-max)")
     W = np.asarray(W, np.float64)
+    if not np.all(np.isfinite(W)):
+        raise JaxsyncError(f"{key}: the coupling weights are not finite")
     edges, symmetric = (), True
+    if regular and not tune_edges:
+        bad = [k for k, Wk in enumerate(W) if not is_regular(Wk)]
+        if bad:
+            rows = np.round(0.5 * (W[bad[0]] + W[bad[0]].T).sum(axis=1), 6).tolist()
+            raise JaxsyncError(f"{key}: the graph is not regular (row sums of W_sym {rows}{' in schedule graph ' + str(bad[0]) if W.shape[0] > 1 else ''}): "
+                               "[1] is not an eigenvector of L, so min D2 / max D1 is not the separation of Theorem tracking_sync; "
+                               "use a regular graph, --tune-edges (which balances the design with self-loops) or --objective rollout")
     if tune_edges:
         if W.shape[0] != 1:
             raise JaxsyncError(f"{key}: --tune-edges needs a fixed graph; this one switches between {W.shape[0]} graphs")
@@ -66,7 +90,11 @@ def make_box(W, dof, k_max=10.0, d1_min=1.0, lam_max=10.0, w_max=2.0, tune_edges
 
 
 def _weights_W(W, box, theta):
-    """W (S, p, p) with the designed edge weights w_max·sigmoid(θ_w) written in (edges only)."""
+    """W (S, p, p) with the designed edge weights w_max·sigmoid(θ_w) written in (edges only), made regular.
+
+    Self-loops W_ii += r_max − r_i (r the row sums of W_sym) give every row of W_sym the sum r_max:
+    [1] is then an eigenvector of L and the D1/D2 split exact (see the module docstring).
+    """
     if not box.edges:
         return W
     idx = np.asarray(box.edges, np.int32)
@@ -74,13 +102,19 @@ def _weights_W(W, box, theta):
     W0 = jnp.zeros_like(W[0]).at[idx[:, 0], idx[:, 1]].set(w)
     if box.symmetric:
         W0 = W0.at[idx[:, 1], idx[:, 0]].set(w)
+    r = 0.5 * (jnp.sum(W0, axis=0) + jnp.sum(W0, axis=1))
+    W0 = W0 + jnp.diag(jnp.max(r) - r)
     return W0[None]
 
 
 def _d1_coefficient(W):
-    """c with D1 = K1 − c K2 for every graph of the schedule: c = max_s Σ W_s / p (worst case)."""
-    p = W.shape[-1]
-    return jnp.max(jnp.sum(W, axis=(-1, -2))) / p
+    """c with λ_min(K1 − K2 W_sym) ≥ K1 − c K2 for every graph of the schedule (Gershgorin, worst case).
+
+    c = max over graphs and rows of Σ_j |W_sym|_ij; for a regular graph with W ≥ 0 this is
+    Σ W / p, and K1 − c K2 is the tracking eigenvalue D1 itself.
+    """
+    Ws = 0.5 * (W + jnp.swapaxes(W, -1, -2))
+    return jnp.max(jnp.sum(jnp.abs(Ws), axis=-1))
 
 
 def gains_from_theta(theta, box, W):
@@ -139,3 +173,38 @@ def network_from_theta(network, theta, boxes):
         graph = replace(group.graph, W=W) if box.edges else group.graph
         groups.append(replace(group, gains=gains, graph=graph))
     return replace(network, groups=tuple(groups))
+
+
+def written_weights(W0, quantum=2.0**-16):
+    """A designed W (p, p) as a tuned scenario writes it: weights on a grid of ``quantum``, rows rebalanced.
+
+    The design is regular in its own float arithmetic; written as decimal floats and rebuilt in
+    float32 its row sums would differ by round-off and the graph would read as irregular.  On a
+    grid of 2^-16 every weight, row sum and half-sum is exact in float32 and float64, so the
+    self-loops that equalize the rows make the written graph exactly regular.
+    """
+    W = np.round(np.asarray(W0, np.float64) / quantum) * quantum
+    W = np.maximum(W, 0.0)
+    r = 0.5 * (W.sum(axis=0) + W.sum(axis=1))
+    return W + np.diag(r.max() - r)
+
+
+def theorem_gap(network, sync=True):
+    """Why a designed network is outside the paper's theorems, or None when it is covered.
+
+    Every group and every graph of its schedule needs L > 0 (Theorem tracking_sync_conv); with
+    ``sync`` also a regular graph with D2 > 0 (Theorem tracking_sync).  Checked in float64 on the
+    arrays a tuned scenario will run with.
+    """
+    for group in network.groups:
+        W = np.asarray(group.graph.W, np.float64)
+        k1, k2 = np.asarray(group.gains.k1, np.float64), np.asarray(group.gains.k2 * group.gains.mask, np.float64)
+        for k, Wk in enumerate(W):
+            tag = f"group '{group.name}'" + (f" (schedule graph {k})" if W.shape[0] > 1 else "")
+            a = analyze(Wk, k1, k2)
+            if not a["conditions"]["tracking_sync_conv"]:
+                return f"{tag}: L is not positive definite (min eig {min(map(min, a['eig_L_sym'])):.4g})"
+            if sync and a["theorem"] != "tracking_sync":
+                why = "the graph is not regular" if not a["regular"] else f"D2 is not positive (min {min(map(min, a['D2'])):.4g})"
+                return f"{tag}: {why}, so Theorem tracking_sync does not hold"
+    return None

@@ -8,20 +8,18 @@ seeds) with optax (optimize.py), checks that the scenario's time step resolves t
 """
 from __future__ import annotations
 
-import json
-import pathlib
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsync import scenario, sim
+from jaxsync import _io, scenario, sim
 from jaxsync._console import Progress, warn
 from jaxsync._tree import replace
 from jaxsync.errors import JaxsyncError
 from jaxsync.figures import tune_history
-from jaxsync.tune.box import gains_from_theta, make_box, theta_from_gains
+from jaxsync.tune.box import gains_from_theta, make_box, theorem_gap, theta_from_gains
 from jaxsync.tune.optimize import optimize
 from jaxsync.tune.rollout import CostWeights, gains_cost, resolve_dt, rollout_cost
 from jaxsync.tune.spectral import spectral_objective
@@ -36,6 +34,7 @@ def design_spectral(Ws, dof, k1, k2, lam, steps=300, lr=0.1, temperature=0.01, d
     Ws (S, p, p); gains (n,).  Returns (theta, box, history); gains_from_theta(theta, box, Ws) are the result.
     """
     Ws = jnp.asarray(Ws, dtype)
+    box_kw.setdefault("regular", True)  # min D2 / max D1 is the separation only on a regular graph
     box = make_box(Ws, dof, dtype=dtype, **box_kw)
     theta0 = (theta_from_gains(k1, k2, lam, box, Ws),)
     loss = lambda th, W: -spectral_objective(th, (box,), (W,), temperature)
@@ -76,7 +75,7 @@ def run(spec, out, objective="spectral", source=None, steps=None, lr=None, d1_mi
         # The spectral design leaves Λ alone: size its box so the scenario's Λ maps to itself.
         lam_box = lam_max if rollout else np.maximum(np.broadcast_to(np.asarray(lam_max, np.float64), (group.dof,)), 2 * np.asarray(group.gains.lam, np.float64))
         box = make_box(group.graph.W, group.dof, k_max=k_max, d1_min=d1_min, lam_max=lam_box,
-                       w_max=w_max, tune_edges=tune_edges, dtype=dtype, key=f"tune (group '{group.name}')")
+                       w_max=w_max, tune_edges=tune_edges, dtype=dtype, key=f"tune (group '{group.name}')", regular=not rollout)
         th = theta_from_gains(group.gains.k1, group.gains.k2, group.gains.lam, box, group.graph.W)
         k1, k2, lam, _ = gains_from_theta(th, box, group.graph.W)
         for name, a, b in (("k1", group.gains.k1, k1), ("k2", group.gains.k2, k2), ("lam", group.gains.lam, lam)):
@@ -86,6 +85,17 @@ def run(spec, out, objective="spectral", source=None, steps=None, lr=None, d1_mi
         thetas.append(th)
         Ws.append(group.graph.W)
     boxes, theta0, Ws = tuple(boxes), tuple(thetas), tuple(Ws)
+    writer = _io.Output(out, marker="history.json").open()  # created and locked before the design runs
+    try:
+        return _design(spec, writer, objective, source, rollout, steps, lr, d1_min, k_max, lam_max, tune_edges, temperature,
+                       seeds, held_out, chunk, truncate, clip, w_sync, w_track, w_effort, figures, progress, sc, net, dtype,
+                       boxes, theta0, Ws)
+    finally:
+        writer.abort()  # after a commit: nothing left to do; otherwise nothing is left behind
+
+
+def _design(spec, writer, objective, source, rollout, steps, lr, d1_min, k_max, lam_max, tune_edges, temperature, seeds,
+            held_out, chunk, truncate, clip, w_sync, w_track, w_effort, figures, progress, sc, net, dtype, boxes, theta0, Ws):
     bar = Progress(steps, progress, f"tune {objective}")
     t0 = time.perf_counter()
     extra = {}
@@ -130,11 +140,15 @@ def run(spec, out, objective="spectral", source=None, steps=None, lr=None, d1_mi
                   f"bounded steps recovered, but consider --set sim.dt={float(cfg.dt) / 2:g} or a lower --k-max/--lam-max")
     wall = time.perf_counter() - t0
     bar.close()
-    out = pathlib.Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     final = hist[-1]
     note = f"Gains tuned by `jaxsync tune --objective {objective}` (objective {final['objective']:.6g})."
     tuned = tuned_spec(spec, net, theta, boxes, note, keep_lam=not rollout)
+    # Never write a design outside the paper's theorems (an indefinite L, an irregular graph for
+    # the spectral separation): refuse it, and nothing is written.
+    gap = theorem_gap(scenario.build(scenario.with_sim(tuned, seeds=1), draw=False).network, sync=not rollout)
+    if gap is not None:
+        raise JaxsyncError(f"tune: the design leaves the paper's theorems ({gap}); nothing was written. "
+                           "Lower --k-max or raise --d1-min")
     # `jaxsync run DIR/tuned.toml` must work as written: check that the scenario's step resolves the
     # tuned gains over its full duration (a few seeds), and halve sim.dt where it does not.
     sc_chk = scenario.build(scenario.with_sim(tuned, seeds=min(4, int(tuned.get("sim", {}).get("seeds", 16)))))
@@ -147,13 +161,15 @@ def run(spec, out, objective="spectral", source=None, steps=None, lr=None, d1_mi
         tuned.setdefault("sim", {})["dt"] = dt_ok
         warn(f"the tuned gains are too stiff for sim.dt = {dt0:g} (the rollout changes at dt/2); tuned.toml uses sim.dt = {dt_ok:g}")
     extra["dt_check"] = dict(dt_written=dt_ok if dt_ok is not None else dt0, checks=dt_checks)
-    (out / "tuned.toml").write_text(to_toml(tuned))
+    writer.write_text("tuned.toml", to_toml(tuned))
     record = dict(objective=objective, scenario=str(source), steps=steps, lr=lr, d1_min=d1_min,
                   k_max=k_max, lam_max=lam_max, tune_edges=tune_edges, temperature=temperature,
                   wall_s=wall, start=hist[0], final=final, history=hist, **extra)
-    (out / "history.json").write_text(json.dumps(record, indent=1) + "\n")
     if figures:
-        tune_history(hist, out / "tune.png", objective)
+        tune_history(hist, writer.file("tune.png"), objective)
+    writer.write_json("history.json", record)  # the marker: committed last, with every file's checksum
+    writer.commit()
+    out = writer.path
     summary = dict(objective_start=hist[0]["objective"], objective_final=final["objective"], dt=extra["dt_check"]["dt_written"],
                    ratio_start=[g["ratio"] for g in hist[0]["groups"]], ratio_final=[g["ratio"] for g in final["groups"]],
                    gains=[{k: g[k] for k in ("k1", "k2", "lam")} for g in final["groups"]], wall_s=round(wall, 3),

@@ -9,7 +9,7 @@ import re
 import numpy as np
 
 from jaxsync.errors import JaxsyncError
-from jaxsync.tune.box import gains_from_theta
+from jaxsync.tune.box import gains_from_theta, written_weights
 
 
 _BARE = re.compile(r"^[A-Za-z0-9_-]+$")
@@ -77,7 +77,7 @@ def tuned_spec(spec, network, theta, boxes, note="", keep_lam=False):
             gains["lam"] = _floats(lam)
         tab["gains"] = gains
         if box.edges:
-            W0 = np.asarray(W[0], np.float64)
+            W0 = written_weights(W[0])  # exactly regular as written (box.py)
             pairs = [(i, j) for i, j in np.argwhere(W0 != 0).tolist()]
             tab["graph"] = dict(kind="edges", edges=[[i, j] for i, j in pairs],
                                 weights=[float(W0[i, j]) for i, j in pairs], directed=True)

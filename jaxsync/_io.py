@@ -1,0 +1,438 @@
+"""The one writer of jaxsync's outputs: checked paths, atomic files, one folder written as a set.
+
+* ``check_out_dir(path)`` / ``check_out_file(path)``: refuse, before any work starts, an output
+  path that cannot be written (empty, a file where a folder belongs, under a file, read-only),
+  without creating anything.
+* ``atomic_write(path, data)``: a temporary file in the same folder, flushed and fsynced, then
+  ``os.replace``d over the final name, so a reader sees the old file, the new one or nothing.
+* ``Output(dir, marker="summary.json")``: a folder written as one set.  Opening it creates the
+  folder and takes its lock (``.jaxsync.lock``, ``flock``: a second writer of the same folder is
+  refused in one line); every file is staged in ``.jaxsync-staging-<pid>/``; ``commit`` removes
+  the old marker, renames the staged files in and the marker last.  A folder that holds the
+  marker therefore holds a complete set, and the marker lists every file's size and SHA-256.
+  An exception (or an interrupt) before the commit removes the staging folder, the lock and a
+  folder this writer created, so nothing is left behind.
+
+Interrupts: the command's signal handler asks ``interrupt_now()`` before raising
+KeyboardInterrupt; inside ``critical()`` (a commit: renames only, milliseconds) the interrupt
+is deferred to its end.  ``cleanup()`` removes every staged file and lock of the process, for
+a command that must exit at once (it waits for a commit in progress).  The library installs no
+signal handler.
+"""
+from __future__ import annotations
+
+import contextlib
+import errno
+import fcntl
+import hashlib
+import json
+import os
+import pathlib
+import shutil
+import threading
+
+from jaxsync._records import json_default
+from jaxsync.errors import JaxsyncError
+
+LOCK_NAME = ".jaxsync.lock"
+STAGING_PREFIX = ".jaxsync-staging-"
+TMP_TAG = ".tmp."
+
+_LOCK = threading.RLock()  # held by a commit; cleanup() takes it too
+_state = {"depth": 0, "deferred": False}
+_temps = set()  # temporary files being written (atomic_write)
+_open = []  # Output objects not yet committed or aborted
+
+
+# ----------------------------------------------------------------------------- interrupts
+
+
+@contextlib.contextmanager
+def critical():
+    """A section an interrupt must not cut (the renames of a commit); a deferred one is raised after it."""
+    with _LOCK:
+        _state["depth"] += 1
+        try:
+            yield
+        finally:
+            _state["depth"] -= 1
+    if _state["depth"] == 0 and _state["deferred"]:
+        _state["deferred"] = False
+        raise KeyboardInterrupt
+
+
+def interrupt_now():
+    """For a signal handler in the main thread: True to raise now; False (deferred) inside critical()."""
+    if _state["depth"]:
+        _state["deferred"] = True
+        return False
+    return True
+
+
+def cleanup():
+    """Remove every temporary file and staging folder of this process and release its locks.
+
+    Waits for a commit in progress (renames only); idempotent.  For a command that must exit at
+    once (a second Ctrl-C, a compile that does not return): it may call this from another thread.
+    """
+    with _LOCK:
+        for out in list(_open):
+            out.abort()
+        for tmp in list(_temps):
+            _unlink(tmp)
+            _temps.discard(tmp)
+
+
+def _unlink(path):
+    try:
+        os.unlink(path)
+    except OSError:
+        pass
+
+
+# ----------------------------------------------------------------------------- path checks
+
+
+def _text(path, flag):
+    if path is None:
+        raise JaxsyncError(f"{flag} needs a path")
+    text = os.fspath(path)
+    if not str(text).strip():
+        raise JaxsyncError(f"{flag} is empty; give a path")
+    if "\0" in str(text):
+        raise JaxsyncError(f"{flag} {str(text)!r} holds a NUL character")
+    return pathlib.Path(text)
+
+
+def _probe_writable(folder, flag, what):
+    """Create and remove a file in the existing folder ``folder`` (os.access says yes to root)."""
+    probe = folder / f"{STAGING_PREFIX}probe-{os.getpid()}-{threading.get_ident()}"
+    try:
+        fd = os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except OSError as err:
+        raise JaxsyncError(f"{flag} {what}: cannot write in {str(folder)!r} ({os.strerror(err.errno) if err.errno else err})") from None
+    os.close(fd)
+    _unlink(probe)
+
+
+def _existing_ancestor(path, flag, what):
+    """The deepest existing ancestor of ``path`` (a folder), refusing a file on the way."""
+    anc = path.absolute()
+    missing = []
+    while not anc.exists():
+        if anc.is_symlink():
+            raise JaxsyncError(f"{flag} {what}: {str(anc)!r} is a broken symbolic link")
+        missing.append(anc)
+        anc = anc.parent
+    if not anc.is_dir():
+        raise JaxsyncError(f"{flag} {what}: {str(anc)!r} is a file, not a folder" + (" (the path goes under a file)" if missing else ""))
+    return anc, missing
+
+
+def check_out_dir(path, flag="--out"):
+    """A writable output folder path (existing or creatable), checked without creating anything."""
+    p = _text(path, flag)
+    what = repr(str(p))
+    if p.exists() and not p.is_dir():
+        raise JaxsyncError(f"{flag} {what} is a file, not a folder; give a folder for the outputs")
+    anc, _ = _existing_ancestor(p, flag, what)
+    _probe_writable(anc, flag, what)
+    return p
+
+
+def check_out_file(path, flag="--out"):
+    """A writable output file path (its folder existing or creatable), checked without creating anything."""
+    p = _text(path, flag)
+    what = repr(str(p))
+    if p.is_dir() or str(path).endswith(os.sep):
+        raise JaxsyncError(f"{flag} {what} is a folder; give a file name")
+    if p.exists() and not p.is_file():
+        raise JaxsyncError(f"{flag} {what} is not a regular file")
+    anc, _ = _existing_ancestor(p.parent, flag, what)
+    _probe_writable(anc, flag, what)
+    return p
+
+
+def read_text_file(path, what, max_bytes=16 << 20):
+    """The UTF-8 text of a regular file, refusing a folder, a device, a binary or a huge file in one line."""
+    p = pathlib.Path(os.fspath(path))
+    name = repr(str(p))
+    if not str(path).strip():
+        raise JaxsyncError(f"{what} path is empty")
+    if not p.exists():
+        raise JaxsyncError(f"{what} {name} does not exist")
+    if p.is_dir():
+        raise JaxsyncError(f"{what} {name} is a folder; give a .toml file")
+    if not p.is_file():
+        raise JaxsyncError(f"{what} {name} is not a regular file")
+    try:
+        size = p.stat().st_size
+        if size > max_bytes:
+            raise JaxsyncError(f"{what} {name} is {size} bytes; a scenario or sweep file is at most {max_bytes} bytes")
+        data = p.read_bytes()
+    except OSError as err:
+        raise JaxsyncError(f"{what} {name} cannot be read ({os.strerror(err.errno) if err.errno else err})") from None
+    if b"\0" in data:
+        raise JaxsyncError(f"{what} {name} is a binary file, not TOML text")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise JaxsyncError(f"{what} {name} is not UTF-8 text (byte {err.start}); give a TOML file") from None
+
+
+# ----------------------------------------------------------------------------- files
+
+
+def fsync_dir(path):
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:  # pragma: no cover - some filesystems refuse to open folders
+        return
+    try:
+        os.fsync(fd)
+    except OSError:  # pragma: no cover
+        pass
+    finally:
+        os.close(fd)
+
+
+def _write_synced(path, data):
+    with open(path, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def atomic_write(path, data: bytes):
+    """Write ``data`` to ``path`` atomically (temp file, flush, fsync, rename, fsync folder)."""
+    path = pathlib.Path(path)
+    tmp = path.with_name(f".{path.name}{TMP_TAG}{os.getpid()}")
+    _temps.add(tmp)
+    try:
+        _write_synced(tmp, data)
+        with critical():
+            os.replace(tmp, path)
+    except BaseException:
+        _unlink(tmp)
+        raise
+    finally:
+        _temps.discard(tmp)
+    fsync_dir(path.parent)
+    return path
+
+
+def json_bytes(obj):
+    return (json.dumps(obj, indent=2, default=json_default) + "\n").encode()
+
+
+def file_digest(path):
+    """{"bytes": size, "sha256": hex} of a file."""
+    h = hashlib.sha256()
+    n = 0
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+            n += len(block)
+    return {"bytes": n, "sha256": h.hexdigest()}
+
+
+def verify_set(folder, marker="summary.json"):
+    """Problems of an output folder written by ``Output``: [] when its marker's file list matches the files."""
+    folder = pathlib.Path(folder)
+    m = folder / marker
+    if not m.exists():
+        return []  # no marker: no complete set claimed
+    files = json.loads(m.read_text()).get("files", {})
+    bad = []
+    for name, want in files.items():
+        p = folder / name
+        if not p.is_file():
+            bad.append(f"{name}: missing")
+        elif file_digest(p) != want:
+            bad.append(f"{name}: differs from the record in {marker}")
+    return bad
+
+
+class Output:
+    """One output folder written as a set (see the module docstring): ``with Output(dir) as out: ...``.
+
+    ``marker``: the file committed last, which lists every file of the set (``files``: size and
+    SHA-256; a JSON object given to ``write_json``); None commits without one.  ``lock=False``
+    skips the lock (a folder meant for several writers).
+    """
+
+    def __init__(self, path, flag="--out", marker="summary.json", lock=True):
+        self.path = check_out_dir(path, flag)
+        self.flag, self.marker, self.use_lock = flag, marker, lock
+        self.staging = None
+        self._lock_fd = None
+        self._created = []  # folders this writer created (removed again if it leaves nothing)
+        self._marker_obj = None
+        self.done = False
+
+    # -- open / close
+    def open(self):
+        _, missing = _existing_ancestor(self.path, self.flag, repr(str(self.path)))
+        for d in reversed(missing):
+            try:
+                d.mkdir()
+                self._created.append(d)
+            except FileExistsError:
+                pass
+            except OSError as err:
+                self._remove_created()
+                raise JaxsyncError(f"{self.flag} {str(self.path)!r}: cannot create {str(d)!r} ({os.strerror(err.errno) if err.errno else err})") from None
+        with _LOCK:
+            _open.append(self)
+        try:
+            if self.use_lock:
+                self._take_lock()
+                self._remove_stale_staging()
+            self.staging = self.path / f"{STAGING_PREFIX}{os.getpid()}-{id(self):x}"
+            self.staging.mkdir()
+        except BaseException:
+            self.abort()
+            raise
+        return self
+
+    def __enter__(self):
+        return self.open() if self.staging is None else self
+
+    def __exit__(self, typ, exc, tb):
+        if typ is None:
+            if not self.done:
+                self.commit()
+        else:
+            self.abort()
+        return False
+
+    def _take_lock(self):
+        lock = self.path / LOCK_NAME
+        for _ in range(20):
+            fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError as err:
+                os.close(fd)
+                if err.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                    raise
+                try:
+                    holder = lock.read_text().strip() or "?"
+                except OSError:
+                    holder = "?"
+                raise JaxsyncError(f"{self.flag} {str(self.path)!r} is being written by another jaxsync command (pid {holder}); "
+                                   "wait for it to finish or choose another folder") from None
+            try:  # the holder before us may have removed the file after we opened it: lock the one in place
+                same = os.fstat(fd).st_ino == os.stat(lock).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                os.ftruncate(fd, 0)
+                os.write(fd, str(os.getpid()).encode())
+                self._lock_fd = fd
+                return
+            os.close(fd)
+        raise JaxsyncError(f"{self.flag} {str(self.path)!r}: could not take the folder's lock")  # pragma: no cover
+
+    def _release_lock(self):
+        if self._lock_fd is not None:
+            _unlink(self.path / LOCK_NAME)  # while holding it: the next writer re-checks the inode
+            os.close(self._lock_fd)
+            self._lock_fd = None
+
+    def _remove_stale_staging(self):
+        """Staging folders of writers killed before they could clean up (we hold the lock: none is live)."""
+        for p in self.path.glob(f"{STAGING_PREFIX}*"):
+            if p.is_dir():
+                shutil.rmtree(p, ignore_errors=True)
+            else:
+                _unlink(p)
+        for p in self.path.glob(f".*{TMP_TAG}*"):
+            _unlink(p)
+
+    def _remove_created(self):
+        for d in reversed(sorted(self._created, key=lambda x: len(x.parts))):
+            try:
+                d.rmdir()  # only if empty
+            except OSError:
+                pass
+        self._created = []
+
+    def abort(self):
+        """Drop every staged file, release the lock, remove the folders this writer created if empty."""
+        with _LOCK:
+            if self.staging is not None:
+                shutil.rmtree(self.staging, ignore_errors=True)
+                self.staging = None
+            self._release_lock()
+            if not self.done:
+                self._remove_created()
+            if self in _open:
+                _open.remove(self)
+
+    # -- staging
+    def file(self, name):
+        """The staging path of output ``name`` (for writers that need a path, e.g. figures)."""
+        if self.staging is None:
+            self.open()
+        if not name or "/" in name or name.startswith("."):
+            raise ValueError(f"bad output name {name!r}")
+        return self.staging / name
+
+    def write_bytes(self, name, data):
+        p = self.file(name)
+        _write_synced(p, data)
+        return self.path / name
+
+    def write_text(self, name, text):
+        return self.write_bytes(name, text.encode())
+
+    def write_json(self, name, obj):
+        """Stage a JSON file; the marker's object gets ``files`` (every other staged file) at commit."""
+        if name == self.marker:
+            self._marker_obj = obj
+            self.file(name)
+            return self.path / name
+        return self.write_bytes(name, json_bytes(obj))
+
+    def final(self, staged):
+        """The final path of a staged path."""
+        return self.path / pathlib.Path(staged).name
+
+    # -- commit
+    def commit(self):
+        """Rename every staged file into the folder, the marker last; returns {name: final path}."""
+        if self.staging is None:
+            self.open()
+        names = sorted(p.name for p in self.staging.iterdir() if p.name != self.marker)
+        for n in names:  # writers that wrote by path (np.savez, savefig) did not fsync
+            fd = os.open(self.staging / n, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+        if self.marker is not None and self._marker_obj is not None:
+            obj = dict(self._marker_obj)
+            obj["files"] = {n: file_digest(self.staging / n) for n in names}
+            _write_synced(self.staging / self.marker, json_bytes(obj))
+        has_marker = self.marker is not None and (self.staging / self.marker).exists()
+        with critical():
+            if self.marker is not None:
+                _unlink(self.path / self.marker)  # from here until the new marker the folder claims no set
+            for n in names:
+                os.replace(self.staging / n, self.path / n)
+            if has_marker:
+                fsync_dir(self.path)
+                os.replace(self.staging / self.marker, self.path / self.marker)
+            fsync_dir(self.path)
+            self.done = True
+            shutil.rmtree(self.staging, ignore_errors=True)
+            self.staging = None
+            self._release_lock()
+            with _LOCK:
+                if self in _open:
+                    _open.remove(self)
+        out = {n: self.path / n for n in names}
+        if has_marker:
+            out[self.marker] = self.path / self.marker
+        return out

@@ -1,0 +1,203 @@
+"""What a scenario asks of the machine and of its time grid, checked before anything is allocated.
+
+* ``time_grid(d)``: steps and log points from sim.dt, sim.duration, sim.log_every, refusing a
+  step longer than the run, a log interval longer than the run, and more steps than the
+  programs' int32 step counter holds.
+* ``check_memory(d, seeds)``: an estimate of the bytes a run holds (the logged states, seeds ×
+  log points × robots × joints × 2 × dtype bytes, about three copies on the way to
+  trajectory.npz; the integrator's stages; the robots × robots coupling matrices and their
+  spectra) against a limit, half the memory available (``JAXSYNC_MEMORY_LIMIT=SIZE``, e.g.
+  ``8G``, sets it), refused in one line naming the key that asks for the most.
+* ``check_reference(reference, dt, steps, dtype)``: q_d, q̇_d, q̈_d finite (and below the
+  divergence bound) at every time the integrator evaluates them, t = k·dt/2, before simulating.
+"""
+from __future__ import annotations
+
+import functools
+import math
+import os
+import re
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsync.errors import JaxsyncError
+from jaxsync.reference import Reference
+from jaxsync.scenario.schema import show
+from jaxsync.sim._types import DIVERGENCE_BOUND
+
+MAX_STEPS = 2**31 - 1  # the step counter of a rollout is int32
+LOG_COPIES = 3  # device logs, host parts, the concatenated arrays written to trajectory.npz
+STATE_COPIES = 16  # RK4 stages, controller state, the carry of the scan
+_UNITS = {"": 1, "b": 1, "k": 1 << 10, "m": 1 << 20, "g": 1 << 30, "t": 1 << 40}
+
+
+def human(n):
+    """Bytes as 1.2 GB."""
+    n = float(n)
+    for unit in ("B", "KB", "MB", "GB", "TB", "PB"):
+        if abs(n) < 1024 or unit == "PB":
+            return f"{n:.3g} {unit}"
+        n /= 1024
+    return f"{n:.3g} EB"  # pragma: no cover
+
+
+def parse_size(text, what="JAXSYNC_MEMORY_LIMIT"):
+    """Bytes of a size such as 8G, 512M, 1.5GiB or 1000000."""
+    m = re.fullmatch(r"\s*([0-9]*\.?[0-9]+(?:e[0-9]+)?)\s*([kmgt]?)(?:i?b)?\s*", str(text).lower())
+    v = float(m.group(1)) * _UNITS[m.group(2)] if m else float("nan")
+    if not math.isfinite(v) or v <= 0:
+        raise JaxsyncError(f"{what}={text!r}: expected a positive size such as 8G, 512M or 1000000 (bytes)")
+    return v
+
+
+def _available():
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:  # pragma: no cover - not Linux
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):  # pragma: no cover
+        return 8 << 30
+
+
+def memory_limit():
+    """(bytes, how it was chosen) of the largest run jaxsync starts."""
+    env = os.environ.get("JAXSYNC_MEMORY_LIMIT")
+    if env:
+        return parse_size(env), "JAXSYNC_MEMORY_LIMIT"
+    return 0.5 * _available(), "half the available memory; JAXSYNC_MEMORY_LIMIT=SIZE sets it"
+
+
+# ----------------------------------------------------------------------------- time grid
+
+
+def time_grid(d):
+    """(dt, duration, steps, log_every) of a validated scenario dict's [sim] table; refuses a grid that cannot run."""
+    sim = d.get("sim", {})
+    dt = float(sim.get("dt", 0.01))
+    duration = float(sim.get("duration", 10.0))
+    log_every = int(sim.get("log_every", 1))
+    if dt > duration * (1 + 1e-9):
+        raise JaxsyncError(f"scenario key 'sim.dt' = {show(sim.get('dt', 0.01))} is longer than the run "
+                           f"(sim.duration = {show(sim.get('duration', 10.0))}); give sim.dt ≤ sim.duration")
+    ratio = duration / dt
+    if not math.isfinite(ratio) or ratio > MAX_STEPS:
+        raise JaxsyncError(f"scenario keys 'sim.duration' / 'sim.dt' = {show(duration)} / {show(dt)} ask for {ratio:.3g} steps; "
+                           f"at most {MAX_STEPS} (the step counter is int32): raise sim.dt or shorten sim.duration")
+    steps = int(round(ratio))
+    if log_every > steps:
+        raise JaxsyncError(f"scenario key 'sim.log_every' = {log_every} is longer than the run ({steps} steps of "
+                           f"sim.dt = {dt:g} s in sim.duration = {duration:g} s); give sim.log_every ≤ {steps}")
+    steps = (steps // log_every) * log_every
+    return dt, duration, steps, log_every
+
+
+# ----------------------------------------------------------------------------- memory
+
+
+def _groups(d):
+    return [(g, f"groups.{i}.") for i, g in enumerate(d["groups"])] if "groups" in d else [(d, "")]
+
+
+def _dof(spec, n_ref):
+    follow = spec.get("follow")
+    if isinstance(follow, dict) and isinstance(follow.get("map"), list):
+        return len(follow["map"])
+    robot = spec.get("robot", {})
+    if robot.get("model") == "point-mass":
+        return int(robot.get("params", {}).get("dof", 2))
+    return n_ref
+
+
+def estimate(d, seeds, log_states=True):
+    """{part: bytes} of a run of ``seeds`` rollouts of validated scenario dict ``d`` (see the module docstring)."""
+    _, _, steps, log_every = time_grid(d)
+    itemsize = 8 if d.get("sim", {}).get("dtype", "float32") == "float64" else 4
+    n_ref = len(d.get("reference", {}).get("q", [None]))
+    logs = steps // log_every + 1
+    pn, coupling = 0, 0
+    for spec, _ in _groups(d):
+        p = int(spec.get("robot", {}).get("count", 1))
+        n = _dof(spec, n_ref)
+        pn += p * n
+        sched = spec.get("graph", {}).get("schedule")
+        S = len(sched) if isinstance(sched, list) else 1
+        coupling += S * p * p * 8 * (n + 4)  # W per graph; per-joint L, its symmetric part, eigvalsh workspace
+    per_log = (2 * pn if log_states else 0) + 2  # q, q̇ of every robot; the two error norms
+    return {
+        "logs": LOG_COPIES * seeds * logs * per_log * itemsize,
+        "state": STATE_COPIES * seeds * pn * itemsize,
+        "coupling": coupling,
+    }
+
+
+def check_memory(d, seeds, log_states=True, what="run"):
+    """Refuse (one line, naming the key) a run of ``seeds`` rollouts whose estimate exceeds memory_limit()."""
+    parts = estimate(d, seeds, log_states)
+    total = sum(parts.values())
+    limit, how = memory_limit()
+    if total <= limit:
+        return total
+    _, _, steps, log_every = time_grid(d)
+    itemsize = 8 if d.get("sim", {}).get("dtype", "float32") == "float64" else 4
+    tail = f"more than the limit {human(limit)} ({how})"
+    if parts["coupling"] >= max(parts["logs"], parts["state"]):
+        counts = [(f"{pre}robot.count", int(spec.get("robot", {}).get("count", 1))) for spec, pre in _groups(d)]
+        key, p = max(counts, key=lambda kv: kv[1])
+        raise JaxsyncError(f"scenario key '{key}' = {p}: the {p}×{p} coupling matrices and their spectra need about "
+                           f"{human(parts['coupling'])}, {tail}; use fewer robots")
+    robots = sum(int(spec.get("robot", {}).get("count", 1)) for spec, _ in _groups(d))
+    logs = steps // log_every + 1
+    subject = f"scenario key 'sim.seeds' = {seeds}" if what == "run" else f"'{what}' = {seeds}"
+    lower = "sim.seeds" if what == "run" else what
+    raise JaxsyncError(f"{subject}: the {what} needs about {human(total)} ({seeds} rollouts × {robots} robots × "
+                       f"{logs} log points (sim.duration / (sim.dt · sim.log_every)) × {itemsize} bytes, in states and logs), "
+                       f"{tail}; lower {lower}, raise sim.log_every or shorten sim.duration")
+
+
+# ----------------------------------------------------------------------------- the reference on the time grid
+
+_BLOCK = 1 << 15  # times per evaluation (one compiled program per reference and dtype)
+_MAX_POINTS = 1 << 22  # beyond this many grid times, an evenly spaced subset (with both ends)
+
+
+@functools.lru_cache(maxsize=32)
+def _evaluator(exprs, dtype):
+    reference = Reference.create(list(exprs))
+
+    def worst(t):
+        q, qd, qdd = jax.vmap(reference)(t)  # (B, n) each
+        bad = ~(jnp.isfinite(q) & jnp.isfinite(qd) & jnp.isfinite(qdd))
+        big = (jnp.abs(q) >= DIVERGENCE_BOUND) | (jnp.abs(qd) >= DIVERGENCE_BOUND)
+        return bad, big, q, qd, qdd
+
+    return jax.jit(worst)
+
+
+def check_reference(reference, dt, steps, dtype, key="reference.q"):
+    """Refuse a reference q_d(t) that is non-finite (or beyond the divergence bound) at some t = k·dt/2 of the run."""
+    n_points = 2 * steps + 1
+    if n_points <= _MAX_POINTS:
+        idx = np.arange(n_points, dtype=np.float64)
+    else:
+        idx = np.unique(np.concatenate([np.round(np.linspace(0, n_points - 1, _MAX_POINTS)), [0, 1, n_points - 1]]))
+    times = idx * (dt / 2)
+    fn = _evaluator(tuple(reference.exprs), jnp.dtype(dtype))
+    for a in range(0, times.size, _BLOCK):
+        blk = times[a:a + _BLOCK]
+        pad = np.concatenate([blk, np.full(_BLOCK - blk.size, blk[-1])]) if blk.size < _BLOCK else blk
+        bad, big, q, qd, qdd = (np.asarray(x) for x in fn(jnp.asarray(pad, dtype)))
+        for mask, what in ((bad, "is not finite"), (big, f"reaches {DIVERGENCE_BOUND:g} (the divergence bound: every seed would count as diverged)")):
+            if mask.any():
+                i, j = np.argwhere(mask)[0]
+                t = float(pad[i])
+                vals = f"q_d = {float(q[i, j]):.4g}, q̇_d = {float(qd[i, j]):.4g}, q̈_d = {float(qdd[i, j]):.4g}"
+                raise JaxsyncError(f"scenario key '{key}[{j}]' = {show(reference.exprs[j])} {what} at t = {t:g} s "
+                                   f"({vals}), on the run's time grid 0 ≤ t ≤ {steps * dt:g} s; give a reference that is "
+                                   "smooth and bounded over the run")

@@ -1,0 +1,335 @@
+"""The scenario schema: every key, and the type and range of every value, checked before anything is built.
+
+``validate(d)`` walks a scenario dict once and raises one JaxsyncError naming the first bad key
+and its value: an unknown key, a string or a boolean where a number belongs, a ragged or nested
+list, a table where a value belongs (and the reverse), a NaN or an infinity, a number the
+scenario's dtype cannot hold (1e308 in float32 is inf; 1e-50 is 0), a fractional robot index.
+What needs the built model (the number of joints, a robot index below the robot count) is
+checked by ``build`` with the same one-line messages.  The README documents every key.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from jaxsync.errors import JaxsyncError
+
+_MAX_SHOW = 80
+_INT_MAX = 2**31 - 1  # step counters, seeds and indices are int32 inside the programs
+
+
+def show(v):
+    """A value as the messages print it (repr, shortened)."""
+    r = repr(v)
+    return r if len(r) <= _MAX_SHOW else r[: _MAX_SHOW - 5] + " …" + r[-3:]
+
+
+def _fail(key, what, v):
+    raise JaxsyncError(f"scenario key '{key}' must be {what}; got {show(v)}")
+
+
+def is_number(v):
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+class _Ctx:
+    """What a check needs beyond the value: the scenario's float dtype."""
+
+    def __init__(self, dtype="float32"):
+        self.dtype = np.dtype(dtype)
+        self.fmax = float(np.finfo(self.dtype).max)
+
+
+# ----------------------------------------------------------------------------- value kinds
+
+
+class Num:
+    """A number: ``gt`` / ``ge`` lower bounds, ``le`` upper bound, ``integer`` (an integral value)."""
+
+    def __init__(self, gt=None, ge=None, le=None, integer=False, headroom=1.0):
+        # headroom: the largest value allowed is headroom × the dtype's largest (gains: 1e-8, so
+        # that K1 − K2 W, its symmetric part and its spectrum stay finite)
+        self.gt, self.ge, self.le, self.integer, self.headroom = gt, ge, le, integer, headroom
+
+    def what(self, article=True):
+        noun = "integer" if self.integer else "number"
+        if self.gt == 0 and self.ge is None:
+            s = f"positive {noun}"
+        elif self.ge is not None:
+            s = f"{noun} ≥ {self.ge:g}"
+        elif self.gt is not None:
+            s = f"{noun} > {self.gt:g}"
+        else:
+            s = f"finite {noun}" if not self.integer else noun
+        if self.le is not None and self.le != _INT_MAX:
+            s += f" and ≤ {self.le:g}"
+        if not article:
+            return s
+        return ("an " if s[0] in "aeiou" else "a ") + s
+
+    def check(self, v, key, ctx, what=None, whole=None):
+        what = what or self.what()
+        shown = v if whole is None else whole
+        if not is_number(v):
+            _fail(key, what, shown)
+        if isinstance(v, float) and not math.isfinite(v):
+            _fail(key, what, shown)
+        if self.integer:
+            if isinstance(v, float) and not v.is_integer():
+                _fail(key, what + " (not a fraction)", shown)
+            v = int(v)
+            if self.le is not None and v > self.le:
+                raise JaxsyncError(f"scenario key '{key}' = {show(shown)} is too large: at most {self.le}")
+        elif abs(v) > ctx.fmax:
+            raise JaxsyncError(f"scenario key '{key}' = {show(shown)} overflows {ctx.dtype.name} (largest {ctx.fmax:.3g}): "
+                               f"it would be inf; give {what}")
+        elif abs(v) > ctx.fmax * self.headroom:
+            raise JaxsyncError(f"scenario key '{key}' = {show(shown)} is too large for {ctx.dtype.name}: at most "
+                               f"{ctx.fmax * self.headroom:.3g} for a gain, so that L = K1 − K2 W and its spectrum stay finite")
+        if self.gt is not None and not v > self.gt:
+            _fail(key, what, shown)
+        if self.ge is not None and not v >= self.ge:
+            _fail(key, what, shown)
+        if self.le is not None and not v <= self.le:
+            _fail(key, what, shown)
+        if not self.integer and self.gt == 0 and float(np.asarray(v, ctx.dtype)) == 0.0:
+            raise JaxsyncError(f"scenario key '{key}' = {show(shown)} is 0 in {ctx.dtype.name} (smallest positive "
+                               f"{float(np.finfo(ctx.dtype).tiny):.3g}); give {what}")
+        return v
+
+
+def _shape(v):
+    """The shape of a rectangular nested list of scalars, or None (ragged, or holding tables)."""
+    if not isinstance(v, list):
+        return ()
+    if not v:
+        return (0,)
+    subs = [_shape(x) for x in v]
+    if any(s is None for s in subs) or len(set(subs)) != 1:
+        return None
+    return (len(v),) + subs[0]
+
+
+class Array:
+    """A number, or a (rectangular) list of them of at most ``ndim`` levels; each entry checked by ``elem``."""
+
+    def __init__(self, elem=None, ndim=1, scalar=True, label="per joint", min_len=1):
+        self.elem, self.ndim, self.scalar, self.label, self.min_len = elem or Num(), ndim, scalar, label, min_len
+
+    def what(self):
+        e = self.elem.what()
+        rows = " or rows of them" if self.ndim >= 2 else ""
+        if self.scalar:
+            return f"{e} or a list of them ({self.label}){rows}"
+        return f"a list of values, each {e} ({self.label}){rows}"
+
+    def check(self, v, key, ctx):
+        if is_number(v) and self.scalar:
+            return self.elem.check(v, key, ctx, self.what())
+        if not isinstance(v, list):
+            _fail(key, self.what(), v)
+        shape = _shape(v)
+        if shape is None:
+            _fail(key, self.what() + "; rows of equal length, numbers only", v)
+        if len(shape) > self.ndim or (shape and shape[0] < self.min_len):
+            _fail(key, self.what(), v)
+        for x in np.asarray(v, dtype=object).ravel().tolist() if shape != (0,) else []:
+            self.elem.check(x, key, ctx, self.what(), whole=v)
+        return v
+
+
+class Bool:
+    def check(self, v, key, ctx):
+        if not isinstance(v, bool):
+            _fail(key, "true or false", v)
+        return v
+
+
+class Str:
+    def __init__(self, choices=None, nonempty=True):
+        self.choices, self.nonempty = choices, nonempty
+
+    def check(self, v, key, ctx):
+        if self.choices is not None:
+            choices = self.choices() if callable(self.choices) else self.choices
+            if v not in choices or not isinstance(v, str):
+                _fail(key, "one of " + ", ".join(repr(c) for c in choices), v)
+            return v
+        if not isinstance(v, str) or (self.nonempty and not v.strip()):
+            _fail(key, "a non-empty string" if self.nonempty else "a string", v)
+        return v
+
+
+class Expressions:
+    """A non-empty list of expressions of t (strings, or numbers for constants)."""
+
+    def __init__(self, of="t"):
+        self.of = of
+
+    def check(self, v, key, ctx):
+        what = f"a non-empty list of expressions of {self.of} (strings, one per joint)"
+        if not isinstance(v, list) or not v:
+            _fail(key, what, v)
+        for x in v:
+            if isinstance(x, bool) or not isinstance(x, (str, int, float)) or (isinstance(x, str) and not x.strip()):
+                _fail(key, what, v)
+            if isinstance(x, float) and not math.isfinite(x):
+                _fail(key, what + " (finite numbers)", v)
+            if isinstance(x, str) and len(x) > 2000:
+                _fail(key, what + " (each under 2000 characters)", v)
+        return v
+
+
+class Edges:
+    """A list of [i, j] pairs of robot indices (integers ≥ 0)."""
+
+    def check(self, v, key, ctx):
+        what = "a list of [i, j] pairs of robot indices (integers ≥ 0)"
+        if not isinstance(v, list):
+            _fail(key, what, v)
+        for e in v:
+            if not isinstance(e, list) or len(e) != 2:
+                _fail(key, what, v)
+            for x in e:
+                if not is_number(x) or (isinstance(x, float) and not (math.isfinite(x) and x.is_integer())) or x < 0 or x > _INT_MAX:
+                    raise JaxsyncError(f"scenario key '{key}' must be {what}; the pair {show(e)} holds {show(x)}, "
+                                       "which is not a robot index")
+        return v
+
+
+class Table:
+    """A table of known keys (``keys``: name → kind); ``open`` allows any key (each value checked by ``values``)."""
+
+    def __init__(self, keys=None, values=None, required=()):
+        self.keys, self.values, self.required = keys, values, required
+
+    def check(self, v, key, ctx):
+        if not isinstance(v, dict):
+            _fail(key, "a table" + (f" (keys {', '.join(sorted(self.keys))})" if self.keys else ""), v)
+        for k, x in v.items():
+            path = f"{key}.{k}" if key else str(k)
+            if self.keys is not None and k not in self.keys:
+                known = ", ".join(sorted(self.keys))
+                raise JaxsyncError(f"unknown scenario key '{path}' (known here: {known})")
+            kind = self.keys[k] if self.keys is not None else self.values
+            kind.check(x, path, ctx)
+        return v
+
+
+class ListOf:
+    """A non-empty list whose items are checked by ``item`` (e.g. [[groups]], a graph schedule)."""
+
+    def __init__(self, item, what):
+        self.item, self.what = item, what
+
+    def check(self, v, key, ctx):
+        if not isinstance(v, list) or not v:
+            _fail(key, self.what, v)
+        for i, x in enumerate(v):
+            self.item.check(x, f"{key}.{i}", ctx)
+        return v
+
+
+class AnyOf:
+    """The first kind that accepts the value; the message of ``kinds[0]`` otherwise."""
+
+    def __init__(self, *kinds, what):
+        self.kinds, self.what = kinds, what
+
+    def check(self, v, key, ctx):
+        for kind in self.kinds:
+            try:
+                return kind.check(v, key, ctx)
+            except JaxsyncError:
+                continue
+        _fail(key, self.what, v)
+
+
+class Param:
+    """A robot parameter: a number, a list of numbers or true/false (model-specific names are checked on build)."""
+
+    def check(self, v, key, ctx):
+        if isinstance(v, bool):
+            return v
+        return Array(Num(), ndim=1, label="per joint or per parameter").check(v, key, ctx)
+
+
+# ----------------------------------------------------------------------------- the schema
+
+
+POS = Num(gt=0)
+NONNEG = Num(ge=0)
+GAIN = Num(gt=0, headroom=1e-8)
+GAIN0 = Num(ge=0, headroom=1e-8)
+ANY_NUM = Num()
+INDEX = Num(ge=0, le=_INT_MAX, integer=True)
+
+_GRAPH_CORE = {
+    "kind": Str(),  # the kinds are named by the graph builder (it lists them)
+    "edges": Edges(),
+    "weights": Array(Num(headroom=1e-8), ndim=1, scalar=False, label="one per edge", min_len=0),
+    "directed": Bool(),
+}
+GRAPH = Table({**_GRAPH_CORE, "schedule": ListOf(Table({**_GRAPH_CORE, "t": NONNEG}),
+                                                  "a non-empty list of {t = …, kind = …} tables")})
+
+GROUP = {
+    "name": Str(),
+    "robot": Table({"model": Str(), "count": Num(ge=1, le=_INT_MAX, integer=True), "params": Table(values=Param()),
+                    "scale": Array(POS, label="one per robot"), "file": Str()}),
+    "graph": GRAPH,
+    "gains": Table({"k1": Array(GAIN), "k2": Array(GAIN0), "lam": Array(GAIN), "mask": Array(NONNEG)}),
+    "initial": Table({"q": Array(ANY_NUM, ndim=2, label="per joint, or per robot × joint"),
+                      "qd": Array(ANY_NUM, ndim=2, label="per joint, or per robot × joint"),
+                      "q_spread": Array(NONNEG), "qd_spread": Array(NONNEG)}),
+    "disturbance": Table({"amplitude": Array(ANY_NUM), "omega_min": POS, "omega_max": POS}),
+    "law": Str(),  # the laws are named by the extension builder (it lists them)
+    "adaptive": Table({"gamma": Array(GAIN, label="one per parameter"),
+                       "a0": Array(ANY_NUM, ndim=2, label="one per parameter, or per robot × parameter")}),
+    "inhibition": Table({"a": INDEX, "b": INDEX, "k": Array(GAIN)}),
+    "delay": Table({"T": Array(NONNEG, ndim=2, label="seconds; or a p×p matrix")}),
+    "follow": Table({"group": INDEX, "robots": Array(INDEX, scalar=False, label="one sender per robot"),
+                     "map": Expressions("q[0] … q[m-1] and t"), "qdd": Str(), "omega": POS}),
+}
+SIM = Table({
+    "dt": POS, "duration": POS, "integrator": Str(), "dtype": Str(choices=("float32", "float64")),
+    "seeds": Num(ge=1, le=_INT_MAX, integer=True), "seed": Num(ge=0, le=_INT_MAX, integer=True),
+    "log_every": Num(ge=1, le=_INT_MAX, integer=True),
+})
+TOP = {
+    "name": Str(nonempty=False),
+    "description": Str(nonempty=False),
+    "sim": SIM,
+    "reference": Table({"q": Expressions()}),
+    "groups": ListOf(Table(GROUP), "a non-empty array of tables [[groups]]"),
+    **{k: v for k, v in GROUP.items() if k != "name"},
+}
+SCENARIO = Table(TOP)
+
+
+def _keys(table):
+    """The key-only view of a Table (``scenario.SCHEMA``): nested dicts, None for a value, "groups", "any"."""
+    out = {}
+    for k, kind in table.keys.items():
+        if isinstance(kind, Table) and kind.keys is not None:
+            out[k] = _keys(kind)
+        elif isinstance(kind, Table):
+            out[k] = "any"
+        elif isinstance(kind, ListOf) and k == "groups":
+            out[k] = "groups"
+        else:
+            out[k] = None
+    return out
+
+
+def validate(d):
+    """Check every key and value of scenario dict ``d`` (see the module docstring); returns ``d``."""
+    if not isinstance(d, dict):
+        raise JaxsyncError(f"a scenario must be a table of keys; got {show(d)}")
+    sim = d.get("sim", {})
+    dtype = sim.get("dtype", "float32") if isinstance(sim, dict) else "float32"
+    if isinstance(sim, dict) and "dtype" in sim:
+        Str(choices=("float32", "float64")).check(dtype, "sim.dtype", None)
+    SCENARIO.check(d, "", _Ctx(dtype))
+    return d
