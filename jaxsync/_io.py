@@ -115,8 +115,8 @@ def _probe_writable(folder, flag, what):
     _unlink(probe)
 
 
-def _existing_ancestor(path, flag, what):
-    """The deepest existing ancestor of ``path`` (a folder), refusing a file on the way."""
+def _existing_ancestor(path, flag, what, under=False):
+    """The deepest existing ancestor of ``path`` (a folder), refusing a file on the way (``under``: path is a parent)."""
     anc = path.absolute()
     missing = []
     while not anc.exists():
@@ -125,7 +125,7 @@ def _existing_ancestor(path, flag, what):
         missing.append(anc)
         anc = anc.parent
     if not anc.is_dir():
-        raise JaxsyncError(f"{flag} {what}: {str(anc)!r} is a file, not a folder" + (" (the path goes under a file)" if missing else ""))
+        raise JaxsyncError(f"{flag} {what}: {str(anc)!r} is a file, not a folder" + (" (the path goes under a file)" if missing or under else ""))
     return anc, missing
 
 
@@ -148,7 +148,7 @@ def check_out_file(path, flag="--out"):
         raise JaxsyncError(f"{flag} {what} is a folder; give a file name")
     if p.exists() and not p.is_file():
         raise JaxsyncError(f"{flag} {what} is not a regular file")
-    anc, _ = _existing_ancestor(p.parent, flag, what)
+    anc, _ = _existing_ancestor(p.parent, flag, what, under=True)
     _probe_writable(anc, flag, what)
     return p
 

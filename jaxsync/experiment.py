@@ -203,7 +203,10 @@ def _stage(result, o, figures):
         labels = _joint_labels(sc)
         ok = traj.diverged_at < 0
         paths["fig_tracking"] = o.final(figs.tracking_errors(t, traj.q, q_des, names, o.file("tracking_errors.png"), joint_labels=labels))
-        paths["fig_errors"] = o.final(figs.error_decay(t, traj.sync_error[ok], traj.tracking_error[ok], summary, o.file("errors.png")))
+        if ok.any():  # the error decay of the seeds that did not diverge
+            paths["fig_errors"] = o.final(figs.error_decay(t, traj.sync_error[ok], traj.tracking_error[ok], summary, o.file("errors.png")))
+        else:
+            warn("every seed diverged: no errors.png")
         paths["fig_trajectories"] = o.final(figs.trajectories(t, traj.q, q_des, names, o.file("trajectories.png"), joint_labels=labels))
         for k, p in enumerate(figs.extra_figures(sc, traj, o.staging)):
             paths[f"fig_extra_{k}"] = o.final(p)

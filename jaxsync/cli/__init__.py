@@ -61,7 +61,10 @@ def _one_line(err):
 def _dispatch(argv, intr):
     try:
         parser = build_parser()
-        args = parser.parse_args(argv)
+        try:
+            args = parser.parse_args(argv)
+        except SystemExit as err:  # argparse: --help (0), or a flag it refused in one line (2)
+            return err.code if isinstance(err.code, int) else (0 if err.code is None else 2)
         return int(args.func(args) or 0)
     except JaxsyncError as err:
         print(f"jaxsync: error: {_one_line(err)}", file=sys.stderr)

@@ -101,14 +101,18 @@ def _build_robot(spec, dtype, where):
             dof = _number(params.pop("dof", 2), f"{where}.params.dof", positive=True, integer=True)
             m = params.pop("m", 1.0)
             if params:
-                raise JaxsyncError(f"unknown point-mass parameter(s) {sorted(params)}; expected dof, m")
+                raise JaxsyncError(f"unknown scenario key(s) {[f'{where}.params.{k}' for k in sorted(params)]}: point-mass takes dof, m")
             m_arr = _per_joint(m, dof, f"{where}.params.m")
-            if np.any(m_arr <= 0):
-                raise JaxsyncError(f"scenario key '{where}.params.m' must be positive; got {m_arr.tolist()}")
+            if np.any(np.asarray(m_arr, dtype) <= 0):  # positive in the scenario's dtype, not only in float64
+                raise JaxsyncError(f"scenario key '{where}.params.m' must be positive in {jnp.dtype(dtype).name}; got {m_arr.tolist()}")
             return cls.create(dof=dof, m=m_arr, dtype=dtype)
         for k, v in params.items():
             _number(v, f"{where}.params.{k}", positive=(k != "delta_e"))
+            if k != "delta_e" and float(np.asarray(v, dtype)) <= 0:
+                raise JaxsyncError(f"scenario key '{where}.params.{k}' = {v!r} is 0 in {jnp.dtype(dtype).name}; give a larger positive number")
         return cls.create(dtype=dtype, **params)
+    except JaxsyncError:
+        raise
     except TypeError:  # a parameter the model does not have
         known = ", ".join(k for k in inspect.signature(cls.create).parameters if k not in ("cls", "dtype"))
         raise JaxsyncError(f"scenario key '{where}.params' = {schema.show(spec.get('params'))}: {model} takes the parameters {known}") from None

@@ -247,11 +247,13 @@ class AnyOf:
 
 
 class Param:
-    """A robot parameter: a number, a list of numbers or true/false (model-specific names are checked on build)."""
+    """A robot parameter: a number or a list of numbers (true/false for the flags in BOOL_PARAMS); names are checked on build."""
+
+    BOOL_PARAMS = ("drop_damping",)
 
     def check(self, v, key, ctx):
-        if isinstance(v, bool):
-            return v
+        if key.rsplit(".", 1)[-1] in self.BOOL_PARAMS:
+            return Bool().check(v, key, ctx)
         return Array(Num(), ndim=1, label="per joint or per parameter").check(v, key, ctx)
 
 

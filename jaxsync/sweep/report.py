@@ -20,6 +20,7 @@ import time
 
 import numpy as np
 
+from jaxsync import _io
 from jaxsync._records import json_safe, versions
 from jaxsync.errors import JaxsyncError
 from jaxsync.figures import sweep_heatmap
@@ -130,34 +131,40 @@ def consolidate(plan, out, figures=True, run_info=None):
     out = pathlib.Path(out)
     table = collect(plan, out)
     n = len(table["point"])
-    store.atomic_write(out / "results.npz", _npz_bytes(table))
-    store.atomic_write(out / "results.csv", _csv_text(table, n).encode())
-    summary = summarize(plan, table)
-    sum_cols = {k: [r[k] for r in summary] for k in summary[0]}
-    store.atomic_write(out / "summary.csv", _csv_text(sum_cols, len(summary)).encode())
-    store.write_json(out / "summary.json", json_safe(summary))
-    info = dict(run_info or {})
-    recs = store.read_compute_log(out)
-    t_start = time.time() - float(info.get("wall_s", 0.0))
-    session = sorted({r["chunk"] for r in recs if r.get("time", 0) >= t_start - 1e-3})
-    info["chunks_total"] = len(plan.chunks)
-    info["chunks_computed_this_run"] = len(session)
-    info["robot_steps_total"] = plan.robot_steps()
-    info["robot_steps_this_run"] = plan.robot_steps(session)
-    if info.get("wall_s"):
-        info["robot_steps_per_s"] = info["robot_steps_this_run"] / info["wall_s"]
-    info["failures"] = int(table["diverged"].sum())
-    info["rows"] = n
-    info["plan_hash"] = plan.hash
-    info["versions"] = versions()
-    if figures and plan.spec.plot:
-        try:
-            path = out / "heatmap.png"
-            store.atomic_write(path, sweep_heatmap(plan, table))
-            info["heatmap"] = str(path)
-        except JaxsyncError as err:
-            info["heatmap"] = f"skipped: {err}"
-    store.write_json(out / "run.json", json_safe(info))
+    # One set (jaxsync._io.Output): staged, then renamed in with run.json last (listing every file).
+    writer = _io.Output(out, marker="run.json", lock=False).open()
+    try:
+        writer.write_bytes("results.npz", _npz_bytes(table))
+        writer.write_bytes("results.csv", _csv_text(table, n).encode())
+        summary = summarize(plan, table)
+        sum_cols = {k: [r[k] for r in summary] for k in summary[0]}
+        writer.write_bytes("summary.csv", _csv_text(sum_cols, len(summary)).encode())
+        writer.write_json("summary.json", json_safe(summary))
+        info = dict(run_info or {})
+        recs = store.read_compute_log(out)
+        t_start = time.time() - float(info.get("wall_s", 0.0))
+        session = sorted({r["chunk"] for r in recs if r.get("time", 0) >= t_start - 1e-3})
+        info["chunks_total"] = len(plan.chunks)
+        info["chunks_computed_this_run"] = len(session)
+        info["robot_steps_total"] = plan.robot_steps()
+        info["robot_steps_this_run"] = plan.robot_steps(session)
+        if info.get("wall_s"):
+            info["robot_steps_per_s"] = info["robot_steps_this_run"] / info["wall_s"]
+        info["failures"] = int(table["diverged"].sum())
+        info["rows"] = n
+        info["plan_hash"] = plan.hash
+        info["versions"] = versions()
+        if figures and plan.spec.plot:
+            try:
+                path = out / "heatmap.png"
+                writer.write_bytes("heatmap.png", sweep_heatmap(plan, table))
+                info["heatmap"] = str(path)
+            except JaxsyncError as err:
+                info["heatmap"] = f"skipped: {err}"
+        writer.write_json("run.json", json_safe(info))
+        writer.commit()
+    finally:
+        writer.abort()
     print(f"sweep {plan.spec.name}: {n} rows ({len(plan.points)} grid points × {plan.seeds} seeds), "
           f"{info['failures']} diverged; results in {out}/results.npz, results.csv, summary.csv"
           + (", heatmap.png" if info.get("heatmap", "").endswith("png") else ""), flush=True)

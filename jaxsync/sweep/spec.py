@@ -255,6 +255,9 @@ def base_scenario(spec):
             try:
                 scenario.set_key(d, key, json.loads(v))
                 scenario.check_keys(d)
+            except JaxsyncError:
+                continue  # a bad key or value: the plan names it, with its grid point
+            try:
                 budget.check_memory(d, min(spec.chunk, rows), log_states=False, what="chunk")
             except JaxsyncError as err:
                 raise JaxsyncError(f"{where}: axis '{key}' = {v}: {err}") from None
