@@ -398,13 +398,16 @@ def test_theory_rates_are_null_when_every_seed_diverges(tmp_path):
 
 
 def test_tune_edges_stays_regular_and_positive(capsys, tmp_path):
+    """On the inline chain the Rayleigh quotient [1]ᵀL[1]/p of an irregular design reported 6.97 against a true 2.7."""
     out = tmp_path / "t"
     assert cli.main(["tune", "inline-chain", "--tune-edges", "--steps", "40", "--out", str(out), "--no-figures", "--quiet"]) == 0
-    capsys.readouterr()
+    reported = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["ratio_final"][0]
     spec = cli.main(["spectrum", str(out / "tuned.toml")])
     a = json.loads(capsys.readouterr().out)
     assert spec == 0 and a["regular"] and a["theorem"] == "tracking_sync"
     assert min(map(min, a["eig_L_sym"])) > 0
+    true_ratio = min(map(min, a["D2"])) / max(a["D1"])  # the separation the written network really has
+    assert abs(reported - true_ratio) < 1e-3 * true_ratio, (reported, true_ratio)
     assert _io.verify_set(out, "history.json") == []
 
 
@@ -508,11 +511,14 @@ real_program = _program_cache.program
 def program(*a, **k):
     if mode == "int-compile":
         os.kill(os.getpid(), signal.SIGINT)
-    if mode == "stuck-compile":  # the interrupt is swallowed (as Python does inside a gc callback)
-        os.kill(os.getpid(), signal.SIGINT)
-        t0 = time.time()
+    if mode == "stuck-compile" and not os.environ.get("STUCK_ONCE"):  # the interrupt is swallowed (as in a gc callback)
+        os.environ["STUCK_ONCE"] = "1"
+        t0, sent = time.time(), False
         while time.time() - t0 < 30:
             try:
+                if not sent:
+                    sent = True
+                    os.kill(os.getpid(), signal.SIGINT)
                 time.sleep(0.05)
             except KeyboardInterrupt:
                 pass
@@ -569,7 +575,7 @@ def test_ctrl_c_during_compile_exits_130_and_writes_nothing(tiny, tmp_path, mode
     assert err.strip().splitlines()[-1] == "jaxsync: interrupted" and "Traceback" not in err
     assert not out.exists()  # the folder it created is gone again
     if mode == "stuck-compile":
-        assert time.perf_counter() - t0 < 60  # the watchdog ended it, not the 30 s loop
+        assert time.perf_counter() - t0 < 25  # the watchdog ended it (GRACE_S), not the 30 s loop
 
 
 def test_a_second_writer_of_the_same_out_is_refused(tiny, tmp_path, capsys):
@@ -600,7 +606,8 @@ def test_ctrl_c_at_any_moment_of_a_real_run(tiny, tmp_path, delay):
     _, err = p.communicate(timeout=120)
     assert p.returncode in (0, 130), err
     assert "Traceback" not in err
-    if p.returncode == 130:
-        assert not out.exists() or _io.verify_set(out) == [] and not (out / "summary.json").exists()
-    else:
-        assert _io.verify_set(out) == [] and (out / "summary.json").exists()
+    if p.returncode == 0:
+        assert (out / "summary.json").exists()
+    if out.exists():  # interrupted after (or during) the commit: a complete, consistent set; never a part of one
+        assert _io.verify_set(out) == []
+        assert (out / "summary.json").exists() and not [x for x in os.listdir(out) if x.startswith(".jaxsync")]
