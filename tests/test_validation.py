@@ -165,6 +165,24 @@ def test_set_syntax(capsys, tiny, tmp_path, item, needles):
     refused(capsys, ["run", str(tiny), "--set", item, "--out", str(tmp_path / "o")], *needles, where=tmp_path)
 
 
+def _leaf_keys(d, pre=""):
+    for k, v in d.items():
+        if isinstance(v, dict):
+            yield from _leaf_keys(v, pre + k + ".")
+        elif v != "groups":
+            yield pre + k
+
+
+@pytest.mark.parametrize("key", sorted(_leaf_keys(S.SCHEMA)))
+@pytest.mark.parametrize("text", ["{a = 1}", "[[1.0], [2.0, 3.0]]", "1979-05-27"])
+def test_every_schema_key_refuses_nonsense(tiny, key, text):
+    """Every key the README documents, with a table, a ragged list or a date: one line naming it (build never runs)."""
+    with pytest.raises(JaxsyncError) as err:
+        S.build(S.load(str(tiny), [f"{key}={text}"]), draw=False)
+    msg = str(err.value)
+    assert "\n" not in msg and key.rsplit(".", 1)[0] in msg, msg
+
+
 def test_set_into_a_list_still_works(tiny):
     d = S.load(str(tiny), ["gains.k1=[4.0, 4.0]", "gains.k1.1=5.0", "sim.dtype=float64"])
     assert d["gains"]["k1"] == [4.0, 5.0] and d["sim"]["dtype"] == "float64"
@@ -186,6 +204,8 @@ def test_set_into_a_list_still_works(tiny):
     (["reference.q=['1/(t - 0.1)', '0']"], ["reference.q[0]", "t = 0.1"]),
     (["reference.q=['exp(100*t)', '0']"], ["reference.q[0]", "exp(100*t)"]),
     (["gains.k2=1e301", "sim.dtype='float64'"], ["gains.k2", "1e+301"]),
+    (["reference.q=['" + "-" * 500 + "t', '0']"], ["reference.q", "nests"]),
+    (["robot.model='mjcf'", "robot.params={}", "robot.file='no-such.xml'"], ["robot.file", "no-such.xml"]),
 ])
 def test_values_the_run_cannot_hold(capsys, tiny, tmp_path, sets, needles):
     t0 = time.perf_counter()
@@ -284,6 +304,8 @@ def test_spectrum_out_file(capsys, tmp_path):
     (["--seeds", "0"], ["--seeds", "0"]), (["--held-out", "-3"], ["--held-out", "-3"]), (["--d1-min", "0"], ["--d1-min", "0"]),
     (["--clip", "-1"], ["--clip", "-1"]), (["--w-effort", "nan"], ["--w-effort"]), (["--horizon", "0"], ["--horizon", "0"]),
     (["--temperature", "abc"], ["--temperature", "abc"]),
+    (["--objective", "rollout", "--horizon", "1e9"], ["--horizon", "1000000000.0"]),
+    (["--objective", "rollout", "--seeds", "1000000000"], ["--seeds", "1000000000"]),
 ])
 def test_tune_flags(capsys, tiny, tmp_path, flags, needles):
     refused(capsys, ["tune", str(tiny), "--out", str(tmp_path / "o")] + flags, *needles, where=tmp_path)
@@ -343,6 +365,8 @@ chunk = 2
     ('"gains.k1" = [1.0, 2.0]', "colour = 1", ["colour"]),
     ('"gains.k1" = [1.0, 2.0]', "common_seeds = 'yes'", ["common_seeds", "yes"]),
     ('"gains.k1" = [1.0, 2.0]', "[plot]\nx = 'gains.k1'\ny = 'gains.zz'", ["plot", "gains.zz"]),
+    ('"gains.k1" = [1.0, 1979-05-27]', "", ["gains.k1", "datetime"]),
+    ('"gains.k1" = [1.0, 2.0]', "[set]\n'sim.dt' = 1979-05-27", ["sim.dt", "datetime"]),
 ])
 def test_sweep_schema(capsys, tiny, tmp_path, axes, extra, needles):
     seeds = "" if "seeds" in extra else "seeds = 2"

@@ -8,6 +8,7 @@ from jaxsync import _io, scenario, tune
 from jaxsync.cli import _checks
 from jaxsync.cli.setup import setup_jax
 from jaxsync.errors import JaxsyncError
+from jaxsync.scenario import budget
 
 
 MAX_STEPS = 1_000_000  # optimizer steps: the history holds one record each
@@ -67,10 +68,29 @@ def _check_args(args):
     _per_joint_arg(args.lam_max, "lam-max")
 
 
+def _check_size(args, spec):
+    """--horizon and --seeds/--held-out against the time grid and the memory, named as flags."""
+    if args.objective != "rollout":
+        return
+    keys = {"seeds": args.seeds + args.held_out}
+    if args.horizon is not None:
+        keys["duration"] = args.horizon
+    trial = scenario.with_sim(spec, **keys)
+    try:
+        budget.time_grid(trial)
+    except JaxsyncError as err:
+        raise JaxsyncError(f"--horizon {args.horizon}: {err}" if args.horizon is not None else str(err)) from None
+    try:
+        budget.check_memory(trial, keys["seeds"])
+    except JaxsyncError as err:
+        raise JaxsyncError(f"--seeds {args.seeds} + --held-out {args.held_out}: {err}") from None
+
+
 def main(args):
     _check_args(args)
     _io.check_out_dir(args.out)  # before any work: tune.run creates and locks it
     spec = scenario.load(args.scenario, args.set or [])
+    _check_size(args, spec)
     setup_jax(spec)
     summary = tune.run(
         spec, args.out, objective=args.objective, source=args.scenario, steps=args.steps, lr=args.lr, d1_min=args.d1_min,

@@ -42,7 +42,7 @@ def check_keys(d, schema_=None, where=""):
             check_keys(v, sch[k], path)
 
 
-_BARE_WORD = re.compile(r"[A-Za-z_][A-Za-z0-9_.+/-]*")  # float64, rk4, semi-implicit-euler, assets/arm.xml
+_BARE_WORD = re.compile(r"[A-Za-z_./~][A-Za-z0-9_.+/~-]*")  # float64, rk4, semi-implicit-euler, assets/arm.xml
 
 
 def parse_value(text, item=None):

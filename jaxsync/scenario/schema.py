@@ -9,6 +9,7 @@ checked by ``build`` with the same one-line messages.  The README documents ever
 """
 from __future__ import annotations
 
+import ast
 import math
 
 import numpy as np
@@ -178,7 +179,30 @@ class Expressions:
                 _fail(key, what + " (finite numbers)", v)
             if isinstance(x, str) and len(x) > 2000:
                 _fail(key, what + " (each under 2000 characters)", v)
+            if isinstance(x, str) and _depth(x) > _MAX_DEPTH:
+                raise JaxsyncError(f"scenario key '{key}': the expression {show(x)} nests more than {_MAX_DEPTH} levels deep")
         return v
+
+
+_MAX_DEPTH = 100
+
+
+def _depth(text):
+    """Nesting depth of an expression's syntax tree (0 where it does not parse: the builder names that)."""
+    try:
+        tree = ast.parse(text, mode="eval")
+    except SyntaxError:
+        return 0
+    except (RecursionError, MemoryError, ValueError):
+        return _MAX_DEPTH + 1
+    depth, stack = 0, [(tree, 1)]
+    while stack:
+        node, d = stack.pop()
+        depth = max(depth, d)
+        if depth > _MAX_DEPTH:
+            break
+        stack.extend((c, d + 1) for c in ast.iter_child_nodes(node))
+    return depth
 
 
 class Edges:

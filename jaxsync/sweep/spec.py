@@ -119,7 +119,7 @@ def _axis_values(key, v, where):
     for x in vals:
         if not _finite_value(x):
             raise JaxsyncError(f"{where}: axis '{key}' holds a non-finite value {x!r}")
-        if _has_table(x):
+        if _has_table(x) or not _plain(x):
             raise JaxsyncError(f"{where}: axis '{key}' values must be numbers, strings, booleans or lists of them; got {x!r}")
     if len(set(map(repr, vals))) != len(vals):
         raise JaxsyncError(f"{where}: axis '{key}' repeats a value: {list(vals)}")
@@ -132,6 +132,13 @@ def _finite_value(x):
     if isinstance(x, list):
         return all(_finite_value(v) for v in x)
     return True
+
+
+def _plain(x):
+    """A value a scenario key can take: numbers, strings, booleans and (nested) lists of them (no dates)."""
+    if isinstance(x, list):
+        return all(_plain(v) for v in x)
+    return isinstance(x, (bool, int, float, str))
 
 
 def _has_table(x):
@@ -165,6 +172,9 @@ def parse(d, source="<dict>", base_dir=None):
     if not isinstance(fixed, dict):
         raise JaxsyncError(f"{where}: 'set' must be a table of dotted scenario keys")
     fixed = tuple(_flatten_fixed(fixed, "", []))
+    for k, v in fixed:
+        if not _plain(v) or not _finite_value(v):
+            raise JaxsyncError(f"{where}: [set] '{k}' = {v!r} must be a finite number, a string, a boolean or a list of them")
     axes_t = d.get("axes")
     if not isinstance(axes_t, dict) or not axes_t:
         raise JaxsyncError(f"{where}: an [axes] table with at least one axis is required, e.g. \"gains.k1\" = [2.0, 5.0]")
