@@ -14,7 +14,7 @@ import sys
 
 
 def _interrupted_while_starting(signum, frame):  # the library is still importing: nothing is written yet
-    os.write(2, b"jaxsync: interrupted\n")
+    os.write(2, b"jaxsync: interrupted\n" if signum == signal.SIGINT else f"jaxsync: stopped by signal {signum}\n".encode())
     os._exit(128 + signum)
 
 

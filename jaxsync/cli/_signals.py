@@ -21,7 +21,7 @@ import threading
 
 from jaxsync import _io
 
-GRACE_S = 3.0
+GRACE_S = 5.0
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
