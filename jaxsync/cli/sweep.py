@@ -9,11 +9,15 @@ workers as this command with the hidden flags ``--worker``, ``--local-devices`` 
 from __future__ import annotations
 
 import argparse
+import math
+import os
 
-from jaxsync import sweep
+from jaxsync import _io, sweep
+from jaxsync.cli import _checks
 from jaxsync.cli.setup import find_job, join_job, set_local_devices, setup_jax, setup_sweep_worker
 from jaxsync.errors import JaxsyncError
 from jaxsync.sweep.claims import LEASE_S
+from jaxsync.sweep.launch import parse_processes
 
 
 def add_parser(subparsers):
@@ -55,7 +59,31 @@ def add_parser(subparsers):
     return p
 
 
+def _check_args(args):
+    """Every flag checked before any work starts (one line naming the flag and its value)."""
+    _io.check_out_dir(args.out)
+    if args.worker is not None:  # set by a sweep's process for the workers it starts
+        return
+    if args.processes != "auto":
+        n = parse_processes(args.processes)
+        most = max(64, 4 * (os.cpu_count() or 1))
+        if n > most:
+            raise JaxsyncError(f"--processes {n}: this machine would start {n} workers; at most {most} here "
+                               "(one per CPU core or accelerator is what helps)")
+    if args.process_id is not None:
+        _checks.integer(args.process_id, "--process-id", lo=0)
+    if args.num_processes is not None:
+        _checks.integer(args.num_processes, "--num-processes", lo=1)
+    if args.coordinator is not None:
+        host, _, port = args.coordinator.rpartition(":")
+        if not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+            raise JaxsyncError(f"--coordinator must be HOST:PORT (port 1 … 65535); got {args.coordinator!r}")
+    if not (math.isfinite(args.lease) and args.lease > 0):
+        raise JaxsyncError(f"--lease must be a positive number of seconds; got {args.lease!r}")
+
+
 def main(args):
+    _check_args(args)
     spec = sweep.load(args.sweep_file, args.set or ())
     if args.worker is not None:
         return _worker(args, spec)
