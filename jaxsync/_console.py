@@ -1,21 +1,27 @@
 """What jaxsync tells a person while it works, on stderr: warnings and progress lines.
 
 ``warn(msg)`` prints ``jaxsync: warning: msg``.  ``Progress`` is the one progress display of
-every long step (a run's segments, optimizer steps, sweep chunks)::
+every long step (a run's segments and its compile, optimizer steps, a time-step check, sweep
+chunks)::
 
     with Progress(total=len(chunks), label="sweep k1k2", unit=" chunks") as bar:
-        bar.phase("compiling")         # a message for a step that has no count (a compile)
+        bar.phase("compiling")         # a step that has no count (a compile, a check)
         for k in ...:
             bar.update(k + 1, text="objective=1.23")
 
-On a terminal it is one line rewritten in place; in a log file (stderr not a terminal) it is a
-few lines: the first update, one at each quarter of the total, one a minute in between, and the
-last.  The ETA uses the rate since the first update that moved (a compile before it does not
-count).  ``enabled=False`` prints nothing.
+On a terminal it is one line rewritten in place, and a phase's clock ticks every second while
+the phase lasts (a compile of tens of seconds is visibly alive); in a log file (stderr not a
+terminal) it is a few lines: each phase once, the first update, one at each quarter of the
+total, one a minute in between, and the last, once.  The ETA uses the rate since the first
+update that moved (a compile before it does not count).  ``enabled=False`` prints nothing.
+
+Written here rather than taken from tqdm or rich: neither is a dependency of jaxsync, and the
+log-file behaviour (a few lines, not thousands of carriage returns) is what sweeps need.
 """
 from __future__ import annotations
 
 import sys
+import threading
 import time
 
 _BAR = 30
@@ -37,18 +43,23 @@ def format_seconds(s):
 class Progress:
     """A progress line for ``total`` units of work; ``update(done, text)`` as they finish."""
 
-    def __init__(self, total, enabled=True, label="working", unit="", stream=None, log_every_s=60.0):
+    def __init__(self, total, enabled=True, label="working", unit="", stream=None, log_every_s=60.0, tick_s=1.0):
         self.total, self.enabled, self.label, self.unit = max(1, int(total)), bool(enabled), label, unit
         self.stream = stream if stream is not None else sys.stderr
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
         self.log_every_s = log_every_s
+        self.tick_s = tick_s
         self.t0 = time.perf_counter()
         self.done = None  # last count seen
         self._first = None  # (time, done) of the first update that moved past the start
         self._start = None  # done at the first update
         self._printed = None  # (time, quarter) of the last line written to a log
+        self._finished = False  # the line of a complete count has been written
         self._open = False  # a terminal line is waiting for its newline
         self._closed = False
+        self._lock = threading.Lock()
+        self._phase = None  # (text, start time) of the phase in progress
+        self._ticker = None
 
     def __enter__(self):
         return self
@@ -70,21 +81,50 @@ class Progress:
             self.stream.flush()
             self._open = False
 
+    def _phase_line(self):
+        text, since = self._phase
+        if not self.tty:  # a log gets the line once, when the phase starts: no clock to show
+            return f"{self.label}: {text}…"
+        return f"{self.label}: {text}… {format_seconds(time.perf_counter() - since)}"
+
+    def _tick(self, phase):
+        # A terminal's phase line: rewrite its clock until the phase ends (an update, another
+        # phase, close).  A daemon thread, so a phase never keeps the process alive.
+        while True:
+            time.sleep(self.tick_s)
+            with self._lock:
+                if self._closed or self._phase is not phase:
+                    return
+                self._write(self._phase_line())
+
     def phase(self, text):
-        """Say what is happening in a step that has no count (e.g. "compiling")."""
-        if self.enabled and not self._closed:
-            self._write(f"{self.label}: {text} ({format_seconds(time.perf_counter() - self.t0)})")
+        """Say what is happening in a step that has no count (e.g. "compiling"), until the next call."""
+        if not self.enabled or self._closed:
+            return
+        with self._lock:
+            self._phase = (text, time.perf_counter())
+            self._write(self._phase_line())
+            if self.tty and self.tick_s:
+                self._ticker = threading.Thread(target=self._tick, args=(self._phase,), daemon=True)
+                self._ticker.start()
 
     def update(self, done, text=""):
         """``done`` of ``total`` units are finished; ``text`` is appended to the line."""
         if not self.enabled or self._closed:
             return
+        with self._lock:
+            self._phase = None
+            self._update(done, text)
+
+    def _update(self, done, text):
         now = time.perf_counter()
         if self._start is None:
             self._start = done
         elif self._first is None and done > self._start:
             self._first = (now, done)
         finished = done >= self.total
+        if finished and self._finished and done == self.done:
+            return  # the complete line is written once, however often a poller reports it
         quarter = int(4 * done / self.total)
         if not self.tty and not finished and self._printed is not None:
             t_last, quarter_last = self._printed
@@ -107,10 +147,13 @@ class Progress:
                 f"elapsed {format_seconds(now - self.t0)}, ETA {eta}" + (f", {text}" if text else ""))
         self._write(line)
         if finished:
+            self._finished = True
             self._end_line()
 
     def close(self):
-        """End the line (a terminal gets its newline); later updates print nothing."""
-        if not self._closed:
-            self._end_line()
-            self._closed = True
+        """End the line (a terminal gets its newline); later calls print nothing."""
+        with self._lock:
+            if not self._closed:
+                self._phase = None
+                self._end_line()
+                self._closed = True

@@ -20,9 +20,8 @@ import numpy as np
 
 from jaxsync import _program_cache, analysis, scenario, sim
 from jaxsync import figures as figs
-from jaxsync._console import Progress, warn
+from jaxsync._console import Progress, format_seconds, warn
 from jaxsync._records import json_default, json_safe, versions
-from jaxsync.robots import CartDoublePendulum, TwoLinkArm
 
 
 @dataclasses.dataclass
@@ -54,6 +53,8 @@ def rollout_segmented(network, cfg, x0, dist, progress=False, info=None):
     n_chunks = cfg.steps // cfg.log_every
     n_seg = _segments(n_chunks) if progress else 1
     seg_cfg = dataclasses.replace(cfg, steps=cfg.steps // n_seg)
+    bar = _Progress(n_seg, progress, unit=" segments")
+    bar.phase("tracing and compiling the rollout")
     x0 = sim.init(network, x0)  # every segment then takes the same input structure: one program
     t0 = time.perf_counter()
     k0 = jnp.asarray(0, jnp.int32)
@@ -62,7 +63,10 @@ def rollout_segmented(network, cfg, x0, dist, progress=False, info=None):
     compile_s = time.perf_counter() - t0
     if info is not None:
         info["program"] = prog.origin
-    bar = _Progress(n_seg, progress and n_seg > 1)
+    if n_seg == 1:  # too few log intervals to split evenly (a prime count): a ticking clock instead of a bar
+        bar.phase(f"simulating {cfg.steps} steps in one segment")
+    else:
+        bar.update(0, "compiled in " + format_seconds(compile_s) + (" (program from the cache)" if prog.origin == "loaded" else ""))
     parts = []
     state = x0
     t0 = time.perf_counter()
@@ -71,7 +75,9 @@ def rollout_segmented(network, cfg, x0, dist, progress=False, info=None):
         tr = jax.block_until_ready(tr)
         state = tr.final
         parts.append(jax.tree_util.tree_map(np.asarray, tr))
-        bar.update(k + 1)
+        if n_seg > 1:
+            bar.update(k + 1)
+    bar.close()
     run_s = time.perf_counter() - t0
     if n_seg == 1:
         return parts[0], compile_s, run_s
@@ -155,11 +161,19 @@ def summarize(sc, traj, compile_s, run_s):
     }
 
 
+def _stage(progress, text):
+    """A status line for a step of ``run`` without a count (its clock ticks on a terminal)."""
+    st = Progress(1, progress, label="jaxsync run")
+    st.phase(text)
+    return st
+
+
 def simulate(sc, progress=False):
     """Roll out a built Scenario for all its seeds and analyse it; returns a Result."""
     info = {}
     traj, compile_s, run_s = rollout_segmented(sc.network, sc.cfg, sc.x0, sc.dist, progress=progress, info=info)
-    summary = summarize(sc, traj, compile_s, run_s)
+    with _stage(progress, "analysing: fitted rates, inertia bounds, the theory's rates"):
+        summary = summarize(sc, traj, compile_s, run_s)
     summary["program"] = info["program"]
     return Result(traj=traj, summary=summary, scenario=sc)
 
@@ -187,23 +201,8 @@ def save(result, out, figures=True):
     np.savez_compressed(paths["trajectory"], **arrays)
     paths["summary"].write_text(json.dumps(json_safe(summary), indent=2, default=json_default) + "\n")
     if figures:
-        names = [g.name for g in sc.network.groups]
-        labels = _joint_labels(sc)
-        paths["fig_tracking"] = figs.tracking_errors(t, traj.q, q_des, names, out / "tracking_errors.png", joint_labels=labels)
-        paths["fig_errors"] = figs.error_decay(t, traj.sync_error[traj.diverged_at < 0], traj.tracking_error[traj.diverged_at < 0], summary, out / "errors.png")
-        paths["fig_trajectories"] = figs.trajectories(t, traj.q, q_des, names, out / "trajectories.png", joint_labels=labels)
-        for k, p in enumerate(figs.extra_figures(sc, traj, out)):
-            paths[f"fig_extra_{k}"] = p
+        paths.update(figs.run_figures(sc, traj, summary, out))
     return paths
-
-
-def _joint_labels(sc):
-    r = sc.network.groups[0].robots
-    if isinstance(r, CartDoublePendulum):
-        return ["cart x − x_d [m]", "θ1 − θ1d [rad]", "θ2 − θ2d [rad]"]
-    if isinstance(r, TwoLinkArm):
-        return ["q1 − q1d [rad]", "q2 − q2d [rad]"]
-    return None
 
 
 def run(spec, out, name=None, figures=True, progress=True):
@@ -213,8 +212,9 @@ def run(spec, out, name=None, figures=True, progress=True):
     progress line unless ``progress`` is False); ``name`` labels that line when the dict has no
     ``name``.  Returns (Result, paths of the files written); the summary holds the warnings.
     """
-    sc = scenario.build(spec)
-    found = scenario.warnings(sc)
+    with _stage(progress, "building the network and sampling the seeds"):
+        sc = scenario.build(spec)
+        found = scenario.warnings(sc)
     for w in found:
         warn(w)
     n_robots = sum(g.p for g in sc.network.groups)
@@ -222,7 +222,9 @@ def run(spec, out, name=None, figures=True, progress=True):
           f"({sc.cfg.integrator}, dt = {float(sc.cfg.dt):g} s, {spec.get('sim', {}).get('dtype', 'float32')})", file=sys.stderr)
     result = simulate(sc, progress=progress)
     result.summary["warnings"] = found
-    return result, save(result, out, figures=figures)
+    with _stage(progress, "writing summary.json, trajectory.npz" + (" and the figures" if figures else "")):
+        paths = save(result, out, figures=figures)
+    return result, paths
 
 
 def spectrum(spec):

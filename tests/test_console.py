@@ -23,7 +23,7 @@ def test_a_log_gets_a_few_lines_the_last_one_complete():
 
 def test_a_terminal_gets_one_line_rewritten_then_a_newline():
     buf = _Tty()
-    bar = Progress(3, label="tune spectral", stream=buf)
+    bar = Progress(3, label="tune spectral", stream=buf, tick_s=0)
     bar.phase("compiling the optimizer step")
     for k in range(4):
         bar.update(k, text=f"objective={k}")
@@ -42,3 +42,34 @@ def test_disabled_prints_nothing_and_warn_is_one_line(capsys):
     warn("D2 is not positive")
     assert capsys.readouterr().err == "jaxsync: warning: D2 is not positive\n"
     assert [format_seconds(s) for s in (4.4, 187, 3723)] == ["4s", "3:07", "1:02:03"]
+
+
+def test_a_poller_repeating_the_complete_count_writes_the_last_line_once():
+    buf = io.StringIO()
+    with Progress(4, label="sweep k1k2", unit=" chunks", stream=buf) as bar:
+        for k in (0, 2, 4, 4, 4, 4):  # the sweep's parent polls the chunk files until its workers exit
+            bar.update(k)
+    lines = buf.getvalue().splitlines()
+    assert sum("4/4 chunks (100%)" in x for x in lines) == 1, lines
+
+
+def test_a_phase_is_one_line_in_a_log_and_a_ticking_clock_on_a_terminal():
+    buf = io.StringIO()
+    bar = Progress(2, label="simulating", stream=buf)
+    bar.phase("compiling")
+    bar.update(1)
+    bar.phase("checking the time step")
+    bar.close()
+    lines = buf.getvalue().splitlines()
+    assert lines[0] == "simulating: compiling…" and lines[-1] == "simulating: checking the time step…"
+    assert len(lines) == 3
+    tty = _Tty()
+    bar = Progress(2, label="simulating", stream=tty, tick_s=0.01)
+    bar.phase("compiling")
+    import time
+
+    time.sleep(0.2)
+    bar.update(2)
+    n = tty.getvalue().count("simulating: compiling… ")
+    time.sleep(0.05)
+    assert n >= 3 and tty.getvalue().count("simulating: compiling… ") == n  # ticked while compiling, stopped after

@@ -6,10 +6,15 @@ import math
 from jaxsync import experiment, scenario
 from jaxsync.cli.setup import setup_jax
 
+# A fitted rate this close below the theory's is the fit's finite window, not a violation: the
+# fit averages a log-slope over the whole decay, whose start (the transient of M(q), the sampled
+# initial state) and end (the float's resolution) bend it by a fraction of a percent.
+NEAR = 0.01
+
 
 def add_parser(sub):
     p = sub.add_parser("run", help="simulate a scenario for all its seeds; write summary.json, trajectory.npz, figures")
-    p.add_argument("scenario", help="a shipped scenario name (e.g. four-robot) or a .toml path")
+    p.add_argument("scenario", help="a shipped scenario name (jaxsync list) or a .toml path")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a dotted scenario key with a TOML value (repeatable)")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
@@ -17,8 +22,39 @@ def add_parser(sub):
     p.set_defaults(func=main)
 
 
+def _finite(x):
+    return x is not None and isinstance(x, (int, float)) and math.isfinite(x)
+
+
 def _fmt(x):
-    return "n/a" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.4g}"
+    return f"{x:.4g}" if _finite(x) else "n/a"
+
+
+def rate_text(fit, theory, exact):
+    """'fitted 1.297 /s ≥ bound 1.22 /s' and its variants, in words where fit and theory disagree."""
+    if not _finite(fit):
+        head = "no exponential decay fitted"
+    else:
+        head = f"fitted {fit:.4g} /s"
+    if not _finite(theory):
+        return head
+    if not _finite(fit):
+        return f"{head} (theory {'=' if exact else '≥'} {theory:.4g} /s)"
+    rel = (fit - theory) / theory if theory else float("inf")
+    if exact:
+        if abs(rel) <= NEAR:
+            return f"{head}, theory {theory:.4g} /s (exact for constant inertia; within {_pct(rel)})"
+        return f"{head}, theory {theory:.4g} /s (exact for constant inertia), off by {_pct(rel)}"
+    if rel >= 0:
+        return f"{head} ≥ bound {theory:.4g} /s"
+    if rel >= -NEAR:
+        return f"{head}, within {_pct(rel)} of the bound {theory:.4g} /s (finite fit window)"
+    return f"{head}, {_pct(rel)} BELOW the bound {theory:.4g} /s"
+
+
+def _pct(rel):
+    r = 100 * abs(rel)
+    return f"{r:.2g}%" if r < 10 else f"{r:.0f}%"
 
 
 def main(args):
@@ -28,8 +64,12 @@ def main(args):
     s = result.summary
     how = " (program from the cache)" if s.get("program") == "loaded" else ""
     print(f"compiled in {s['compile_s']:.2f} s{how}, ran in {s['wall_s']:.2f} s ({s['robot_steps_per_s']:.3g} robot-steps/s)")
-    print(f"sync rate: fitted {_fmt(s['sync_rate_fit'])} /s, theory ≥ {_fmt(s['sync_rate_theory'])} /s;  "
-          f"tracking rate: fitted {_fmt(s['tracking_rate_fit'])} /s, theory ≥ {_fmt(s['tracking_rate_theory'])} /s")
-    print(f"final errors (median over seeds): sync {_fmt(s['sync_error_final'])}, tracking {_fmt(s['tracking_error_final'])}; diverged seeds: {s['diverged_seeds']}")
+    exact = bool(s.get("theory_exact"))
+    print(f"sync rate: {rate_text(s.get('sync_rate_fit'), s.get('sync_rate_theory'), exact)};  "
+          f"tracking rate: {rate_text(s.get('tracking_rate_fit'), s.get('tracking_rate_theory'), exact)}")
+    if s.get("theory_note"):
+        print(f"rate theory: none here ({s['theory_note']})")
+    print(f"final errors (median over seeds): sync {_fmt(s['sync_error_final'])}, tracking {_fmt(s['tracking_error_final'])}; "
+          f"diverged seeds: {s['diverged_seeds']} of {s['seeds']}")
     print(f"wrote {', '.join(str(p) for p in paths.values())}")
     return 0

@@ -15,7 +15,7 @@ def add_parser(sub):
     p = sub.add_parser("spectrum", help="D1, D2 and which of the paper's conditions hold, as JSON")
     p.add_argument("scenario", nargs="?", help="a shipped scenario name or a .toml path")
     p.add_argument("--set", action="append", metavar="KEY=VALUE")
-    p.add_argument("--graph", choices=None, help="graph kind (ring, chain, directed-ring, complete, edges) instead of a scenario")
+    p.add_argument("--graph", choices=None, help="graph kind (ring, chain, directed-ring, complete, edges) instead of a scenario; computed in float64")
     p.add_argument("--p", type=int, help="number of robots")
     p.add_argument("--k1", help="K1: a number or a JSON list per joint")
     p.add_argument("--k2", help="K2: a number or a JSON list per joint")
@@ -33,11 +33,14 @@ def _floats(text, name):
 
 
 def main(args):
+    # The spectra are small eigenproblems: always in float64 (a float32 scenario is still built in
+    # float32, its dtype explicit; only the analysis of its matrices gains the digits).
     if args.scenario:
         spec = scenario.load(args.scenario, args.set or [])
-        setup_jax(spec)
+        setup_jax(scenario.with_sim(spec, dtype="float64"))
         results = experiment.spectrum(spec)
     else:
+        setup_jax({"sim": {"dtype": "float64"}})
         if args.graph is None or args.p is None or args.k1 is None or args.k2 is None:
             raise JaxsyncError("spectrum needs a SCENARIO, or all of --graph, --p, --k1, --k2")
         k1 = np.atleast_1d(np.asarray(_floats(args.k1, "k1"), np.float64))

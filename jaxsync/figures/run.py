@@ -1,14 +1,20 @@
 """Figures of ``jaxsync run`` (PNG).
 
-Every run: per-robot tracking errors (paper Fig. "four_robot_sim"(b)), joint trajectories
-(Fig. "four_robot_sim"(a)), and sync and tracking errors on a log scale with the theory's slopes
-beside the fitted ones.  Extension scenarios (``extra_figures``) add:
+Every run (``run_figures``): per-robot tracking errors q_i − q_d (paper Fig. "four_robot_sim"(b)),
+joint trajectories q_i against q_d (Fig. "four_robot_sim"(a)), and the sync and tracking errors
+on a log scale with the theory's slopes beside the fitted ones.  Extension scenarios
+(``extra_figures``) add:
 
 - concurrent groups: the tracking error of each robot against the leader's q_d, one panel per
   group, and each group's sync error (like the paper's Fig. "ten_robot_sim"(b));
 - adaptive groups: the parameter estimates â_i(t) of every robot beside the true values, and the
   joint angles against q_d (like Fig. "adaptive_sim");
 - delayed / inhibited / other-law groups: the per-group sync and tracking errors on a log scale.
+
+Errors on a log scale are drawn only where they are finite and above the float's resolution
+(ε of the run's dtype times the size of the states they are differences of): below it they are
+round-off, often exactly 0, and an artificial floor would read as a plateau.  Switches of a
+time-varying graph are marked on every time axis.
 """
 from __future__ import annotations
 
@@ -19,6 +25,55 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsync.figures._plot import pyplot, save
+from jaxsync.robots import CartDoublePendulum, TwoLinkArm
+
+BAND = (0.1, 0.9)  # the shaded band of the error plots: these quantiles over the seeds
+
+
+def joint_names(sc):
+    """(symbol, unit) of each joint of the first group's robots, for axis labels."""
+    r = sc.network.groups[0].robots
+    if isinstance(r, CartDoublePendulum):
+        return [("x", "m"), ("θ1", "rad"), ("θ2", "rad")]
+    if isinstance(r, TwoLinkArm):
+        return [("q1", "rad"), ("q2", "rad")]
+    return [(f"q{k + 1}", "") for k in range(sc.network.groups[0].dof)]
+
+
+def _label(name, what):
+    sym, unit = name
+    text = {"q": sym, "error": f"{sym} − {sym}_d"}[what]
+    return f"{text} [{unit}]" if unit else text
+
+
+def switch_times(sc):
+    """Times (s) at which any group's graph switches (t > 0 entries of its schedule), sorted."""
+    ts = set()
+    for g in sc.network.groups:
+        ts.update(float(x) for x in np.asarray(g.graph.t_switch).ravel() if float(x) > 0)
+    return sorted(ts)
+
+
+def mark_switches(ax, times, label=True):
+    """Dotted vertical lines at the graph's switching times (one legend entry)."""
+    for k, ts in enumerate(times):
+        ax.axvline(ts, color="0.35", ls=(0, (1, 2)), lw=1.0, label="graph switches" if (label and k == 0) else None)
+
+
+def resolution(q, dtype):
+    """(T,) the smallest error the float resolves: ε(dtype) · median over seeds of ‖{q}(t)‖.
+
+    ``q``: one (seeds, T, robots, dof) array per group; the errors are norms of differences of these.
+    """
+    eps = float(np.finfo(np.dtype(dtype)).eps)
+    sq = sum(np.sum(np.asarray(qg, np.float64) ** 2, axis=(2, 3)) for qg in q)  # (seeds, T)
+    return eps * np.maximum(np.median(np.sqrt(sq), axis=0), 1.0)
+
+
+def _above(x, floor):
+    """x where finite and above floor, else NaN (matplotlib leaves a gap)."""
+    x = np.asarray(x, np.float64)
+    return np.where(np.isfinite(x) & (x > floor), x, np.nan)
 
 
 def _joint_panels(n):
@@ -26,8 +81,11 @@ def _joint_panels(n):
     return pyplot().subplots(n, 1, figsize=(7, 1.9 * n + 0.6), sharex=True, squeeze=False)
 
 
-def tracking_errors(t, q, q_des, names, path, seed=0, joint_labels=None):
-    """Tracking error q_i − q_d of each robot and joint for one seed (one panel per joint)."""
+def tracking_errors(t, q, q_des, names, path, seed=0, joint_labels=None, switches=()):
+    """Tracking error q_i − q_d of each robot and joint for one seed (one panel per joint).
+
+    ``joint_labels``: (symbol, unit) per joint (``joint_names``).
+    """
     n = q_des.shape[-1]
     fig, axes = _joint_panels(n)
     for k in range(n):
@@ -37,61 +95,125 @@ def tracking_errors(t, q, q_des, names, path, seed=0, joint_labels=None):
             for i in range(err.shape[1]):
                 ax.plot(t, err[:, i], lw=1.2, label=f"{gname} robot {i + 1}" if len(names) > 1 else f"robot {i + 1}")
         ax.axhline(0.0, color="k", lw=0.5)
-        ax.set_ylabel(joint_labels[k] if joint_labels else f"joint {k + 1} error")
+        mark_switches(ax, switches, label=k == 0)
+        ax.set_ylabel(_label(joint_labels[k], "error") if joint_labels else f"q{k + 1} − q{k + 1}_d")
         ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=7, ncol=4, loc="upper right")
     axes[-1, 0].set_xlabel("time [s]")
-    fig.suptitle(f"Tracking error of each robot (seed {seed})")
+    fig.suptitle(f"Tracking error q_i − q_d of each robot (seed {seed})")
     return save(fig, path, dpi=120)
 
 
-def error_decay(t, e_sync, e_track, summary, path):
-    """Median (and 10–90 % band) of the sync and tracking errors over seeds, log scale, with slopes."""
-    fig, ax = pyplot().subplots(figsize=(7, 4.2))
+def _title(summary):
+    """What the error figure may claim: the theory's time-scale separation only where it applies."""
+    if summary.get("theory_note"):
+        return "Sync and tracking errors (no exponential-rate theory for this law: asymptotic only)"
+    D1 = np.max(np.asarray(summary.get("D1", [np.nan]), np.float64))
+    D2 = np.min(np.asarray(summary.get("D2", [np.nan]), np.float64))
+    groups = summary.get("groups") or [{}]
+    faster = all((g.get("conditions") or {}).get("sync_faster_than_tracking", False) for g in groups)
+    if faster and np.isfinite(D1) and np.isfinite(D2):
+        return f"Synchronization is faster than tracking (min D2 = {D2:.3g} > max D1 = {D1:.3g})"
+    if np.isfinite(D1) and np.isfinite(D2):
+        return f"Sync and tracking errors (min D2 = {D2:.3g}, max D1 = {D1:.3g}: no faster synchronization claimed)"
+    return "Sync and tracking errors"
+
+
+def error_decay(t, e_sync, e_track, summary, path, floor=None, switches=()):
+    """Median and 10–90 % band over seeds of the sync and tracking errors, log scale, with the
+    theory's and the fitted slopes; ``floor`` (scalar or (T,)) is the float's resolution: values
+    below it are not drawn.  The theory's lines are drawn only where the summary has a rate."""
+    from matplotlib.patches import Patch
+
+    plt = pyplot()
+    t = np.asarray(t, np.float64)
+    floor = np.zeros_like(t) if floor is None else np.broadcast_to(np.asarray(floor, np.float64), t.shape)
+    fig, ax = plt.subplots(figsize=(7.4, 4.6))
+    drawn = []
+    exact = bool(summary.get("theory_exact"))
     for e, color, label, kfit, kth in (
         (e_sync, "tab:blue", "sync error ‖V_syncᵀ q‖", "sync_rate_fit", "sync_rate_theory"),
         (e_track, "tab:red", "tracking error ‖q − q_d‖", "tracking_rate_fit", "tracking_rate_theory"),
     ):
         e = np.asarray(e, np.float64)
+        if e.size == 0:
+            continue
         med = np.median(e, axis=0)
-        lo, hi = np.quantile(e, [0.1, 0.9], axis=0)
-        floor = 1e-12
-        ax.semilogy(t, np.maximum(med, floor), color=color, lw=1.6, label=f"{label} (median)")
-        ax.fill_between(t, np.maximum(lo, floor), np.maximum(hi, floor), color=color, alpha=0.15)
-        e0 = max(float(med[0]), floor)
-        for key, style, what in ((kth, ":", "theory bound"), (kfit, "--", "fitted")):
+        lo, hi = np.quantile(e, BAND, axis=0)
+        ax.semilogy(t, _above(med, floor), color=color, lw=1.6, label=f"{label}, median")
+        band = np.isfinite(hi) & (hi > floor)
+        ax.fill_between(t, np.maximum(lo, floor), hi, where=band, color=color, alpha=0.15, lw=0)
+        drawn.append(_above(hi, floor))
+        e0 = float(med[0]) if np.isfinite(med[0]) and med[0] > 0 else np.nan
+        for key, style, what in ((kth, ":", "theory (exact)" if exact else "theory bound"), (kfit, "--", "fitted")):
             r = summary.get(key)
-            if r is not None and np.isfinite(r):
-                ax.semilogy(t, e0 * np.exp(-r * t), style, color=color, lw=1.0, label=f"{what} rate {r:.3g} /s")
-    positive = np.concatenate([np.ravel(e_sync), np.ravel(e_track)])
-    positive = positive[np.isfinite(positive) & (positive > 0)]
-    if positive.size:
-        ax.set_ylim(max(positive.min(), 1e-12) * 0.5, positive.max() * 3)
+            if r is not None and np.isfinite(r) and np.isfinite(e0):
+                ax.semilogy(t, _above(e0 * np.exp(-r * t), floor), style, color=color, lw=1.0, label=f"{what}: rate {r:.3g} /s")
+    mark_switches(ax, switches)
+    positive = np.concatenate([np.ravel(d) for d in drawn]) if drawn else np.array([])
+    positive = positive[np.isfinite(positive)]
+    lo_all = np.concatenate([np.ravel(_above(np.asarray(e, np.float64), floor)) for e in (e_sync, e_track) if np.size(e)] or [np.array([])])
+    lo_all = lo_all[np.isfinite(lo_all)]
+    if positive.size and lo_all.size:
+        ax.set_ylim(max(lo_all.min(), float(np.min(floor[floor > 0])) if np.any(floor > 0) else lo_all.min()) * 0.5, positive.max() * 3)
     ax.set_xlabel("time [s]")
-    ax.set_ylabel("error")
-    ax.set_title("Synchronization is faster than tracking (D2 > D1)")
+    ax.set_ylabel("error (norm over robots and joints)")
+    ax.set_title(_title(summary), fontsize=10)
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=7)
+    handles, labels = ax.get_legend_handles_labels()
+    handles.append(Patch(color="0.5", alpha=0.3, lw=0))
+    labels.append(f"shaded: {100 * BAND[0]:.0f}–{100 * BAND[1]:.0f} % of seeds")
+    ax.legend(handles, labels, fontsize=7, loc="lower left")
+    if np.any(floor > 0):
+        dtype = summary.get("dtype", "float")
+        fig.text(0.01, 0.005, f"Not drawn: errors below the {dtype} resolution ε‖q‖ ≈ {float(np.median(floor)):.1g} "
+                              "(round-off; the sync error of identical robots reaches exactly 0).", fontsize=7, color="0.3")
+        fig.tight_layout(rect=(0, 0.03, 1, 1))
+        return save(fig, path, dpi=120, tight=False)
     return save(fig, path, dpi=120)
 
 
-def trajectories(t, q, q_des, names, path, seed=0, joint_labels=None):
-    """Joint trajectories of every robot with the desired one (paper Fig. "four_robot_sim"(a))."""
+def trajectories(t, q, q_des, names, path, seed=0, joint_labels=None, switches=()):
+    """Joint trajectories q_i of every robot with the desired q_d (paper Fig. "four_robot_sim"(a))."""
     n = q_des.shape[-1]
     fig, axes = _joint_panels(n)
     for k in range(n):
         ax = axes[k, 0]
         for gname, qg in zip(names, q):
             for i in range(qg.shape[2]):
-                ax.plot(t, qg[seed, :, i, k], lw=1.0)
+                ax.plot(t, qg[seed, :, i, k], lw=1.0, label=(f"{gname} robot {i + 1}" if len(names) > 1 else f"robot {i + 1}"))
         if q_des.ndim == 2:
-            ax.plot(t, q_des[:, k], "k--", lw=1.2, label="desired")
-            ax.legend(fontsize=7, loc="upper right")
-        ax.set_ylabel(joint_labels[k] if joint_labels else f"q{k + 1}")
+            ax.plot(t, q_des[:, k], "k--", lw=1.2, label="q_d (desired)")
+        mark_switches(ax, switches, label=k == 0)
+        ax.set_ylabel(_label(joint_labels[k], "q") if joint_labels else f"q{k + 1}")
         ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=7, ncol=5, loc="best")
     axes[-1, 0].set_xlabel("time [s]")
-    fig.suptitle(f"Joint trajectories (seed {seed})")
+    fig.suptitle(f"Joint trajectories q_i of every robot and the desired q_d (dashed; seed {seed})")
     return save(fig, path, dpi=120)
+
+
+def run_figures(sc, traj, summary, out):
+    """Every figure of a run into folder ``out``: {name: path} (tracking, errors, trajectories, extras)."""
+    out = pathlib.Path(out)
+    t = np.asarray(traj.t)
+    q_des = np.asarray(jax.vmap(sc.network.reference.position)(jnp.asarray(t, sc.dtype)))
+    names = [g.name for g in sc.network.groups]
+    labels = joint_names(sc)
+    switches = [x for x in switch_times(sc) if x < float(t[-1])]
+    ok = np.asarray(traj.diverged_at) < 0
+    floor = resolution([np.asarray(qg)[ok] for qg in traj.q], sc.dtype) if ok.any() and len(traj.q) else None
+    paths = {
+        "fig_tracking": tracking_errors(t, traj.q, q_des, names, out / "tracking_errors.png", seed=_seed0_ok(traj),
+                                        joint_labels=labels, switches=switches),
+        "fig_errors": error_decay(t, traj.sync_error[ok], traj.tracking_error[ok], summary, out / "errors.png",
+                                  floor=floor, switches=switches),
+        "fig_trajectories": trajectories(t, traj.q, q_des, names, out / "trajectories.png", seed=_seed0_ok(traj),
+                                         joint_labels=labels, switches=switches),
+    }
+    for k, p in enumerate(extra_figures(sc, traj, out)):
+        paths[f"fig_extra_{k}"] = p
+    return paths
 
 
 # ----------------------------------------------------------------------------- extension scenarios
@@ -125,13 +247,16 @@ def concurrent_errors(sc, traj, path, seed=0):
             ax.text(0.5, 0.5, f"{group.name}: dof {q.shape[-1]} ≠ leader's {q_des.shape[-1]}", ha="center", transform=ax.transAxes)
         ax.grid(alpha=0.3)
         if sync is not None:
-            axes[g, 1].semilogy(t, np.maximum(sync[:, g], 1e-16), color="k", lw=1.2)
-            axes[g, 1].set_ylabel("sync error", fontsize=8)
+            floor = resolution([np.asarray(traj.q[g])[seed:seed + 1]], sc.dtype)
+            axes[g, 1].semilogy(t, _above(sync[:, g], floor), color="k", lw=1.2)
+            axes[g, 1].set_ylabel(f"sync error\n{group.name}", fontsize=8)
             axes[g, 1].grid(alpha=0.3, which="both")
         first += group.p
     axes[-1, 0].set_xlabel("t [s]")
     axes[-1, 1].set_xlabel("t [s]")
-    fig.suptitle(f"{sc.spec.get('name', 'scenario')}: tracking error of each robot against the leader (seed {seed})", fontsize=10)
+    axes[0, 0].set_title("‖q_i − q_d‖ against the leader's reference", fontsize=9)
+    axes[0, 1].set_title(f"sync error of the group (below the {jnp.dtype(sc.dtype).name} resolution: not drawn)", fontsize=9)
+    fig.suptitle(f"{sc.spec.get('name', 'scenario')}: concurrent synchronization (seed {seed})", fontsize=10)
     return save(fig, path, dpi=110)
 
 
@@ -176,16 +301,23 @@ def group_errors(sc, traj, path):
     plt = pyplot()
     t = np.asarray(traj.t)
     ok = np.asarray(traj.diverged_at) < 0
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.4))
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    sel = ok if ok.any() else np.ones_like(ok)
+    has_states = len(traj.q) == len(sc.network.groups)
+    switches = [x for x in switch_times(sc) if x < float(t[-1])]
     for key, ax, title in (("sync_error_groups", axes[0], "sync error"), ("tracking_error_groups", axes[1], "tracking error")):
-        e = np.asarray(traj.extras[key])[ok] if ok.any() else np.asarray(traj.extras[key])
+        e = np.asarray(traj.extras[key])[sel]
         med = np.median(e, axis=0)
         for g, group in enumerate(sc.network.groups):
-            ax.semilogy(t, np.maximum(med[:, g], 1e-16), lw=1.2, label=group.name)
-        ax.set_title(f"{title} (median over seeds)", fontsize=9)
+            floor = resolution([np.asarray(traj.q[g])[sel]], sc.dtype) if has_states else 0.0
+            ax.semilogy(t, _above(med[:, g], floor), lw=1.2, label=group.name)
+        mark_switches(ax, switches)
+        ax.set_title(f"{title} of each group (median over seeds)", fontsize=9)
         ax.set_xlabel("t [s]")
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=7)
+    fig.suptitle(f"{sc.spec.get('name', 'scenario')}: errors below the {jnp.dtype(sc.dtype).name} resolution ε‖q‖ are not drawn",
+                 fontsize=9)
     return save(fig, path, dpi=110)
 
 

@@ -9,6 +9,7 @@ is checked when the plan is built (jaxsync.sweep.plan), with the same one-line e
 from __future__ import annotations
 
 import dataclasses
+import importlib.resources
 import json
 import math
 import pathlib
@@ -145,6 +146,9 @@ def parse(d, source="<dict>", base_dir=None):
         raise JaxsyncError(f"{where}: an [axes] table with at least one axis is required, e.g. \"gains.k1\" = [2.0, 5.0]")
     axes = tuple((k, _axis_values(k, v, where)) for k, v in _flatten(axes_t, "", [], where))
     keys = [k for k, _ in axes]
+    twice = sorted({k for k in keys if keys.count(k) > 1})
+    if twice:
+        raise JaxsyncError(f"{where}: axis {twice[0]!r} is given twice (as a dotted key and as a nested table); keep one")
     for k in keys:
         if k.startswith("sim.seed"):
             raise JaxsyncError(f"{where}: axis '{k}' is not allowed: seeds are set by the sweep's 'seeds' (sim.seed is the base of every key)")
@@ -191,16 +195,64 @@ def _flatten_fixed(table, prefix, out):
     return out
 
 
+def _dotted_table(table, leaf):
+    """A nested table as {dotted key: value}; ``leaf(v)`` says which dict values are values, not tables."""
+    out = {}
+    for k, v in table.items():
+        if isinstance(v, dict) and v and not leaf(v):
+            out.update({f"{k}.{kk}": vv for kk, vv in _dotted_table(v, leaf).items()})
+        else:
+            out[str(k)] = v
+    return out
+
+
+def apply_overrides(d, overrides):
+    """``KEY=VALUE`` items on a sweep file's dict, in place.
+
+    ``axes.KEY=...`` and ``set.KEY=...`` name one axis or one fixed override by its whole dotted
+    scenario key (``axes.gains.k1={start=1.0, stop=10.0, num=4}`` replaces the axis
+    ``"gains.k1"``), however the file spells the table; other keys are the file's own (``seeds``).
+    """
+    for item in overrides:
+        if "=" not in item:
+            raise JaxsyncError(f"--set expects KEY=VALUE; got {item!r}")
+        key, text = (x.strip() for x in item.split("=", 1))
+        table, _, rest = key.partition(".")
+        if table in ("axes", "set") and rest:
+            leaf = (lambda v: any(r in v for r in ("start", "stop"))) if table == "axes" else (lambda v: False)
+            current = d.get(table, {})
+            if not isinstance(current, dict):
+                raise JaxsyncError(f"--set {key}: the sweep file's '{table}' is not a table")
+            flat = _dotted_table(current, leaf)
+            flat[rest] = scenario.parse_value(text)
+            d[table] = flat
+        else:
+            scenario.apply_overrides(d, [item])
+    return d
+
+
+def _shipped(name):
+    """The path of a shipped sweep file (jaxsync/sweeps/NAME.toml), or None."""
+    res = importlib.resources.files("jaxsync") / "sweeps" / f"{name}.toml"
+    return pathlib.Path(str(res)) if "/" not in name and not name.endswith(".toml") and res.is_file() else None
+
+
 def load(path, overrides=()):
-    """Read and parse a sweep TOML file; ``overrides`` are ``KEY=VALUE`` on the sweep file's own keys."""
+    """Read and parse a sweep TOML file (a path, or a shipped name: ``jaxsync list sweeps``).
+
+    ``overrides`` are ``KEY=VALUE`` on the sweep file's own keys (``apply_overrides``).
+    """
     p = pathlib.Path(str(path))
     if not p.is_file():
-        raise JaxsyncError(f"sweep file {str(p)!r} does not exist")
+        p = _shipped(str(path)) or p
+    if not p.is_file():
+        raise JaxsyncError(f"sweep file {str(path)!r} does not exist (shipped sweeps: "
+                           f"{', '.join(x.name[:-5] for x in (importlib.resources.files('jaxsync') / 'sweeps').iterdir() if x.name.endswith('.toml'))})")
     try:
         d = tomllib.loads(p.read_text())
     except tomllib.TOMLDecodeError as err:
         raise JaxsyncError(f"sweep file {p}: not valid TOML ({err})") from None
-    scenario.apply_overrides(d, overrides)
+    apply_overrides(d, overrides)
     return dataclasses.replace(parse(d, source=str(p), base_dir=p.parent), overrides=tuple(overrides))
 
 

@@ -86,7 +86,7 @@ def run(spec, out, objective="spectral", source=None, steps=None, lr=None, d1_mi
         thetas.append(th)
         Ws.append(group.graph.W)
     boxes, theta0, Ws = tuple(boxes), tuple(thetas), tuple(Ws)
-    bar = Progress(steps, progress, f"tune {objective}")
+    bar = Progress(steps, progress, f"tune {objective}", unit=" steps")
     t0 = time.perf_counter()
     extra = {}
     if not rollout:
@@ -104,6 +104,7 @@ def run(spec, out, objective="spectral", source=None, steps=None, lr=None, d1_mi
         trunc = truncate
         loss = lambda th, x, d: rollout_cost(th, boxes, net, cfg, x, d, weights, chunk, trunc, True)
         theta, hist = optimize(loss, theta0, (x_tr, d_tr), boxes, Ws, steps, lr, clip, bar, sign=1.0)
+        bar.phase(f"comparing the tuned gains with the scenario's on {held_out} held-out seeds")
         # Compare with the scenario's own gains exactly (the paper's for four-robot), not their image in the box.
         evaluate = jax.jit(lambda th, x, d: rollout_cost(th, boxes, net, cfg, x, d, weights, chunk, 0, False))
         evaluate_own = jax.jit(lambda x, d: gains_cost(net, cfg, x, d, weights, chunk))
@@ -116,6 +117,7 @@ def run(spec, out, objective="spectral", source=None, steps=None, lr=None, d1_mi
         # Step-halving check: stiff gains can leave the integrator's stability region (RK4 on the
         # four-robot scenario at dt = 5 ms is within a few percent of it at the paper's gains), and a
         # design must not exploit integration error.  Re-evaluate the tuned gains at dt / 2.
+        bar.phase(f"re-evaluating the tuned gains at dt/2 = {float(cfg.dt) / 2:g} s")
         net_half, cfg_half = sim.refine(net, cfg)  # delays are stored in steps: re-sized for dt/2
         half = jax.jit(lambda th, x, d: rollout_cost(th, boxes, net_half, cfg_half, x, d, weights, chunk, 0, False))
         c_half = float(half(theta, x_te, d_te))
@@ -128,17 +130,28 @@ def run(spec, out, objective="spectral", source=None, steps=None, lr=None, d1_mi
         if spikes:
             warn(f"the cost rose above 10x its start at steps {spikes[:5]} (integrator instability or a blow-up); the clipped, "
                   f"bounded steps recovered, but consider --set sim.dt={float(cfg.dt) / 2:g} or a lower --k-max/--lam-max")
-    wall = time.perf_counter() - t0
-    bar.close()
     out = pathlib.Path(out)
     out.mkdir(parents=True, exist_ok=True)
     final = hist[-1]
-    note = f"Gains tuned by `jaxsync tune --objective {objective}` (objective {final['objective']:.6g})."
-    tuned = tuned_spec(spec, net, theta, boxes, note, keep_lam=not rollout)
+    # What the README promises and the command prints: the plain min D2 / max D1 (the worst group),
+    # not the soft minimum the spectral design climbs (it sits a little below, by design).
+    ratio_start = min(g["ratio"] for g in hist[0]["groups"])
+    ratio_final = min(g["ratio"] for g in final["groups"])
+    base = str(spec.get("name") or pathlib.Path(str(source)).stem or "scenario")
+    if rollout:
+        what = (f"held-out Monte-Carlo cost {extra['cost_held_out_scenario']:.4g} → {extra['cost_held_out_tuned']:.4g} "
+                f"({held_out} seeds, {extra['horizon_s']:g} s)")
+    else:
+        what = f"min D2 / max D1 {ratio_start:.4g} → {ratio_final:.4g}"
+    description = (f"The scenario '{base}' with gains designed by `jaxsync tune --objective {objective}` "
+                   f"(D1 ≥ {d1_min:g}, K ≤ {k_max}): {what}.")
+    tuned = tuned_spec(spec, net, theta, boxes, name=f"{base}-tuned", description=description, keep_lam=not rollout)
     # `jaxsync run DIR/tuned.toml` must work as written: check that the scenario's step resolves the
     # tuned gains over its full duration (a few seeds), and halve sim.dt where it does not.
     sc_chk = scenario.build(scenario.with_sim(tuned, seeds=min(4, int(tuned.get("sim", {}).get("seeds", 16)))))
-    halvings, dt_checks = resolve_dt(sc_chk.network, sc_chk.cfg, sc_chk.x0, sc_chk.dist)
+    halvings, dt_checks = resolve_dt(sc_chk.network, sc_chk.cfg, sc_chk.x0, sc_chk.dist, progress=bar)
+    bar.close()
+    wall = time.perf_counter() - t0
     dt0 = float(tuned.get("sim", {}).get("dt", 0.01))
     dt_ok = None if halvings is None else dt0 / 2**halvings
     if dt_ok is None:
@@ -147,15 +160,21 @@ def run(spec, out, objective="spectral", source=None, steps=None, lr=None, d1_mi
         tuned.setdefault("sim", {})["dt"] = dt_ok
         warn(f"the tuned gains are too stiff for sim.dt = {dt0:g} (the rollout changes at dt/2); tuned.toml uses sim.dt = {dt_ok:g}")
     extra["dt_check"] = dict(dt_written=dt_ok if dt_ok is not None else dt0, checks=dt_checks)
-    (out / "tuned.toml").write_text(to_toml(tuned))
+    header = (f"Written by `jaxsync tune {source} --objective {objective}`: the scenario '{base}' with the designed gains.\n"
+              f"{base}'s own description: {spec.get('description', '(none)')}")
+    (out / "tuned.toml").write_text(to_toml(tuned, header=header), encoding="utf-8")
     record = dict(objective=objective, scenario=str(source), steps=steps, lr=lr, d1_min=d1_min,
                   k_max=k_max, lam_max=lam_max, tune_edges=tune_edges, temperature=temperature,
+                  ratio_start=ratio_start, ratio_final=ratio_final,
                   wall_s=wall, start=hist[0], final=final, history=hist, **extra)
-    (out / "history.json").write_text(json.dumps(record, indent=1) + "\n")
+    (out / "history.json").write_text(json.dumps(record, indent=1, ensure_ascii=False) + "\n", encoding="utf-8")
     if figures:
         tune_history(hist, out / "tune.png", objective)
-    summary = dict(objective_start=hist[0]["objective"], objective_final=final["objective"], dt=extra["dt_check"]["dt_written"],
-                   ratio_start=[g["ratio"] for g in hist[0]["groups"]], ratio_final=[g["ratio"] for g in final["groups"]],
-                   gains=[{k: g[k] for k in ("k1", "k2", "lam")} for g in final["groups"]], wall_s=round(wall, 3),
-                   **{k: v for k, v in extra.items() if k.startswith("cost_")}, tuned=str(out / "tuned.toml"))
+    # The plain ratio first: min D2 / max D1 per group (the optimizer's soft objective is in history.json).
+    summary = dict(ratio_start=[g["ratio"] for g in hist[0]["groups"]], ratio_final=[g["ratio"] for g in final["groups"]])
+    if rollout:
+        summary.update(cost_start=hist[0]["objective"], cost_final=final["objective"])
+    summary.update(dt=extra["dt_check"]["dt_written"], gains=[{k: g[k] for k in ("k1", "k2", "lam")} for g in final["groups"]],
+                   wall_s=round(wall, 3), **{k: v for k, v in extra.items() if k.startswith("cost_") and k not in summary},
+                   tuned=str(out / "tuned.toml"))
     return summary

@@ -42,15 +42,19 @@ def rollout_cost(theta, boxes, network, cfg, x0, dist, weights, chunk=50, trunca
     return gains_cost(network_from_theta(network, theta, boxes), cfg, x0, dist, weights, chunk, truncate, checkpoint)
 
 
-def resolve_dt(network, cfg, x0, dist=None, max_halvings=4, tol=1e-2):
+def resolve_dt(network, cfg, x0, dist=None, max_halvings=4, tol=1e-2, progress=None):
     """The fewest halvings h ≤ max_halvings of cfg.dt after which a rollout agrees with one at half the step.
 
     Agreement: no seed diverges and the logged sync and tracking errors differ by at most ``tol``
     times their peak.  Designed gains can be stiffer than the scenario's step (the fastest s-mode
     rate is about λmax(L)/λmin(M)); this finds a step that resolves them.  Returns (h or None, checks).
+    ``progress`` (a _console.Progress) shows each check as a phase.
     """
     checks = []
     for h in range(max_halvings + 1):
+        if progress is not None:
+            progress.phase(f"checking the time step: a rollout at dt = {float(cfg.dt):g} s against dt/2"
+                           + (f" (halving {h})" if h else ""))
         net_half, half = sim.refine(network, cfg)  # delays are stored in steps: re-sized for dt/2
         a, b = sim.rollout(network, cfg, x0, dist), sim.rollout(net_half, half, x0, dist)
         diverged = bool(np.any(np.asarray(a.diverged_at) >= 0) or np.any(np.asarray(b.diverged_at) >= 0))

@@ -1,70 +1,44 @@
-"""The scenario a design writes: the input scenario dict with the designed gains, as TOML text."""
+"""The scenario a design writes: the input scenario dict with the designed gains, as TOML text (tomli-w)."""
 from __future__ import annotations
 
 import copy
-import json
 import math
-import re
 
 import numpy as np
+import tomli_w
 
 from jaxsync.errors import JaxsyncError
 from jaxsync.tune.box import gains_from_theta
 
 
-_BARE = re.compile(r"^[A-Za-z0-9_-]+$")
-
-
-def _toml_key(k):
-    return k if _BARE.match(k) else json.dumps(k)
-
-
-def _toml_value(v, where):
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, np.integer)):
-        return str(int(v))
-    if isinstance(v, (float, np.floating)):
-        f = float(v)
-        if math.isnan(f):
-            return "nan"
-        if math.isinf(f):
-            return "inf" if f > 0 else "-inf"
-        r = repr(f)
-        return r if any(ch in r for ch in ".en") else r + ".0"
-    if isinstance(v, str):
-        return json.dumps(v)  # JSON string escapes are valid TOML basic-string escapes
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x, where) for x in v) + "]"
+def _plain(v, where):
+    """``v`` with NumPy scalars and arrays as Python values (what tomli-w writes), or a JaxsyncError."""
     if isinstance(v, dict):
-        return "{" + ", ".join(f"{_toml_key(k)} = {_toml_value(x, where)}" for k, x in v.items()) + "}"
+        return {str(k): _plain(x, f"{where}.{k}" if where else str(k)) for k, x in v.items()}
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return [_plain(x, where) for x in (v.tolist() if isinstance(v, np.ndarray) else v)]
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        return float(v)
+    if isinstance(v, str):
+        return v
     raise JaxsyncError(f"cannot write scenario key '{where}' = {v!r} as TOML")
 
 
-def _is_table_array(v):
-    return isinstance(v, list) and v and all(isinstance(x, dict) for x in v)
+def to_toml(d, header=""):
+    """A scenario dict as TOML text (UTF-8 as written: Λ stays Λ); ``header`` becomes leading # comments."""
+    text = tomli_w.dumps(_plain(d, ""))
+    lines = [f"# {x}".rstrip() for x in header.splitlines()] if header else []
+    return ("\n".join(lines) + "\n\n" if lines else "") + text
 
 
-def to_toml(d, _prefix=()):
-    """A scenario dict as TOML text: scalars/arrays first, then [tables], then [[arrays of tables]]."""
-    lines = []
-    for k, v in d.items():
-        if not isinstance(v, dict) and not _is_table_array(v):
-            lines.append(f"{_toml_key(k)} = {_toml_value(v, '.'.join(_prefix + (k,)))}")
-    for k, v in d.items():
-        path = _prefix + (k,)
-        head = ".".join(_toml_key(x) for x in path)
-        if isinstance(v, dict):
-            lines += ["", f"[{head}]", to_toml(v, path)]
-        elif _is_table_array(v):
-            for item in v:
-                lines += ["", f"[[{head}]]", to_toml(item, path)]
-    return "\n".join(x for x in lines if x is not None).strip("\n") + ("\n" if not _prefix else "")
-
-
-def tuned_spec(spec, network, theta, boxes, note="", keep_lam=False):
+def tuned_spec(spec, network, theta, boxes, name=None, description=None, keep_lam=False):
     """A copy of the scenario dict with every group's gains (and designed edges) replaced by θ's.
 
+    ``name`` and ``description`` replace the scenario's own (a tuned scenario is not the paper's);
     ``keep_lam`` keeps each group's Λ as it was (the spectral design does not involve Λ).
     """
     out = copy.deepcopy(spec)
@@ -81,10 +55,16 @@ def tuned_spec(spec, network, theta, boxes, note="", keep_lam=False):
             pairs = [(i, j) for i, j in np.argwhere(W0 != 0).tolist()]
             tab["graph"] = dict(kind="edges", edges=[[i, j] for i, j in pairs],
                                 weights=[float(W0[i, j]) for i, j in pairs], directed=True)
-    if note:
-        out["description"] = (str(out.get("description", "")) + " " + note).strip()
-    return out
+    if name is not None:
+        out["name"] = name
+    if description is not None:
+        out["description"] = description
+    # name and description first, as in the shipped files
+    return {**{k: out[k] for k in ("name", "description") if k in out}, **{k: v for k, v in out.items() if k not in ("name", "description")}}
 
 
 def _floats(x):
-    return [float(v) for v in np.asarray(x, np.float64)]
+    vals = [float(v) for v in np.asarray(x, np.float64)]
+    if not all(math.isfinite(v) for v in vals):
+        raise JaxsyncError(f"the design produced non-finite gains {vals}; lower --lr or --k-max")
+    return vals

@@ -1,0 +1,36 @@
+"""``jaxsync list [scenarios|sweeps|assets] [--markdown]``: what ships with jaxsync, one line each."""
+from __future__ import annotations
+
+from jaxsync import _catalog
+
+WHAT = ("scenarios", "sweeps", "assets")
+
+
+def add_parser(sub):
+    p = sub.add_parser("list", help="the shipped scenarios, sweep files and MJCF assets, one line each",
+                       description="List what ships with jaxsync: scenarios (jaxsync run NAME), sweep files "
+                                   "(jaxsync sweep NAME) and MJCF assets (robot.file = \"NAME\").")
+    p.add_argument("what", nargs="?", choices=WHAT, help="only this kind (default: all three)")
+    p.add_argument("--markdown", action="store_true", help="the README's table of scenarios (with 'scenarios')")
+    p.set_defaults(func=main)
+    return p
+
+
+def _block(title, rows, hint):
+    width = max(len(n) for n, _ in rows)
+    lines = [f"{title} ({hint}):"]
+    lines += [f"  {n.ljust(width)}  {d}" for n, d in rows]
+    return "\n".join(lines)
+
+
+def main(args):
+    if args.markdown:
+        print(_catalog.scenario_table())
+        return 0
+    blocks = {
+        "scenarios": lambda: _block("scenarios", _catalog.scenarios(), "jaxsync run NAME --out DIR"),
+        "sweeps": lambda: _block("sweep files", _catalog.sweeps(), "jaxsync sweep NAME --out DIR"),
+        "assets": lambda: _block("MJCF assets", _catalog.assets(), 'robot.model = "mjcf", robot.file = "NAME"'),
+    }
+    print("\n\n".join(blocks[w]() for w in ([args.what] if args.what else WHAT)))
+    return 0
