@@ -9,8 +9,8 @@ chunks)::
         for k in ...:
             bar.update(k + 1, text="objective=1.23")
 
-On a terminal it is one line rewritten in place, and a phase's clock ticks every second while
-the phase lasts (a compile of tens of seconds is visibly alive); in a log file (stderr not a
+On a terminal it is one line rewritten in place, and its clock ticks every second while a phase
+lasts or a poller repeats the same count (a compile of tens of seconds is visibly alive); in a log file (stderr not a
 terminal) it is a few lines: each phase once, the first update, one at each quarter of the
 total, one a minute in between, and the last, once.  The ETA uses the rate since the first
 update that moved (a compile before it does not count).  ``enabled=False`` prints nothing.
@@ -131,8 +131,8 @@ class Progress:
             if quarter == quarter_last and now - t_last < self.log_every_s:
                 self.done = done
                 return
-        if self.tty and not finished and done == self.done and not text:
-            return
+        if self.tty and not finished and done == self.done and not text and now - self._printed[0] < self.tick_s:
+            return  # a poller repeating the count: rewrite only when the clock has moved on
         self.done = done
         self._printed = (now, quarter)
         frac = min(1.0, done / self.total)

@@ -56,9 +56,9 @@ def _missing_extra(err, verb):
     if top not in _EXTRAS:
         return None
     extra = "bench" if verb == "bench" else _EXTRAS[top]
-    what = {"mjx": "MJCF robots (robot.model = \"mjcf\")", "bench": "the benchmark suite",
-            "notebooks": "the notebooks"}[extra]
-    return f"{what} need(s) {top}, which is not installed: pip install -e \".[{extra}]\" (from the repository's folder)"
+    what = {"mjx": "robot.model = \"mjcf\" (MJCF robots through MJX) needs", "bench": "the benchmark suite needs",
+            "notebooks": "the notebooks need"}[extra]
+    return f"{what} {top}, which is not installed: pip install -e \".[{extra}]\" (in the repository's folder)"
 
 
 def main(argv=None):

@@ -7,6 +7,7 @@ the installed wheel; from an installed copy without it the verb says so and exit
 """
 from __future__ import annotations
 
+import importlib.util
 import pathlib
 import sys
 
@@ -39,6 +40,26 @@ def add_parser(subparsers):
     return p
 
 
+# The sections that compare against other engines, and what they import (the "bench" extra).
+NEEDS = {"baselines": ("scipy", "mujoco"), "mjx": ("mujoco", "mujoco.mjx")}
+
+
+def _missing(module):
+    try:
+        return importlib.util.find_spec(module) is None
+    except (ImportError, ValueError):  # a parent package is missing
+        return True
+
+
+def check_extras(sections):
+    """Refuse, before anything runs, sections whose optional dependencies are not installed."""
+    missing = sorted({m for sec in sections for m in NEEDS.get(sec, ()) if _missing(m)})
+    if missing:
+        which = sorted(sec for sec in sections if set(NEEDS.get(sec, ())) & set(missing))
+        raise JaxsyncError(f"jaxsync bench: sections {', '.join(which)} need {', '.join(missing)}, not installed: "
+                           f"pip install -e \".[bench]\" (or leave them out: --skip {','.join(which)})")
+
+
 def main(args):
     suite = _suite()
     argv = ["--quick"] if args.quick else []
@@ -47,6 +68,7 @@ def main(args):
         if v is not None:
             argv += [f"--{flag}", str(v)]
     try:
+        check_extras(suite.configure(suite.parse(argv)).sections)
         return suite.main(argv)
     except SystemExit as err:  # argparse inside the suite: one line, exit 2
         if err.code not in (0, None):

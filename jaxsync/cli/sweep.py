@@ -21,7 +21,7 @@ def add_parser(subparsers):
         "sweep", help="grid of scenario keys × seeds, chunked, resumable, on every core/device",
         description="Run a sweep file: a grid over scenario keys × Monte-Carlo seeds. Results go to DIR in "
                     "chunks written atomically; rerunning the same command resumes.")
-    p.add_argument("sweep_file", help="sweep TOML file (see the README: 'Sweep files')")
+    p.add_argument("sweep_file", help="a sweep TOML file or a shipped sweep's name (jaxsync list sweeps); the keys: README: 'Sweep files'")
     p.add_argument("--out", required=True, help="output folder (chunks, results.npz/.csv, summary, heat maps)")
     p.add_argument("--processes", default="auto",
                    help="worker processes joined by jax.distributed on 127.0.0.1: 'auto' (default) = one per CPU core, "

@@ -290,7 +290,7 @@ def adaptive_estimates(sc, traj, g, path, seed=0):
         ax.axhline(a_true[0, j], color=c, ls="--", lw=0.7)
     ax.set_ylabel("estimates â\n(dashed: true a)", fontsize=8)
     ax.set_xlabel("t [s]")
-    ax.legend(fontsize=6, ncol=n_a, loc="upper right")
+    ax.legend(fontsize=6, ncol=n_a, loc="lower right")
     ax.grid(alpha=0.3)
     fig.suptitle(f"{sc.spec.get('name', 'scenario')}: adaptive synchronization (seed {seed})", fontsize=10)
     return save(fig, path, dpi=110)

@@ -16,6 +16,23 @@ def _edges(v):
     return np.concatenate([[v[0] - (mid[0] - v[0])], mid, [v[-1] + (v[-1] - mid[-1])]])
 
 
+# Readable names of the usual axis keys; the key itself follows in parentheses.
+_NAMES = {"gains.k1": "K1", "gains.k2": "K2", "gains.lam": "Λ", "gains.mask": "coupling mask P", "sim.dt": "time step dt [s]",
+          "sim.duration": "duration [s]", "robot.count": "robots p", "robot.scale": "robot scale",
+          "disturbance.amplitude": "disturbance amplitude", "delay.T": "delay T [s]", "inhibition.k": "inhibition gain K",
+          "adaptive.gamma": "adaptation gain Γ", "sim.integrator": "integrator", "graph.kind": "graph"}
+
+
+def axis_label(key):
+    """'K1 (gains.k1)', 'K2 of group 1 (groups.1.gains.k2)', or the key itself."""
+    parts = key.split(".")
+    if len(parts) > 2 and parts[0] == "groups" and parts[1].isdigit():
+        inner = ".".join(parts[2:])
+        if inner in _NAMES:
+            return f"{_NAMES[inner]} of group {parts[1]} ({key})"
+    return f"{_NAMES[key]} ({key})" if key in _NAMES else key
+
+
 def sweep_heatmap(plan, table):
     """PNG bytes: median fitted rates and failure fraction over (plot.x, plot.y), with D1 = 0 and D2 = 0.
 
@@ -23,7 +40,12 @@ def sweep_heatmap(plan, table):
     """
     plt = pyplot()
     import matplotlib
+    import matplotlib.patheffects as pe
     from matplotlib.lines import Line2D
+
+    # The boundary curves are drawn with a black outline, so that the white D2 = 0 curve shows on
+    # light cells and its legend entry on the legend's white background.
+    outline = [pe.Stroke(linewidth=3.6, foreground="black"), pe.Normal()]
 
     xk, yk = plan.spec.plot
     keys = [k for k, _ in plan.spec.axes]
@@ -74,13 +96,14 @@ def sweep_heatmap(plan, table):
             Zs = Z[np.ix_(order_y, order_x)]
             crosses = len(xv) > 1 and len(yv) > 1 and np.nanmin(Zs) < 0 < np.nanmax(Zs)
             if crosses:
-                ax.contour(X, Y, Zs, levels=[0.0], colors=color, linewidths=2.0, linestyles="--")
-            handles.append(Line2D([], [], color=color, ls="--", lw=2,
+                cs = ax.contour(X, Y, Zs, levels=[0.0], colors=color, linewidths=2.0, linestyles="--")
+                cs.set(path_effects=outline)
+            handles.append(Line2D([], [], color=color, ls="--", lw=2, path_effects=outline,
                                   label=label + ("" if crosses else " (not in grid)")))
-        ax.legend(handles=handles, loc="upper left", fontsize=8, framealpha=0.7)
-        ax.set_xlabel(xk)
-        ax.set_ylabel(yk)
-        ax.set_title(title + ("" if not others else f"\npooled over {', '.join(others)}"), fontsize=10)
+        ax.legend(handles=handles, loc="upper left", fontsize=8, framealpha=0.85, facecolor="0.92")
+        ax.set_xlabel(axis_label(xk))
+        ax.set_ylabel(axis_label(yk))
+        ax.set_title(title + ("" if not others else f"\npooled over {', '.join(axis_label(k) for k in others)}"), fontsize=10)
     fig.suptitle(f"sweep {plan.spec.name}: {plan.spec.scenario}, {S} seeds per point "
                  "(grey: no exponential decay fitted, or every seed diverged)", fontsize=10)
     return save(fig, None, dpi=110, tight=False)

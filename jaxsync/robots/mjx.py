@@ -41,6 +41,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from jaxsync._console import warn
 from jaxsync._tree import pytree_dataclass, replace, static_field
 from jaxsync.errors import JaxsyncError
 from jaxsync.robots.base import AbstractRobot
@@ -79,26 +80,63 @@ def asset_path(name):
 
 
 def _resolve(file, key):
+    """The path of ``file``: an existing path (a scenario file's relative paths arrive anchored to its
+    folder: scenario.load), else a shipped asset name (``panda.xml``)."""
     if not isinstance(file, str) or not file:
         raise JaxsyncError(f"scenario key '{key}' must be a path to an MJCF file or a shipped asset ({', '.join(asset_names())}); got {file!r}")
     path = pathlib.Path(file).expanduser()
     if path.is_file():
-        return str(path)
+        return str(path.resolve())
     name = file if file.endswith(".xml") else f"{file}.xml"
     res = importlib.resources.files("jaxsync") / "assets" / name
     if "/" not in file and res.is_file():
         return str(res)
-    raise JaxsyncError(f"scenario key '{key}' = {file!r}: no such file, and not a shipped asset ({', '.join(asset_names())})")
+    raise JaxsyncError(f"scenario key '{key}' = {file!r}: no such file ({path.resolve()}), and not a shipped asset "
+                       f"({', '.join(asset_names())})")
+
+
+_WARNED = set()  # files whose actuator settings were already reported in this process
+
+
+def _ignored_actuation(m):
+    """The motor and joint settings jaxsync does not apply, as phrases ("gear 2 on 'tau1'")."""
+    out = []
+    for a in range(m.nu):
+        aname = _name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, a)
+        if m.actuator_gear[a, 0] != 1:
+            out.append(f"gear {m.actuator_gear[a, 0]:g} on '{aname}'")
+        if m.actuator_ctrllimited[a]:
+            out.append(f"ctrlrange [{m.actuator_ctrlrange[a, 0]:g}, {m.actuator_ctrlrange[a, 1]:g}] on '{aname}'")
+        if m.actuator_forcelimited[a]:
+            out.append(f"forcerange [{m.actuator_forcerange[a, 0]:g}, {m.actuator_forcerange[a, 1]:g}] on '{aname}'")
+    for j in range(m.njnt):
+        if m.jnt_actfrclimited[j]:
+            out.append(f"actuatorfrcrange [{m.jnt_actfrcrange[j, 0]:g}, {m.jnt_actfrcrange[j, 1]:g}] on joint "
+                       f"'{_name(m, mujoco.mjtObj.mjOBJ_JOINT, j)}'")
+    return out
 
 
 def load_mjmodel(file, key="robot.file"):
-    """Compile an MJCF file (path or shipped asset name) into a mujoco.MjModel."""
+    """Compile an MJCF file (path or shipped asset name) into a mujoco.MjModel.
+
+    Every error names the file's path.  The law's torque enters as the joint force τ
+    (``qfrc_applied``), past the actuators: a motor's gear, ctrlrange and forcerange (and a
+    joint's actuatorfrcrange) are not applied, and a warning names each one found.
+    """
     path = _resolve(file, key)
+    label = f"{key} = {path}"
     try:
-        return mujoco.MjModel.from_xml_path(path)
+        m = mujoco.MjModel.from_xml_path(path)
     except Exception as err:  # mujoco raises ValueError with the compiler's message
         msg = " ".join(str(err).split())
-        raise JaxsyncError(f"scenario key '{key}' = {file!r}: MuJoCo cannot compile it ({msg})") from None
+        raise JaxsyncError(f"{label}: MuJoCo cannot compile it ({msg})") from None
+    check_mjmodel(m, label, drop_damping=True)  # damping is checked where robot.params.drop_damping is known
+    ignored = _ignored_actuation(m)
+    if ignored and path not in _WARNED:
+        _WARNED.add(path)
+        warn(f"{label}: not applied, since the law's torque goes to the joints directly (qfrc_applied): "
+             f"{'; '.join(ignored)}. jaxsync simulates unlimited, gear-1 motors")
+    return m
 
 
 def _name(m, objtype, i):

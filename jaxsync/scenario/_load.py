@@ -93,24 +93,49 @@ def set_key(d, dotted, value):
         node[last] = value
 
 
+def _anchor_files(d, folder):
+    """Make the relative ``robot.file`` paths of a scenario file relative to its folder, in place.
+
+    A bare name that is not a file there (``panda.xml``) is left for the shipped assets.
+    ``--set robot.file=...`` is applied afterwards, so a path on the command line stays relative
+    to the working folder.
+    """
+    tables = [d] + [g for g in d.get("groups", []) if isinstance(g, dict)] if isinstance(d.get("groups", []), list) else [d]
+    for tab in tables:
+        robot = tab.get("robot")
+        if not isinstance(robot, dict) or not isinstance(robot.get("file"), str) or not robot["file"]:
+            continue
+        f = pathlib.Path(robot["file"]).expanduser()
+        if f.is_absolute():
+            continue
+        if "/" in robot["file"] or (pathlib.Path(folder) / f).is_file():
+            robot["file"] = str(pathlib.Path(folder) / f)
+
+
 def load(name_or_path, overrides=()):
-    """The scenario dict for a shipped name or a TOML path, with ``KEY=VALUE`` overrides applied."""
+    """The scenario dict for a shipped name or a TOML path, with ``KEY=VALUE`` overrides applied.
+
+    Relative ``robot.file`` paths in the file are relative to the file's folder.
+    """
     path = pathlib.Path(str(name_or_path))
     if path.suffix == ".toml" or path.exists():
         if not path.exists():
             raise JaxsyncError(f"scenario file {str(path)!r} does not exist")
         text = path.read_text()
         source = str(path)
+        folder = path.resolve().parent
     else:
         res = importlib.resources.files("jaxsync") / "scenarios" / f"{name_or_path}.toml"
         if not res.is_file():
             raise JaxsyncError(f"unknown scenario {name_or_path!r}; shipped: {', '.join(list_scenarios())}, or give a .toml path")
         text = res.read_text()
         source = f"jaxsync/scenarios/{name_or_path}.toml"
+        folder = pathlib.Path(str(res)).parent
     try:
         d = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise JaxsyncError(f"scenario {source}: not valid TOML ({err})") from None
+    _anchor_files(d, folder)
     apply_overrides(d, overrides)
     check_keys(d)
     return d

@@ -80,5 +80,7 @@ def optimize(loss_fn, theta0, data, boxes, Ws, steps=200, lr=0.05, clip=1.0, pro
         if it < steps:
             theta, opt_state = new_theta, new_state
         if progress is not None:
-            progress.update(it, f"objective={sign * float(loss):.6g}")
+            ratio = min(g["ratio"] for g in history[-1]["groups"])
+            what = "soft objective" if sign < 0 else "cost"
+            progress.update(it, f"min D2/max D1 = {ratio:.4g}, {what} = {sign * float(loss):.5g}")
     return theta, history

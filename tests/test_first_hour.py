@@ -1,0 +1,231 @@
+"""What a newcomer meets first: usage, version, the list of what ships, the README's claims about
+them, one-line answers for missing extras, sweep axis overrides, MJCF file handling, tune's outputs,
+the numbers printed in words, and the figures' labels.  Cheap tests (no rollout longer than a second)."""
+import io
+import json
+import pathlib
+import re
+import subprocess
+import sys
+import tomllib
+
+import numpy as np
+import pytest
+
+from jaxsync import _catalog, cli, scenario, sweep
+from jaxsync.cli.run import rate_text
+from jaxsync.errors import JaxsyncError
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+README = (ROOT / "README.md").read_text()
+
+
+def _run(argv, capsys):
+    rc = cli.main(argv)
+    out = capsys.readouterr()
+    return rc, out.out, out.err
+
+
+# ----------------------------------------------------------------------------- discoverability
+
+
+def test_bare_command_prints_usage_with_every_verb(capsys):
+    rc, out, _ = _run([], capsys)
+    assert rc == 0 and out.startswith("usage: jaxsync")
+    for verb in ("run", "spectrum", "tune", "sweep", "bench", "list"):
+        assert re.search(rf"^\s+{verb}\s", out, re.M), verb
+
+
+def test_version(capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main(["--version"])
+    assert e.value.code == 0
+    from jaxsync import __version__
+
+    assert capsys.readouterr().out.startswith(f"jaxsync {__version__} (jax ")
+
+
+def test_list_names_every_shipped_scenario_sweep_and_asset(capsys):
+    rc, out, _ = _run(["list"], capsys)
+    assert rc == 0
+    names = scenario.list_scenarios()
+    assert len(names) >= 17
+    for name in names + ["four-robot-k1k2", "panda.xml", "two_link.xml", "cart_double_pendulum.xml"]:
+        assert re.search(rf"^  {re.escape(name)}\s+\S", out, re.M), name
+    assert all(desc for _, desc in _catalog.scenarios() + _catalog.sweeps() + _catalog.assets())
+
+
+def test_readme_lists_every_shipped_scenario_as_generated():
+    block = re.search(r"<!-- scenarios: generated[^\n]*-->\n(.*?)<!-- scenarios: end -->", README, re.S)
+    assert block, "the README's generated table of scenarios is missing"
+    assert block.group(1).strip() == _catalog.scenario_table(), "regenerate it: jaxsync list scenarios --markdown"
+    for name in scenario.list_scenarios():
+        assert f"| `{name}` |" in block.group(1), name
+
+
+def test_sweep_help_points_to_a_readme_heading_that_exists(capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["sweep", "--help"])
+    helptext = " ".join(capsys.readouterr().out.split())
+    cited = re.findall(r"README: '([^']+)'", helptext)
+    assert cited
+    headings = {h.strip() for h in re.findall(r"^#+ (.+)$", README, re.M)}
+    assert set(cited) <= headings, (cited, sorted(headings))
+
+
+def test_readme_starts_with_the_two_commands():
+    blocks = re.findall(r"```bash\n(.*?)\n```", README, re.S)
+    assert "jaxsync run four-robot --out runs/four-robot" in blocks[0]
+    assert "-m pytest" in blocks[1] and ".venv/bin/python" in blocks[1]
+    assert "python notebooks/" not in README.replace(".venv/bin/python notebooks/", "")
+
+
+# ----------------------------------------------------------------------------- missing extras
+
+
+@pytest.mark.parametrize("argv,extra", [(["bench", "--quick"], "bench"), (["run", "four-robot-mjx"], "mjx")])
+def test_a_missing_optional_dependency_is_one_line_naming_the_extra(tmp_path, argv, extra):
+    code = ("import sys; sys.modules['mujoco'] = None; sys.modules['scipy'] = None\n"
+            "from jaxsync.cli import main\n"
+            f"sys.exit(main({argv + ['--out', str(tmp_path / 'o')]!r}))")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    err = [x for x in res.stderr.splitlines() if x.startswith("jaxsync: error")]
+    assert res.returncode == 2 and len(err) == 1 and "Traceback" not in res.stderr, res.stderr[-2000:]
+    assert f'pip install -e ".[{extra}]"' in err[0] and "mujoco" in err[0]
+
+
+# ----------------------------------------------------------------------------- sweep overrides
+
+
+def test_overriding_one_axis_of_a_sweep_file_replaces_that_axis_only():
+    spec = sweep.load("four-robot-k1k2", ["axes.gains.k1={start=1.0, stop=10.0, num=4}", "set.sim.duration=5.0"])
+    assert [k for k, _ in spec.axes] == ["gains.k1", "gains.k2"] and spec.grid_shape == (4, 10)
+    assert spec.axes[0][1] == (1.0, 4.0, 7.0, 10.0)
+    assert dict(spec.fixed)["sim.duration"] == 5.0 and len(spec.fixed) == len({k for k, _ in spec.fixed})
+    added = sweep.load("four-robot-k1k2", ["axes.gains.lam=[2.0, 5.0]"])
+    assert added.grid_shape == (10, 10, 2)
+
+
+def test_an_axis_given_twice_is_refused(tmp_path):
+    f = tmp_path / "s.toml"
+    f.write_text('scenario = "four-robot"\n[axes]\n"gains.k1" = [1.0, 2.0]\n[axes.gains]\nk1 = [3.0]\n')
+    with pytest.raises(JaxsyncError, match="given twice"):
+        sweep.load(str(f))
+
+
+# ----------------------------------------------------------------------------- numbers in words
+
+
+def test_rates_are_printed_in_words():
+    assert rate_text(1.297, 1.22, False) == "fitted 1.297 /s ≥ bound 1.22 /s"
+    assert "within 0.033% of the bound 3 /s (finite fit window)" in rate_text(2.999, 3.0, False)
+    assert "BELOW the bound" in rate_text(2.5, 3.0, False)
+    assert "exact" in rate_text(2.999, 3.0, True)
+    for fit, th in ((0.5, None), (0.5, float("nan")), (None, None)):
+        assert "n/a" not in rate_text(fit, th, False) and "theory" not in rate_text(fit, th, False)
+
+
+def test_spectrum_of_a_graph_is_float64(capsys):
+    rc, out, _ = _run(["spectrum", "--graph", "ring", "--p", "4", "--k1", "5", "--k2", "2"], capsys)
+    d = json.loads(out)
+    assert rc == 0 and abs(min(d["D2"][0]) - 5.0) < 1e-12, d["D2"]
+
+
+# ----------------------------------------------------------------------------- MJCF files
+
+
+ARM = """<mujoco><option><flag contact="disable"/></option><worldbody><body>
+<joint name="j" type="hinge" axis="0 1 0" {j}/><geom type="capsule" size="0.05" fromto="0 0 0 0 0 0.5" mass="1"/></body></worldbody>
+<actuator><motor name="m" joint="j" {a}/></actuator></mujoco>"""
+
+
+def _scenario_with(folder, file):
+    (folder / "s.toml").write_text(f"""name = "one-arm"
+[sim]
+duration = 0.1
+seeds = 1
+[reference]
+q = ["0.1"]
+[robot]
+model = "mjcf"
+file = "{file}"
+count = 2
+[gains]
+k1 = 2.0
+k2 = 0.5
+lam = 1.0
+""")
+    return folder / "s.toml"
+
+
+def test_a_relative_robot_file_is_relative_to_the_scenario_file(tmp_path, monkeypatch):
+    pytest.importorskip("mujoco")
+    (tmp_path / "robots").mkdir()
+    (tmp_path / "robots" / "arm.xml").write_text(ARM.format(j="", a=""))
+    path = _scenario_with(tmp_path, "robots/arm.xml")
+    monkeypatch.chdir(ROOT)  # anywhere but the scenario's folder
+    d = scenario.load(str(path))
+    assert pathlib.Path(d["robot"]["file"]) == tmp_path / "robots" / "arm.xml"
+    assert scenario.load("four-arm-mjx")["robot"]["file"] == "panda.xml"  # a shipped asset name stays one
+    missing = scenario.load(str(_scenario_with(tmp_path, "robots/none.xml")))
+    with pytest.raises(JaxsyncError, match=re.escape(str(tmp_path / "robots" / "none.xml"))):
+        scenario.build(missing)
+
+
+def test_ignored_motor_settings_are_named_and_file_errors_name_the_path(tmp_path, capsys):
+    pytest.importorskip("mujoco")
+    from jaxsync.robots import mjx
+
+    f = tmp_path / "geared.xml"
+    f.write_text(ARM.format(j='actuatorfrcrange="-3 3"', a='gear="2" ctrlrange="-1 1" ctrllimited="true" forcerange="-5 5" forcelimited="true"'))
+    mjx.load_mjmodel(str(f))
+    err = capsys.readouterr().err
+    assert err.count("jaxsync: warning:") == 1 and str(f) in err
+    for needle in ("gear 2", "ctrlrange [-1, 1]", "forcerange [-5, 5]", "actuatorfrcrange [-3, 3]"):
+        assert needle in err, needle
+    mjx.load_mjmodel(str(f))
+    assert capsys.readouterr().err == ""  # once per file and process
+    bad = tmp_path / "ball.xml"
+    bad.write_text(ARM.format(j="", a="").replace('type="hinge"', 'type="ball"'))
+    with pytest.raises(JaxsyncError, match=re.escape(str(bad))):
+        mjx.load_mjmodel(str(bad))
+    broken = tmp_path / "broken.xml"
+    broken.write_text("<mujoco><worldbody>")
+    with pytest.raises(JaxsyncError, match=re.escape(str(broken)) + ".*cannot compile"):
+        mjx.load_mjmodel(str(broken))
+
+
+# ----------------------------------------------------------------------------- tune's TOML
+
+
+def test_tuned_toml_is_utf8_with_its_own_name_and_description():
+    from jaxsync import tune
+
+    d = scenario.load("four-robot")
+    text = tune.to_toml(dict(d, name="four-robot-tuned", description="Λ tuned"), header="Written by a test")
+    assert text.startswith("# Written by a test\n") and "Λ tuned" in text and "\\u039b" not in text
+    assert tomllib.loads(text)["description"] == "Λ tuned"
+    assert tomllib.loads(tune.to_toml(d)) == d
+
+
+# ----------------------------------------------------------------------------- figures
+
+
+def test_error_figure_title_claims_only_what_holds():
+    from jaxsync.figures.run import _title
+
+    base = {"D1": [1.0], "D2": [[5.0]], "groups": [{"conditions": {"sync_faster_than_tracking": True}}]}
+    assert "faster" in _title(base)
+    assert "no exponential-rate theory" in _title(dict(base, theory_note="no exponential-rate theory for groups ['g']"))
+    slow = {"D1": [3.0], "D2": [[2.0]], "groups": [{"conditions": {"sync_faster_than_tracking": False}}]}
+    assert "D2 >" not in _title(slow) and "faster than tracking (" not in _title(slow)
+
+
+def test_the_resolution_floor_hides_round_off_not_decay():
+    from jaxsync.figures.run import _above, resolution
+
+    q = [np.ones((3, 5, 4, 2))]  # ‖{q}‖ = √8 at every time
+    floor = resolution(q, np.float64)
+    np.testing.assert_allclose(floor, np.finfo(np.float64).eps * np.sqrt(8.0))
+    shown = _above(np.array([1e-3, 1e-14, 1e-16, 0.0, np.inf]), floor)
+    assert np.isfinite(shown[:2]).all() and np.isnan(shown[2:]).all()
