@@ -81,6 +81,18 @@ def _joint_panels(n):
     return pyplot().subplots(n, 1, figsize=(7, 1.9 * n + 0.6), sharex=True, squeeze=False)
 
 
+def _robot_curves(ax, t, ys, names):
+    """Plot (T, p) curves per group: one colour and legend entry per robot for one group, one colour
+    and one entry per group for several (a legend of ten robots would cover the plot)."""
+    colors = pyplot().rcParams["axes.prop_cycle"].by_key()["color"]
+    for g, (gname, y) in enumerate(zip(names, ys)):
+        for i in range(y.shape[1]):
+            if len(names) > 1:
+                ax.plot(t, y[:, i], lw=1.0, color=colors[g % len(colors)], label=f"{gname} ({y.shape[1]} robots)" if i == 0 else None)
+            else:
+                ax.plot(t, y[:, i], lw=1.1, label=f"robot {i + 1}" if y.shape[1] <= 8 else None)
+
+
 def tracking_errors(t, q, q_des, names, path, seed=0, joint_labels=None, switches=()):
     """Tracking error q_i − q_d of each robot and joint for one seed (one panel per joint).
 
@@ -90,15 +102,14 @@ def tracking_errors(t, q, q_des, names, path, seed=0, joint_labels=None, switche
     fig, axes = _joint_panels(n)
     for k in range(n):
         ax = axes[k, 0]
-        for (gname, qg) in zip(names, q):
-            err = qg[seed, :, :, k] - q_des[:, None, k] if q_des.ndim == 2 else qg[seed, :, :, k] - q_des[:, :, k]
-            for i in range(err.shape[1]):
-                ax.plot(t, err[:, i], lw=1.2, label=f"{gname} robot {i + 1}" if len(names) > 1 else f"robot {i + 1}")
+        errs = [qg[seed, :, :, k] - q_des[:, None, k] if q_des.ndim == 2 else qg[seed, :, :, k] - q_des[:, :, k] for qg in q]
+        _robot_curves(ax, t, errs, names)
         ax.axhline(0.0, color="k", lw=0.5)
         mark_switches(ax, switches, label=k == 0)
         ax.set_ylabel(_label(joint_labels[k], "error") if joint_labels else f"q{k + 1} − q{k + 1}_d")
         ax.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=7, ncol=4, loc="upper right")
+    if axes[0, 0].get_legend_handles_labels()[0]:
+        axes[0, 0].legend(fontsize=7, ncol=4, loc="best")
     axes[-1, 0].set_xlabel("time [s]")
     fig.suptitle(f"Tracking error q_i − q_d of each robot (seed {seed})")
     return save(fig, path, dpi=120)
@@ -108,9 +119,10 @@ def _title(summary):
     """What the error figure may claim: the theory's time-scale separation only where it applies."""
     if summary.get("theory_note"):
         return "Sync and tracking errors (no exponential-rate theory for this law: asymptotic only)"
-    D1 = np.max(np.asarray(summary.get("D1", [np.nan]), np.float64))
-    D2 = np.min(np.asarray(summary.get("D2", [np.nan]), np.float64))
     groups = summary.get("groups") or [{}]
+    every = [g for g in groups if "D1" in g and "D2" in g] or [summary]  # every group's spectra, else the first's
+    D1 = max(float(np.max(np.asarray(g.get("D1", [np.nan]), np.float64))) for g in every)
+    D2 = min(float(np.min(np.asarray(g.get("D2", [np.nan]), np.float64))) for g in every)
     faster = all((g.get("conditions") or {}).get("sync_faster_than_tracking", False) for g in groups)
     if faster and np.isfinite(D1) and np.isfinite(D2):
         return f"Synchronization is faster than tracking (min D2 = {D2:.3g} > max D1 = {D1:.3g})"
@@ -179,15 +191,13 @@ def trajectories(t, q, q_des, names, path, seed=0, joint_labels=None, switches=(
     fig, axes = _joint_panels(n)
     for k in range(n):
         ax = axes[k, 0]
-        for gname, qg in zip(names, q):
-            for i in range(qg.shape[2]):
-                ax.plot(t, qg[seed, :, i, k], lw=1.0, label=(f"{gname} robot {i + 1}" if len(names) > 1 else f"robot {i + 1}"))
+        _robot_curves(ax, t, [qg[seed, :, :, k] for qg in q], names)
         if q_des.ndim == 2:
             ax.plot(t, q_des[:, k], "k--", lw=1.2, label="q_d (desired)")
         mark_switches(ax, switches, label=k == 0)
         ax.set_ylabel(_label(joint_labels[k], "q") if joint_labels else f"q{k + 1}")
         ax.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=7, ncol=5, loc="best")
+    axes[0, 0].legend(fontsize=7, ncol=5 if len(names) == 1 else 2, loc="best")
     axes[-1, 0].set_xlabel("time [s]")
     fig.suptitle(f"Joint trajectories q_i of every robot and the desired q_d (dashed; seed {seed})")
     return save(fig, path, dpi=120)
