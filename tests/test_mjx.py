@@ -1,8 +1,13 @@
 """The MJX backend against independent references: the closed forms, MuJoCo's C engine, the
 Christoffel identities, finite differences, and the closed-form rollout.
 
-MJX compiles slowly on CPU, so every model's dynamic terms come from ONE jitted, vmapped
-function (module-scoped cache) and states are small batches.
+MJX compiles slowly on CPU, so each model's dynamic terms come from ONE jitted, vmapped
+function (module-scoped cache) and states are small batches.  What that function computes is
+sized to the test run: the planar twins get every term but the autodiff Christoffel reference
+(their C is checked against the closed forms, whose C test_core checks against the Christoffel
+symbols of M); the 7-DOF Panda gets M, C v, g and the bias in the default run (one quarter of its
+full compile), its C v checked against the Christoffel symbols of central differences of that same
+compiled M, and the full set (autodiff Christoffel, Ṁ − 2C, the law, forward dynamics) under -m slow.
 """
 import jax
 import jax.numpy as jnp
@@ -19,24 +24,40 @@ from jaxsync.robots.mjx import XLA_CPU_OPTIONS, MJXRobot, asset_names, asset_pat
 
 K = 4  # random states per model
 TWINS = {"two_link.xml": TwoLinkArm, "cart_double_pendulum.xml": CartDoublePendulum}
+LIGHT = ("M", "Cv", "g", "bias")
+CORE = LIGHT + ("Cmat", "Mdot", "fd", "law", "fd_of_tau")
+FULL = CORE + ("C_ref",)
 
 
-def _terms(robot, q, qd, v, a, f):
-    """Every dynamic term the tests look at, for one state (vmapped over states below)."""
+def _terms(robot, q, qd, v, a, f, which):
+    """The dynamic terms named in ``which``, for one state (vmapped over states below)."""
     n = q.shape[0]
+    out = {}
     M = robot.mass(q)
-    Cmat = jax.vmap(lambda e: robot.coriolis(q, qd, e), out_axes=1)(jnp.eye(n, dtype=q.dtype))
-    Mdot = jax.jvp(robot.mass, (q,), (qd,))[1]
-    tau = M @ a + robot.coriolis(q, qd, v) + robot.gravity(q) + f
-    return dict(
-        M=M, Cv=robot.coriolis(q, qd, v), Cmat=Cmat, g=robot.gravity(q), bias=robot.bias(q, qd), Mdot=Mdot,
-        C_ref=christoffel_coriolis(robot.mass, q, qd, v),
-        fd=robot.forward_dynamics(q, qd, f), law=robot.law_accel(q, qd, v, a, f),
-        fd_of_tau=robot.forward_dynamics(q, qd, tau),
-    )
+    if "M" in which:
+        out["M"] = M
+    if "Cv" in which:
+        out["Cv"] = robot.coriolis(q, qd, v)
+    if "g" in which:
+        out["g"] = robot.gravity(q)
+    if "bias" in which:
+        out["bias"] = robot.bias(q, qd)
+    if "Cmat" in which:
+        out["Cmat"] = jax.vmap(lambda e: robot.coriolis(q, qd, e), out_axes=1)(jnp.eye(n, dtype=q.dtype))
+    if "Mdot" in which:
+        out["Mdot"] = jax.jvp(robot.mass, (q,), (qd,))[1]
+    if "fd" in which:
+        out["fd"] = robot.forward_dynamics(q, qd, f)
+    if "law" in which:
+        out["law"] = robot.law_accel(q, qd, v, a, f)
+    if "fd_of_tau" in which:
+        out["fd_of_tau"] = robot.forward_dynamics(q, qd, M @ a + robot.coriolis(q, qd, v) + robot.gravity(q) + f)
+    if "C_ref" in which:
+        out["C_ref"] = christoffel_coriolis(robot.mass, q, qd, v)
+    return out
 
 
-_terms_jit = jax.jit(jax.vmap(_terms, in_axes=(None, 0, 0, 0, 0, 0)), compiler_options=XLA_CPU_OPTIONS)
+_terms_jit = jax.jit(jax.vmap(_terms, in_axes=(None, 0, 0, 0, 0, 0, None)), static_argnums=6, compiler_options=XLA_CPU_OPTIONS)
 _cache = {}
 
 
@@ -46,22 +67,31 @@ def states(n, dtype, seed=0):
     return tuple(jax.random.uniform(k, (K, n), dtype, -s, s) for k, s in zip(ks, scale))
 
 
-def _light(robot, q, qd, v, a, f):
-    return dict(M=robot.mass(q), Cv=robot.coriolis(q, qd, v), g=robot.gravity(q))
+def _which(name, dtype, full):
+    if jnp.dtype(dtype) != jnp.float64:
+        return ("M", "Cv", "g")  # float32: M, C v, g only
+    if full:
+        return FULL
+    if name == "cart_double_pendulum.xml":
+        return CORE
+    return tuple(x for x in CORE if x not in ("law", "fd_of_tau")) if name in TWINS else LIGHT  # the law: the cart's test
 
 
-_light_jit = jax.jit(jax.vmap(_light, in_axes=(None, 0, 0, 0, 0, 0)), compiler_options=XLA_CPU_OPTIONS)
-
-
-def terms(name, dtype):
-    """(robot, states, terms) for a shipped asset, computed once per session."""
-    key = (name, jnp.dtype(dtype).name)
+def terms(name, dtype, full=False):
+    """(robot, states, terms) for a shipped asset, computed once per module (``full``: every term)."""
+    which = _which(name, dtype, full)
+    key = (name, jnp.dtype(dtype).name, which)
     if key not in _cache:
         robot = MJXRobot.from_file(name, dtype)
         x = states(robot.dof, dtype)
-        fn = _terms_jit if jnp.dtype(dtype) == jnp.float64 else _light_jit  # float32: M, C v, g only
-        _cache[key] = (robot, x, jax.tree_util.tree_map(np.asarray, fn(robot, *x)))
+        _cache[key] = (robot, x, jax.tree_util.tree_map(np.asarray, _terms_jit(robot, *x, which)))
     return _cache[key]
+
+
+def mass_at(name, dtype, q):
+    """M at the K states ``q`` through the compiled function of ``terms`` (same shapes: no new compile)."""
+    robot, x, _ = terms(name, dtype)
+    return np.asarray(_terms_jit(robot, jnp.asarray(q, dtype), *x[1:], _which(name, dtype, False))["M"], np.float64)
 
 
 def close(a, b, rtol, what):
@@ -120,18 +150,20 @@ def _c_engine(name, q, qd, f, armature=None):
     return {k: np.stack(v) for k, v in out.items()}
 
 
-@pytest.mark.parametrize("name", ["two_link.xml", "cart_double_pendulum.xml", "panda.xml"])
-def test_matches_mujoco_c(name):
-    robot, (q, qd, v, a, f), t = terms(name, jnp.float64)
+@pytest.mark.parametrize("name,full", [("two_link.xml", False), ("cart_double_pendulum.xml", False), ("panda.xml", False),
+                                       pytest.param("panda.xml", True, marks=pytest.mark.slow, id="panda.xml-full")])
+def test_matches_mujoco_c(name, full):
+    robot, (q, qd, v, a, f), t = terms(name, jnp.float64, full)
     ref = _c_engine(name, *(np.asarray(x) for x in (q, qd, f)))
     close(t["M"], ref["M"], 1e-10, f"{name} M vs mj_fullM")
     close(t["bias"], ref["bias"], 1e-10, f"{name} bias vs qfrc_bias")
     g_scale = max(np.max(np.abs(ref["g"])), 1.0)  # the horizontal two-link arm has g = 0
     assert np.max(np.abs(t["g"] - ref["g"])) <= 1e-10 * g_scale, f"{name} g vs qfrc_bias at rest"
-    close(t["fd"], ref["qacc"], 1e-9, f"{name} forward dynamics vs mj_forward qacc")
-    # The Christoffel C reproduces MuJoCo's bias: C(q, q̇) q̇ + g = qfrc_bias.
-    Cqd = np.einsum("kij,kj->ki", t["Cmat"], np.asarray(qd))
-    close(Cqd + t["g"], ref["bias"], 1e-10, f"{name} C(q,qd)qd + g vs qfrc_bias")
+    if "fd" in t:  # the twins' and the full set (the Panda's under -m slow)
+        close(t["fd"], ref["qacc"], 1e-9, f"{name} forward dynamics vs mj_forward qacc")
+        # The Christoffel C reproduces MuJoCo's bias: C(q, q̇) q̇ + g = qfrc_bias.
+        Cqd = np.einsum("kij,kj->ki", t["Cmat"], np.asarray(qd))
+        close(Cqd + t["g"], ref["bias"], 1e-10, f"{name} C(q,qd)qd + g vs qfrc_bias")
 
 
 def test_armature_belongs_to_mass_matrix():
@@ -147,22 +179,46 @@ def test_armature_belongs_to_mass_matrix():
 # ----------------------------------------------------------------------------- Christoffel identities
 
 
-@pytest.mark.parametrize("name", ["two_link.xml", "cart_double_pendulum.xml", "panda.xml"])
-def test_mdot_minus_2c_is_skew(name):
-    _, (q, qd, v, a, f), t = terms(name, jnp.float64)
+PANDA_FULL = pytest.param("panda.xml", True, marks=pytest.mark.slow, id="panda.xml-full")
+
+
+@pytest.mark.parametrize("name,full", [("two_link.xml", False), ("cart_double_pendulum.xml", False), PANDA_FULL])
+def test_mdot_minus_2c_is_skew(name, full):
+    _, (q, qd, v, a, f), t = terms(name, jnp.float64, full)
     N = t["Mdot"] - 2 * t["Cmat"]
     scale = np.max(np.abs(t["Mdot"]))
     assert np.max(np.abs(N + np.swapaxes(N, 1, 2))) <= 1e-10 * scale, "Mdot - 2C is not skew"
-    # and C is the Christoffel one of M alone (autodiff of the mass matrix, no bias forces)
-    close(t["Cv"], t["C_ref"], 1e-10, f"{name} C v vs Christoffel symbols of M")
+    if "C_ref" in t:  # and C is the Christoffel one of M alone (autodiff of the mass matrix, no bias forces)
+        close(t["Cv"], t["C_ref"], 1e-10, f"{name} C v vs Christoffel symbols of M")
     close(np.einsum("kij,kj->ki", t["Cmat"], np.asarray(v)), t["Cv"], 1e-12, f"{name} C matrix vs C·v")
 
 
-@pytest.mark.parametrize("name", ["cart_double_pendulum.xml", "panda.xml"])
-def test_law_accel_is_mjx_forward_of_the_law(name):
+@pytest.mark.parametrize("name", ["two_link.xml", "cart_double_pendulum.xml", "panda.xml"])
+def test_coriolis_is_the_christoffel_c_of_finite_differences_of_m(name):
+    """C(q, q̇) v against the Christoffel symbols of central differences of MJX's own M (float64):
+    (C v)_i = ½ Σ_k [q̇_k (∂_k M v)_i + v_k (∂_k M q̇)_i] − ½ vᵀ (∂_i M) q̇."""
+    _, (q, qd, v, a, f), t = terms(name, jnp.float64)
+    q, qd, v = (np.asarray(x, np.float64) for x in (q, qd, v))
+    n, h = q.shape[1], 1e-6
+    dM = np.stack([(mass_at(name, jnp.float64, q + h * np.eye(n)[k]) - mass_at(name, jnp.float64, q - h * np.eye(n)[k])) / (2 * h)
+                   for k in range(n)], axis=1)  # (K, k, i, j) = ∂M_ij/∂q_k
+    Cv = 0.5 * (np.einsum("bk,bkij,bj->bi", qd, dM, v) + np.einsum("bk,bkij,bj->bi", v, dM, qd)
+                - np.einsum("bj,bijl,bl->bi", v, dM, qd))
+    close(t["Cv"], Cv, 1e-7, f"{name} C v vs Christoffel symbols of finite differences of M")
+
+
+@pytest.mark.parametrize("name,full", [("cart_double_pendulum.xml", False), PANDA_FULL])
+def test_law_accel_is_mjx_forward_of_the_law(name, full):
     """The rollout's fused path equals MJX forward dynamics of τ = M a + C v + g + f."""
-    _, _, t = terms(name, jnp.float64)
+    _, _, t = terms(name, jnp.float64, full)
     close(t["law"], t["fd_of_tau"], 1e-9, f"{name} law_accel vs forward_dynamics(sync torque)")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(TWINS))
+def test_coriolis_is_the_autodiff_christoffel_c_of_the_twins(name):
+    _, _, t = terms(name, jnp.float64, True)
+    close(t["Cv"], t["C_ref"], 1e-10, f"{name} C v vs Christoffel symbols of M")
 
 
 def test_springs_and_gravcomp_are_potential_forces():
@@ -261,7 +317,10 @@ def test_four_robot_rollout_agrees_between_backends(four_robot_pair):
 
 
 def test_gain_gradient_through_mjx_matches_finite_differences():
-    d = S.load("four-robot-mjx", ["sim.duration=0.25", "sim.seeds=1", "sim.dtype='float64'", "sim.log_every=10", "robot.count=3"])
+    # Reverse mode through MJX's forward dynamics in a scan: semi-implicit Euler (one dynamics
+    # evaluation per step, a quarter of RK4's program to differentiate and compile) on a pair.
+    d = S.load("four-robot-mjx", ["sim.duration=0.25", "sim.seeds=1", "sim.dtype='float64'", "sim.log_every=10", "robot.count=2",
+                                  "sim.integrator='semi-implicit-euler'"])
     sc = S.build(d)
     group = sc.network.groups[0]
 
@@ -271,12 +330,13 @@ def test_gain_gradient_through_mjx_matches_finite_differences():
         return jnp.sum(tr.tracking_error ** 2) + jnp.sum(tr.sync_error ** 2)
 
     g0 = group.gains
-    grad = jax.jit(jax.grad(loss), compiler_options=XLA_CPU_OPTIONS)(g0)
+    value_and_grad = jax.jit(jax.value_and_grad(loss), compiler_options=XLA_CPU_OPTIONS)  # one program for both
+    grad = value_and_grad(g0)[1]
     direction = jax.tree_util.tree_map(lambda x: jnp.linspace(0.5, 1.5, x.shape[0], dtype=x.dtype), g0)
     direction = type(g0)(k1=direction.k1, k2=direction.k2, lam=direction.lam, mask=jnp.zeros_like(g0.mask))
     h = 1e-5
     shift = lambda s: jax.tree_util.tree_map(lambda x, dx: x + s * dx, g0, direction)
-    f = jax.jit(loss, compiler_options=XLA_CPU_OPTIONS)
+    f = lambda gains: value_and_grad(gains)[0]
     fd = (f(shift(h)) - f(shift(-h))) / (2 * h)
     ad = sum(jnp.vdot(a, b) for a, b in zip(jax.tree_util.tree_leaves(grad), jax.tree_util.tree_leaves(direction)))
     assert abs(float(fd)) > 1e-6
@@ -285,7 +345,9 @@ def test_gain_gradient_through_mjx_matches_finite_differences():
 
 def test_four_arms_synchronize_and_track(tmp_path):
     """The shipped ring of four Panda arms, run like `jaxsync run` (shorter, fewer seeds)."""
-    sc = S.build(S.load("four-arm-mjx", ["sim.seeds=2", "sim.duration=6.0"]))
+    # Semi-implicit Euler at the scenario's 5 ms (one dynamics evaluation per step: a quarter of
+    # RK4's program to compile; λmax(M⁻¹K1)·dt ≈ 0.25 is well inside its stability region).
+    sc = S.build(S.load("four-arm-mjx", ["sim.seeds=2", "sim.duration=6.0", "sim.integrator='semi-implicit-euler'"]))
     assert sc.network.groups[0].robots.dof == 7
     tr = _roll(sc)
     sync, track = np.asarray(tr.sync_error), np.asarray(tr.tracking_error)
