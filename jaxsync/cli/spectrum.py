@@ -16,7 +16,7 @@ def add_parser(sub):
     p = sub.add_parser("spectrum", help="D1, D2 and which of the paper's conditions hold, as JSON")
     p.add_argument("scenario", nargs="?", help="a shipped scenario name or a .toml path")
     p.add_argument("--set", action="append", metavar="KEY=VALUE")
-    p.add_argument("--graph", choices=None, help="graph kind (ring, chain, directed-ring, complete, edges) instead of a scenario")
+    p.add_argument("--graph", choices=None, help="graph kind (ring, chain, directed-ring, complete, edges) instead of a scenario; computed in float64")
     p.add_argument("--p", type=int, help="number of robots")
     p.add_argument("--k1", help="K1: a number or a JSON list per joint")
     p.add_argument("--k2", help="K2: a number or a JSON list per joint")
@@ -29,15 +29,18 @@ def main(args):
     if args.out is not None:
         _io.check_out_file(args.out)
     graph_flags = [f"--{n}" for n in ("graph", "p", "k1", "k2", "edges") if getattr(args, n) is not None]
+    # The spectra are small eigenproblems: always in float64 (a float32 scenario is still built in
+    # float32, its dtype explicit; only the analysis of its matrices gains the digits).
     if args.scenario:
         if graph_flags:
             raise JaxsyncError(f"spectrum takes a SCENARIO or --graph/--p/--k1/--k2, not both; got {args.scenario!r} and {', '.join(graph_flags)}")
         spec = scenario.load(args.scenario, args.set or [])
-        setup_jax(spec)
+        setup_jax(scenario.with_sim(spec, dtype="float64"))
         results = experiment.spectrum(spec)
     else:
         if args.set:
             raise JaxsyncError("--set changes a SCENARIO's keys; give a SCENARIO, or use --graph/--p/--k1/--k2")
+        setup_jax({"sim": {"dtype": "float64"}})
         if args.graph is None or args.p is None or args.k1 is None or args.k2 is None:
             raise JaxsyncError("spectrum needs a SCENARIO, or all of --graph, --p, --k1, --k2")
         if args.graph not in graphs.GRAPH_KINDS:
