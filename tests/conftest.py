@@ -3,6 +3,7 @@
 Setting JAX config here is the test suite's choice; the library itself never does it on import.
 """
 import os
+import pathlib
 
 import jax
 
@@ -15,9 +16,23 @@ import pytest  # noqa: E402
 
 @pytest.fixture(scope="session", autouse=True)
 def _private_cache_dir(tmp_path_factory):
-    """The commands the tests start cache into a folder of this session, not ~/.cache/jaxsync."""
+    """The commands the tests start cache into a folder of this session, not ~/.cache/jaxsync.
+
+    The session also shares one XLA compilation cache (the commands' own ``xla/`` folder there):
+    a program compiled once — the same network structure, shapes and dtype, in this process, in
+    a command it starts or in a notebook — is loaded, not compiled again, by every later test.
+    jaxsync builds a fresh ``jax.jit`` per rollout (``_program_cache.program``), so without it
+    identical rollouts of different tests each pay their compile.
+    """
     if "JAXSYNC_CACHE_DIR" not in os.environ:
         os.environ["JAXSYNC_CACHE_DIR"] = str(tmp_path_factory.mktemp("jaxsync-cache"))
+    root = os.environ["JAXSYNC_CACHE_DIR"]
+    if root and root.lower() not in ("0", "off", "none"):
+        xla = str(pathlib.Path(root) / "xla")
+        jax.config.update("jax_compilation_cache_dir", xla)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+        os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", xla)  # the subprocesses: notebooks, commands, workers
+        os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
     yield
 
 
