@@ -219,6 +219,8 @@ def test_error_figure_title_claims_only_what_holds():
     assert "no exponential-rate theory" in _title(dict(base, theory_note="no exponential-rate theory for groups ['g']"))
     slow = {"D1": [3.0], "D2": [[2.0]], "groups": [{"conditions": {"sync_faster_than_tracking": False}}]}
     assert "D2 >" not in _title(slow) and "faster than tracking (" not in _title(slow)
+    indifferent = {"D1": [0.0], "D2": [[4.0]], "groups": [{"conditions": {"sync_faster_than_tracking": True}}]}
+    assert "without tracking" in _title(indifferent)
 
 
 def test_the_resolution_floor_hides_round_off_not_decay():

@@ -124,6 +124,8 @@ def _title(summary):
     D1 = max(float(np.max(np.asarray(g.get("D1", [np.nan]), np.float64))) for g in every)
     D2 = min(float(np.min(np.asarray(g.get("D2", [np.nan]), np.float64))) for g in every)
     faster = all((g.get("conditions") or {}).get("sync_faster_than_tracking", False) for g in groups)
+    if np.isfinite(D1) and np.isfinite(D2) and abs(D1) <= 1e-9 * max(1.0, abs(D2)) and D2 > 0:
+        return f"Synchronization without tracking (max D1 = 0: indifferent tracking; min D2 = {D2:.3g})"
     if faster and np.isfinite(D1) and np.isfinite(D2):
         return f"Synchronization is faster than tracking (min D2 = {D2:.3g} > max D1 = {D1:.3g})"
     if np.isfinite(D1) and np.isfinite(D2):
