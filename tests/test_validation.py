@@ -76,7 +76,9 @@ def refused(capsys, argv, *needles, where=None):
     before = _files(where) if where is not None else None
     code = cli.main(argv)
     err = capsys.readouterr().err
-    lines = [x for x in err.splitlines() if x.strip() and not x.startswith("jaxsync: warning:")]
+    # Messages start with "jaxsync: "; status lines of a stage in progress ("jaxsync run: building …")
+    # do not, and are not messages.
+    lines = [x for x in err.splitlines() if x.startswith("jaxsync: ") and not x.startswith("jaxsync: warning:")]
     assert code == 2, (argv, code, err)
     assert len(lines) == 1 and lines[0].startswith("jaxsync: error: "), err
     assert "Traceback" not in err
