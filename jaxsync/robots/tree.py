@@ -461,9 +461,11 @@ class TreeRobot(AbstractRobot):
                 c, s = trig[k]
                 Rk = [[_add(_mul(c, A[i][0]), _mul(s, A[i][1])), _sub(_mul(c, A[i][1]), _mul(s, A[i][0])), A[i][2]] for i in range(3)]
                 S.append((axis, _cross(o, axis)))
+            # stored per link: each child then reads its parent's frame instead of recomputing the chain
+            Rk, o, S[k] = _once((Rk, o, S[k]), one)
             R.append(Rk)
             p.append(o)
-        return _once((R, p, S), one)
+        return R, p, S
 
     def _bodies(self, R, p, one):
         """Per link: (m, centre of mass c, inertia about c in world axes (6)); None if massless."""
@@ -529,7 +531,7 @@ class TreeRobot(AbstractRobot):
             acc[k] = _madd(acc_par, _mcross(mix, S[k]))
             Vw[k] = _madd(Vw_par, _mscale(qd[k], S[k]))
             Vv[k] = _madd(Vv_par, _mscale(v[k], S[k]))
-        Vw, Vv, acc = _once((Vw, Vv, acc), one)
+            Vw[k], Vv[k], acc[k] = _once((Vw[k], Vv[k], acc[k]), one)  # per link, as the frames
         f = _once([_MZERO if bodies[k] is None else _body_force(bodies[k], Vw[k], Vv[k], acc[k]) for k in range(n)], one)
         for k in reversed(range(n)):
             par = self.parent[k]
