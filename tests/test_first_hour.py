@@ -121,6 +121,7 @@ def test_rates_are_printed_in_words():
     assert "within 0.033% of the bound 3 /s (finite fit window)" in rate_text(2.999, 3.0, False)
     assert "BELOW the bound" in rate_text(2.5, 3.0, False)
     assert "exact" in rate_text(2.999, 3.0, True)
+    assert rate_text(-0.01, None, False) == "fitted -0.01 /s (the error does not decay)"
     for fit, th in ((0.5, None), (0.5, float("nan")), (None, None)):
         assert "n/a" not in rate_text(fit, th, False) and "theory" not in rate_text(fit, th, False)
 

@@ -35,7 +35,7 @@ def rate_text(fit, theory, exact):
     if not _finite(fit):
         head = "no exponential decay fitted"
     else:
-        head = f"fitted {fit:.4g} /s"
+        head = f"fitted {fit:.4g} /s" + (" (the error does not decay)" if fit <= 0 else "")
     if not _finite(theory):
         return head
     if not _finite(fit):
