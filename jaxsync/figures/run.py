@@ -118,7 +118,7 @@ def tracking_errors(t, q, q_des, names, path, seed=0, joint_labels=None, switche
 def _title(summary):
     """What the error figure may claim: the theory's time-scale separation only where it applies."""
     if summary.get("theory_note"):
-        return "Sync and tracking errors (no exponential-rate theory for this law: asymptotic only)"
+        return "Sync and tracking errors (no exponential-rate theory for this law, delay or inhibition link)"
     groups = summary.get("groups") or [{}]
     every = [g for g in groups if "D1" in g and "D2" in g] or [summary]  # every group's spectra, else the first's
     D1 = max(float(np.max(np.asarray(g.get("D1", [np.nan]), np.float64))) for g in every)
