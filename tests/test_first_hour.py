@@ -37,9 +37,7 @@ def test_bare_command_prints_usage_with_every_verb(capsys):
 
 
 def test_version(capsys):
-    with pytest.raises(SystemExit) as e:
-        cli.main(["--version"])
-    assert e.value.code == 0
+    assert cli.main(["--version"]) == 0  # argparse's exit, answered as a return code
     from jaxsync import __version__
 
     assert capsys.readouterr().out.startswith(f"jaxsync {__version__} (jax ")
@@ -64,8 +62,7 @@ def test_readme_lists_every_shipped_scenario_as_generated():
 
 
 def test_sweep_help_points_to_a_readme_heading_that_exists(capsys):
-    with pytest.raises(SystemExit):
-        cli.main(["sweep", "--help"])
+    assert cli.main(["sweep", "--help"]) == 0
     helptext = " ".join(capsys.readouterr().out.split())
     cited = re.findall(r"README: '([^']+)'", helptext)
     assert cited
