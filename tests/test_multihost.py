@@ -347,8 +347,7 @@ def test_the_job_comes_from_the_flags_or_from_jax_cluster_detection(monkeypatch)
 
 
 def test_job_flags_are_documented(capsys):
-    with pytest.raises(SystemExit):
-        cli.main(["sweep", "--help"])
+    assert cli.main(["sweep", "--help"]) == 0  # argparse's exit, answered as a return code
     text = " ".join(capsys.readouterr().out.split())
     for flag in ("--coordinator HOST:PORT", "--num-processes N", "--process-id I", "--cluster METHOD", "--lease SECONDS"):
         assert flag in text, flag
@@ -376,18 +375,25 @@ def test_each_chunk_is_claimed_by_one_of_many_racing_workers(tmp_path):
                         c.wait()
                         continue
                     mine.append(k)
-                    store.chunk_path(tmp_path, k).write_bytes(b"")
+                    _finish(tmp_path, k)
         except Exception as err:  # noqa: BLE001 - reported below
             errors.append(repr(err))
 
-    threads = [threading.Thread(target=claimer, args=(w,)) for w in range(4)]
+    threads = [threading.Thread(target=claimer, args=(w,), daemon=True) for w in range(4)]
     for t in threads:
         t.start()
+    deadline = time.monotonic() + 120
     for t in threads:
-        t.join(timeout=120)
+        t.join(timeout=max(0.0, deadline - time.monotonic()))
+    assert not any(t.is_alive() for t in threads), "a claimer never saw the sweep settled"
     assert not errors, errors
     assert sorted(k for g in got.values() for k in g) == list(range(n)), "a chunk claimed twice or not at all"
     assert sum(1 for g in got.values() if g) >= 2  # they did race
+
+
+def _finish(out, k):
+    """A finished chunk: a real chunk file, checksummed as the sweep writes it (an empty file is corrupt)."""
+    store.write_chunk(out, k, {"x": np.full(1, k, np.float32)})
 
 
 def _fake_claim(out, k, g, owner):
@@ -423,7 +429,7 @@ def test_lost_owners_lose_their_chunks_live_ones_keep_them(tmp_path):
         assert c.next() == 1
         assert c.next() is None  # chunk 2's owner, this test's parent process, lives
         for k in range(6):  # a finished chunk ends every claim on it
-            store.chunk_path(tmp_path, k).write_bytes(b"")
+            _finish(tmp_path, k)
         assert c.next() is None and c.settled()
     assert not alive.joinpath(f"{c.owner.id}.alive").exists()
 
