@@ -9,6 +9,8 @@ symbols of M); the 7-DOF Panda gets M, C v, g and the bias in the default run (o
 full compile), its C v checked against the Christoffel symbols of central differences of that same
 compiled M, and the full set (autodiff Christoffel, Ṁ − 2C, the law, forward dynamics) under -m slow.
 """
+import re
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -280,6 +282,19 @@ def test_builder_errors_name_the_key():
         build_robot({"model": "mjcf", "file": "two_link.xml", "params": {"armature": [1, 2, 3]}}, jnp.float64, "robot")
     drop = build_robot({"model": "mjcf", "file": "two_link.xml", "backend": "mjx", "params": {"drop_damping": True, "armature": [0.1, 0.2]}}, jnp.float64, "robot")
     assert np.allclose(np.asarray(drop.model.dof_armature), [0.1, 0.2])
+
+
+@pytest.mark.parametrize("backend", ["mjx", "tree"])
+def test_errors_found_after_loading_name_the_file(backend, tmp_path):
+    """A check made where the scenario's robot.params are known (joint damping) names the file's path too."""
+    f = tmp_path / "damped.xml"
+    body = BODY.format(j='damping="1"', g="")
+    f.write_text(f'<mujoco><option><flag contact="disable"/></option><worldbody>{body}</worldbody>'
+                 '<actuator><motor joint="j"/></actuator></mujoco>')
+    with pytest.raises(JaxsyncError, match=re.escape(f"groups.0.robot.file = {f.resolve()}: the model has joint damping")):
+        build_robot({"model": "mjcf", "file": str(f), "backend": backend}, jnp.float64, "groups.0.robot")
+    drop = build_robot({"model": "mjcf", "file": str(f), "backend": backend, "params": {"drop_damping": True}}, jnp.float64, "robot")
+    assert drop.dof == 1
 
 
 # ----------------------------------------------------------------------------- rollouts

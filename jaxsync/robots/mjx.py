@@ -117,6 +117,11 @@ def _ignored_actuation(m):
     return out
 
 
+def file_label(file, key="robot.file"):
+    """How error lines name an MJCF file: the scenario key and the resolved path."""
+    return f"{key} = {_resolve(file, key)}"
+
+
 def load_mjmodel(file, key="robot.file"):
     """Compile an MJCF file (path or shipped asset name) into a mujoco.MjModel.
 
@@ -125,7 +130,7 @@ def load_mjmodel(file, key="robot.file"):
     joint's actuatorfrcrange) are not applied, and a warning names each one found.
     """
     path = _resolve(file, key)
-    label = f"{key} = {path}"
+    label = file_label(file, key)
     try:
         m = mujoco.MjModel.from_xml_path(path)
     except Exception as err:  # mujoco raises ValueError with the compiler's message
@@ -304,7 +309,7 @@ class MJXRobot(AbstractRobot):
     def from_file(cls, file, dtype=jnp.float32, key="robot.file", **kwargs):
         """Robot from an MJCF path or a shipped asset name (``"panda.xml"``)."""
         kwargs.setdefault("name", pathlib.Path(str(file)).stem)
-        return cls.from_mjmodel(load_mjmodel(file, key), dtype, key, **kwargs)
+        return cls.from_mjmodel(load_mjmodel(file, key), dtype, file_label(file, key), **kwargs)
 
     @property
     def model(self):
@@ -463,10 +468,11 @@ def build_robot(spec, dtype, where):
     if "armature" in kwargs and kwargs["armature"].ndim == 1 and kwargs["armature"].shape != (m.nv,):
         raise JaxsyncError(f"scenario key '{where}.params.armature' must be a number or {m.nv} per-joint values; got {params['armature']!r}")
     name = pathlib.Path(spec["file"]).stem
+    label = file_label(spec["file"], key)  # the checks made with the params (damping) name the file too
     if backend == "mjx":
-        return MJXRobot.from_mjmodel(m, dtype, key, name=name, **kwargs)
+        return MJXRobot.from_mjmodel(m, dtype, label, name=name, **kwargs)
     why = tree.unsupported_reason(m)
     if why is not None:
         raise JaxsyncError(f"scenario key '{where}.backend' = 'tree' (the default) cannot simulate {spec['file']!r}: {why}; set {where}.backend = 'mjx'")
-    return tree.TreeRobot.from_mjmodel(m, dtype, key, name=name, **kwargs)
+    return tree.TreeRobot.from_mjmodel(m, dtype, label, name=name, **kwargs)
 

@@ -403,10 +403,10 @@ class TreeRobot(AbstractRobot):
     @classmethod
     def from_file(cls, file, dtype=jnp.float32, key="robot.file", **kwargs):
         """Robot from an MJCF path or a shipped asset name (``"panda.xml"``)."""
-        from jaxsync.robots.mjx import load_mjmodel
+        from jaxsync.robots.mjx import file_label, load_mjmodel
 
         kwargs.setdefault("name", pathlib.Path(str(file)).stem)
-        return cls.from_mjmodel(load_mjmodel(file, key), dtype, key, **kwargs)
+        return cls.from_mjmodel(load_mjmodel(file, key), dtype, file_label(file, key), **kwargs)
 
     @property
     def dtype(self):
