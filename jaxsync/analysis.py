@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsync import _program_cache
-from jaxsync.graphs import analyze
+from jaxsync.graphs import analyze, split_spectrum_float64
 from jaxsync.robots.point_mass import PointMass
 
 
@@ -131,7 +131,7 @@ def theory_rates(network, m_bounds=None):
                 why = "the graph is not regular" if not a["regular"] else "L or D2 is not positive definite"
                 notes.append(f"{tag}: {why}, so no synchronization rate (Theorems tracking_sync, tracking_sync_unstable)")
         with np.errstate(all="ignore"):
-            D1, D2 = _split_float64(W_all[0], k1, k2)
+            D1, D2 = split_spectrum_float64(W_all[0], k1, k2)
             if isinstance(group.robots, PointMass):
                 m = np.asarray(group.robots.m, np.float64)  # (p, n)
                 m_max = m.max(axis=0)
@@ -166,19 +166,3 @@ def theory_rates(network, m_bounds=None):
     if notes:
         out["theory_note"] = "; ".join(dict.fromkeys(notes))
     return out
-
-
-def _split_float64(W, k1, k2):
-    """graphs.split_spectrum in NumPy float64 (whatever JAX's precision): D1 (n,), D2 (n, p − 1)."""
-    p = W.shape[-1]
-    Lk = k1[:, None, None] * np.eye(p) - k2[:, None, None] * W
-    Ls = 0.5 * (Lk + np.swapaxes(Lk, -1, -2))
-    one = np.ones(p) / np.sqrt(p)
-    V = np.zeros((p, p - 1))  # the Helmert basis of graphs.sync_basis
-    for k in range(1, p):
-        V[:k, k - 1] = 1.0
-        V[k, k - 1] = -k
-        V[:, k - 1] /= np.sqrt(k * (k + 1))
-    D1 = np.einsum("i,kij,j->k", one, Ls, one)
-    D2 = np.linalg.eigvalsh(np.einsum("ia,kij,jb->kab", V, Ls, V)) if p > 1 else np.zeros((k1.shape[0], 0))
-    return D1, D2

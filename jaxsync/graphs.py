@@ -162,14 +162,19 @@ def u_matrix(p, k2):
     return jnp.kron(jnp.ones((p, p)), jnp.diag(k2))
 
 
-def sync_basis(p, dtype=jnp.float64):
-    """V_sync: an orthonormal basis (p, p − 1) of the complement of 1/√p (Helmert construction)."""
+def _helmert(p):
+    """The Helmert basis (p, p − 1), NumPy float64."""
     V = np.zeros((p, p - 1))
     for k in range(1, p):
         V[:k, k - 1] = 1.0
         V[k, k - 1] = -k
         V[:, k - 1] /= math.sqrt(k * (k + 1))
-    return jnp.asarray(V, dtype)
+    return V
+
+
+def sync_basis(p, dtype=jnp.float64):
+    """V_sync: an orthonormal basis (p, p − 1) of the complement of 1/√p (Helmert construction)."""
+    return jnp.asarray(_helmert(p), dtype)
 
 
 def per_joint_laplacian(W, k1, k2):
@@ -196,6 +201,20 @@ def split_spectrum(W, k1, k2):
     return D1, D2
 
 
+def split_spectrum_float64(W, k1, k2):
+    """``split_spectrum`` in NumPy float64, whatever JAX's precision: the reports' and theorems' figures
+    (a float32 process — a float32 scenario's `jaxsync run` — reads its spectra in float64 too)."""
+    W, k1, k2 = (np.asarray(x, np.float64) for x in (W, k1, k2))
+    p = W.shape[-1]
+    Lk = k1[:, None, None] * np.eye(p) - k2[:, None, None] * W
+    Ls = 0.5 * (Lk + np.swapaxes(Lk, -1, -2))
+    one = np.ones(p) / np.sqrt(p)
+    V = _helmert(p)
+    D1 = np.einsum("i,kij,j->k", one, Ls, one)
+    D2 = np.linalg.eigvalsh(np.einsum("ia,kij,jb->kab", V, Ls, V)) if p > 1 else np.zeros((k1.shape[0], 0))
+    return D1, D2
+
+
 def is_regular(W, tol=1e-9):
     """True when [1] is an eigenvector of the symmetric part of W (equal row sums)."""
     Ws = 0.5 * (np.asarray(W) + np.asarray(W).T)
@@ -218,11 +237,11 @@ def analyze(W, k1, k2, tol=1e-9):
     k1 = np.asarray(k1, np.float64)
     k2 = np.asarray(k2, np.float64)
     p = W.shape[0]
-    Lk = np.asarray(per_joint_laplacian(jnp.asarray(W), jnp.asarray(k1), jnp.asarray(k2)))
+    Lk = k1[:, None, None] * np.eye(p) - k2[:, None, None] * W  # per_joint_laplacian, in float64
     Ls = 0.5 * (Lk + np.swapaxes(Lk, -1, -2))
     eig_L = np.linalg.eigvalsh(Ls)
     eig_LU = np.linalg.eigvalsh(Ls + k2[:, None, None] * np.ones((p, p)))
-    D1, D2 = (np.asarray(x) for x in split_spectrum(jnp.asarray(W), jnp.asarray(k1), jnp.asarray(k2)))
+    D1, D2 = split_spectrum_float64(W, k1, k2)
     regular = is_regular(W)
     balanced = is_balanced(W)
     scale = max(1.0, float(np.abs(Ls).max()))

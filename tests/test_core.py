@@ -176,6 +176,18 @@ def test_ring_and_chain_closed_forms(p):
         assert a["regular"]
 
 
+def test_spectra_are_float64_in_a_float32_process():
+    """The reports' spectra (summary.json, `jaxsync spectrum`) are NumPy float64 whatever JAX's precision:
+    a gain 1e-7 above an integer is lost in float32 (spacing 1.2e-7 at 1) and kept here."""
+    k1, k2 = np.array([3.0 + 1e-7]), np.array([1.0])
+    with jax.enable_x64(False):
+        a = graphs.analyze(graphs.ring_matrix(4), k1, k2)
+        D1, D2 = graphs.split_spectrum_float64(graphs.ring_matrix(4), k1, k2)
+    assert abs(a["D1"][0] - (1.0 + 1e-7)) < 1e-13 and abs(D1[0] - (1.0 + 1e-7)) < 1e-13
+    np.testing.assert_allclose(sorted(a["D2"][0]), [k1[0], k1[0], k1[0] + 2], rtol=0, atol=1e-13)
+    assert D2.dtype == np.float64 and np.isclose(a["eig_L_sym"][0][0], 1.0 + 1e-7, rtol=0, atol=1e-13)
+
+
 def test_directed_ring_uses_symmetric_part_and_complete_graph():
     a = _an("directed-ring", 5, 6.0, 1.0)
     b = _an("ring", 5, 6.0, 1.0)

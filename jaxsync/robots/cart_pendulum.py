@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from jaxsync._math import sincos
+from jaxsync._math import sincos, stored
 from jaxsync._tree import pytree_dataclass, replace
 from jaxsync.robots.base import AbstractRobot
 
@@ -58,9 +58,8 @@ class CartDoublePendulum(AbstractRobot):
 
     @staticmethod
     def _trig(q):
-        """cos, sin of θ1, θ2 and θ1 + θ2: two sincos and the angle-addition formulas."""
-        c1, s1 = sincos(q[1])
-        c2, s2 = sincos(q[2])
+        """cos, sin of θ1, θ2 and θ1 + θ2: two sincos (stored: _math.stored) and the angle-addition formulas."""
+        c1, s1, c2, s2 = stored((*sincos(q[1]), *sincos(q[2])), q[0])  # once per evaluation, not per consumer
         return c1, s1, c2, s2, c1 * c2 - s1 * s2, s1 * c2 + c1 * s2
 
     def mass_entries(self, q):
