@@ -12,12 +12,21 @@ from jaxsync import scenario as S
 from jaxsync._tree import replace
 
 F64 = jnp.float64
-EXTENSIONS = ["adaptive-pair", "delayed-pair", "ten-robot-concurrent", "inhibition", "pd-pair", "switching-ring"]
+EXTENSIONS = ["adaptive-pair", "delayed-pair", "ten-robot-concurrent:euler", "inhibition", "pd-pair", "switching-ring",
+              pytest.param("ten-robot-concurrent", marks=pytest.mark.slow)]
 
 
 def _sc(name, *sets, seeds=3, duration=None):
     extra = [f"sim.seeds={seeds}"] + ([f"sim.duration={duration}"] if duration else [])
+    if name.endswith(":euler"):  # see _LIGHT
+        name, extra = name[: -len(":euler")], extra + ['sim.integrator="semi-implicit-euler"']
     return S.build(S.load(name, extra + list(sets)))
+
+
+# ten-robot-concurrent's followers (references from another group, filter states) do not depend on
+# the integrator, while its compile does: three groups × RK4's four stages, unrolled, are most of
+# these tests' time.  The default run checks it with semi-implicit Euler, -m slow with RK4 too.
+_LIGHT = ["adaptive-pair", "delayed-pair", "ten-robot-concurrent:euler", pytest.param("ten-robot-concurrent", marks=pytest.mark.slow)]
 
 
 def _take(tree, sl):
@@ -64,7 +73,7 @@ def test_unsupported_per_rollout_leaves_are_named():
         sim.rollout_fn(sc.network, sc.cfg, sc.x0, sc.dist, batched=mask)
 
 
-@pytest.mark.parametrize("name", ["adaptive-pair", "delayed-pair", "ten-robot-concurrent"])
+@pytest.mark.parametrize("name", _LIGHT)
 def test_segmented_run_equals_one_rollout(name):
     """`jaxsync run` splits every network into segments that continue from the final (controller) state."""
     sc = _sc(name, seeds=2, duration=1.0)
@@ -84,8 +93,9 @@ def test_public_step_loop_equals_rollout():
     cfg = replace(sc.cfg, log_every=1)
     tr = sim.rollout(sc.network, cfg, sc.x0, sc.dist)
     state = sim.init(sc.network, sc.x0)
+    step = jax.jit(lambda st, t: sim.step(sc.network, cfg, t, st, sc.dist))  # the public step, compiled once
     for k in range(cfg.steps):
-        state = sim.step(sc.network, cfg, k * cfg.dt, state, sc.dist)
+        state = step(state, k * cfg.dt)
     np.testing.assert_allclose(np.asarray(state.q[0]), np.asarray(tr.q[0][:, -1]), rtol=1e-13, atol=1e-13)
     np.testing.assert_allclose(np.asarray(state.q[0]), np.asarray(tr.final.q[0]), rtol=1e-13, atol=1e-13)
 
@@ -97,7 +107,7 @@ def test_bad_input_shapes_are_named_at_trace_time():
         sim.rollout(sc.network, sc.cfg, bad, None)
 
 
-@pytest.mark.parametrize("name", ["adaptive-pair", "delayed-pair", "ten-robot-concurrent"])
+@pytest.mark.parametrize("name", _LIGHT)
 def test_rollout_gradient_through_extensions_matches_finite_differences(name):
     """tune's rollout objective through extension networks: reverse mode vs central differences (float64)."""
     sc = _sc(name, 'sim.dtype="float64"', seeds=2, duration=0.3)
@@ -122,24 +132,29 @@ def test_rollout_gradient_through_extensions_matches_finite_differences(name):
     assert np.abs(g_flat).max() > 1e-6
 
 
-_TUNE_DEFAULT = {"adaptive-pair", "delayed-pair", "ten-robot-concurrent"}
+# Default: controller ODE state (adaptive), delay buffers re-sized for the dt/2 check (delayed); the
+# followers' rollout cost and its gradient are checked above (ten-robot-concurrent:euler), its
+# five-program tune under -m slow with every other shipped scenario.
+_TUNE_DEFAULT = {"adaptive-pair", "delayed-pair"}
 
 
 @pytest.mark.parametrize("name", [n if n in _TUNE_DEFAULT else pytest.param(n, marks=pytest.mark.slow) for n in S.list_scenarios()])
 def test_tune_rollout_objective_runs_on_every_shipped_scenario(name, tmp_path):
     """`jaxsync tune --objective rollout` rolls out through the engine, so every law and extension tunes.
 
-    A representative subset by default (controller ODE state, delay buffers re-sized for the dt/2
-    checks, follower groups with filters; tests/test_tune.py covers plain networks); the rest
-    with -m slow.  Short horizon and two optimizer steps: this checks the path,
-    tests/test_tune.py the optimizer's results.
+    A representative subset by default (_TUNE_DEFAULT; tests/test_tune.py covers plain networks);
+    the rest with -m slow.  Short horizon and two optimizer steps: this checks the path,
+    tests/test_tune.py the optimizer's results.  The default subset runs semi-implicit Euler
+    (none of these paths depends on the integrator; tune compiles five programs — gradient step,
+    evaluations, the dt and dt/2 checks — and RK4 quadruples each); the slow cases their own.
     """
     from jaxsync import cli
 
     out = tmp_path / "tune"
+    light = ["--set", 'sim.integrator="semi-implicit-euler"'] if name in _TUNE_DEFAULT else []
     rc = cli.main(["tune", name, "--objective", "rollout", "--steps", "2", "--seeds", "2", "--held-out", "2",
                    "--horizon", "0.25", "--chunk", "10", "--quiet", "--no-figures", "--out", str(out),
-                   "--set", "sim.duration=0.25"])
+                   "--set", "sim.duration=0.25", *light])
     assert rc == 0
     hist = json.loads((out / "history.json").read_text())
     assert np.isfinite(hist["cost_held_out_tuned"]) and np.isfinite(hist["cost_held_out_scenario"])

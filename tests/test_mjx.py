@@ -113,8 +113,18 @@ def test_versions_work_together():
 # ----------------------------------------------------------------------------- closed forms
 
 
-@pytest.mark.parametrize("dtype,rtol", [(jnp.float64, 1e-10), (jnp.float32, 1e-4)], ids=["f64", "f32"])
-@pytest.mark.parametrize("name", sorted(TWINS))
+# The default run checks MJX — now the reference backend, robots.tree the default — on the cart twin
+# (3 DOF, gravity, the law): against its closed form in both dtypes, MuJoCo C, the Christoffel
+# identities and a rollout.  The two-link arm's checks (a subset of the cart's on a simpler model),
+# the Panda's (test_tree.py checks its MJX terms equal robots.tree's, and those MuJoCo C), the
+# gradient through MJX and the Panda ring's rollout run with -m slow.
+SLOW = pytest.mark.slow
+
+
+@pytest.mark.parametrize("name,dtype,rtol", [
+    ("cart_double_pendulum.xml", jnp.float64, 1e-10), ("cart_double_pendulum.xml", jnp.float32, 1e-4),
+    pytest.param("two_link.xml", jnp.float64, 1e-10, marks=SLOW), pytest.param("two_link.xml", jnp.float32, 1e-4, marks=SLOW)],
+    ids=["cart_double_pendulum.xml-f64", "cart_double_pendulum.xml-f32", "two_link.xml-f64", "two_link.xml-f32"])
 def test_matches_closed_form(name, dtype, rtol):
     robot, (q, qd, v, a, f), t = terms(name, dtype)
     twin = TWINS[name].create(dtype)
@@ -152,8 +162,9 @@ def _c_engine(name, q, qd, f, armature=None):
     return {k: np.stack(v) for k, v in out.items()}
 
 
-@pytest.mark.parametrize("name,full", [("two_link.xml", False), ("cart_double_pendulum.xml", False), ("panda.xml", False),
-                                       pytest.param("panda.xml", True, marks=pytest.mark.slow, id="panda.xml-full")])
+@pytest.mark.parametrize("name,full", [pytest.param("two_link.xml", False, marks=SLOW), ("cart_double_pendulum.xml", False),
+                                       pytest.param("panda.xml", False, marks=SLOW),
+                                       pytest.param("panda.xml", True, marks=SLOW, id="panda.xml-full")])
 def test_matches_mujoco_c(name, full):
     robot, (q, qd, v, a, f), t = terms(name, jnp.float64, full)
     ref = _c_engine(name, *(np.asarray(x) for x in (q, qd, f)))
@@ -184,7 +195,7 @@ def test_armature_belongs_to_mass_matrix():
 PANDA_FULL = pytest.param("panda.xml", True, marks=pytest.mark.slow, id="panda.xml-full")
 
 
-@pytest.mark.parametrize("name,full", [("two_link.xml", False), ("cart_double_pendulum.xml", False), PANDA_FULL])
+@pytest.mark.parametrize("name,full", [pytest.param("two_link.xml", False, marks=SLOW), ("cart_double_pendulum.xml", False), PANDA_FULL])
 def test_mdot_minus_2c_is_skew(name, full):
     _, (q, qd, v, a, f), t = terms(name, jnp.float64, full)
     N = t["Mdot"] - 2 * t["Cmat"]
@@ -195,7 +206,7 @@ def test_mdot_minus_2c_is_skew(name, full):
     close(np.einsum("kij,kj->ki", t["Cmat"], np.asarray(v)), t["Cv"], 1e-12, f"{name} C matrix vs C·v")
 
 
-@pytest.mark.parametrize("name", ["two_link.xml", "cart_double_pendulum.xml", "panda.xml"])
+@pytest.mark.parametrize("name", [pytest.param("two_link.xml", marks=SLOW), "cart_double_pendulum.xml", pytest.param("panda.xml", marks=SLOW)])
 def test_coriolis_is_the_christoffel_c_of_finite_differences_of_m(name):
     """C(q, q̇) v against the Christoffel symbols of central differences of MJX's own M (float64):
     (C v)_i = ½ Σ_k [q̇_k (∂_k M v)_i + v_k (∂_k M q̇)_i] − ½ vᵀ (∂_i M) q̇."""
@@ -332,6 +343,7 @@ def test_four_robot_rollout_agrees_between_backends(four_robot_pair):
     assert np.all(np.asarray(tb.sync_error[:, -1]) < np.asarray(tb.sync_error[:, 0]))
 
 
+@SLOW
 def test_gain_gradient_through_mjx_matches_finite_differences():
     # Reverse mode through MJX's forward dynamics in a scan: semi-implicit Euler (one dynamics
     # evaluation per step, a quarter of RK4's program to differentiate and compile) on a pair.
@@ -359,6 +371,7 @@ def test_gain_gradient_through_mjx_matches_finite_differences():
     assert abs(float(ad) - float(fd)) <= 1e-6 * abs(float(fd)), (float(ad), float(fd))
 
 
+@SLOW
 def test_four_arms_synchronize_and_track(tmp_path):
     """The shipped ring of four Panda arms, run like `jaxsync run` (shorter, fewer seeds)."""
     # Semi-implicit Euler at the scenario's 5 ms (one dynamics evaluation per step: a quarter of

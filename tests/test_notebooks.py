@@ -22,7 +22,14 @@ def test_notebooks_found():
     assert len(NOTEBOOKS) >= 5, NOTEBOOKS
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+# The default run executes the spectra, time-scale and four-robot notebooks (the paper's main
+# experiment); the ten-robot, adaptive, tune and sweep ones, whose features test_extensions.py,
+# test_tune.py and test_sweep.py check, with -m slow (each is a fresh process: ~30 s of compiles).
+DEFAULT = {"01_spectra", "02_time_scales", "03_four_robot"}
+
+
+@pytest.mark.parametrize("path", [p if p.stem in DEFAULT else pytest.param(p, marks=pytest.mark.slow) for p in NOTEBOOKS],
+                         ids=[p.stem for p in NOTEBOOKS])
 def test_notebook_runs(path, tmp_path):
     env = dict(os.environ)
     env["JAXSYNC_NOTEBOOK_FAST"] = "1"
