@@ -31,36 +31,9 @@ import sys
 import tempfile
 import time
 
-ROOT = pathlib.Path(__file__).resolve().parent.parent
+from benchmarks import workloads as W
 
-SCENARIO = """
-name = "pm-ring"
-[sim]
-dt = 0.01
-duration = {duration}
-integrator = "rk4"
-dtype = "float32"
-seed = 7
-log_every = 5
-[reference]
-q = ["sin(t)", "0.5*cos(2*t)"]
-[robot]
-model = "point-mass"
-count = 4
-params = {{ dof = 2, m = [1.0, 2.0] }}
-[graph]
-kind = "ring"
-[gains]
-k1 = 5.0
-k2 = 1.0
-lam = 2.0
-[initial]
-q_spread = [0.5, 0.5]
-qd_spread = [0.2, 0.2]
-[disturbance]
-amplitude = [0.05, 0.05]
-"""
-SWEEP = 'scenario = "pm.toml"\nseeds = {seeds}\nchunk = {chunk}\n[axes]\n"gains.k1" = [3.0, 4.5, 6.0]\n"gains.k2" = [0.5, 1.0]\n'
+ROOT = pathlib.Path(__file__).resolve().parent.parent
 
 
 def _free_port():
@@ -115,9 +88,7 @@ def main(argv=None):
     import jax
 
     tmp = pathlib.Path(tempfile.mkdtemp(prefix="jaxsync-multihost-bench-"))
-    (tmp / "pm.toml").write_text(SCENARIO.format(duration=args.duration))
-    f = tmp / "sweep.toml"
-    f.write_text(SWEEP.format(seeds=args.seeds, chunk=args.chunk))
+    f = W.write_pm_sweep(tmp, seeds=args.seeds, chunk=args.chunk, duration=args.duration)
     cache = tmp / "cache"
     job(f, tmp / "warm", "claims", 0.0, cache)  # fills the program and XLA caches: not counted
     load0 = os.getloadavg()

@@ -13,6 +13,8 @@ no states logged) so the figures measure the simulation, not the logs.
 """
 from __future__ import annotations
 
+import pathlib
+
 from jaxsync import scenario as S
 from jaxsync import sim
 
@@ -55,3 +57,48 @@ def build(name, B, T, dtype="float32", integrator="semi-implicit-euler", p=4, gr
 def robot_steps(sc, cfg):
     """Robot-steps one rollout performs: seeds × robots × steps."""
     return sc.seeds * sum(g.p for g in sc.network.groups) * cfg.steps
+
+
+# A small sweep workload: four 2-DOF point masses on a ring (masses 1 and 2 kg per axis), RK4,
+# float32, dt = 10 ms, a small sinusoidal disturbance — the sweep tests' and the multi-host
+# benchmark's network (our choices; compiles in ~1 s, so those measure the sweep machinery).
+PM_RING = """name = "pm-ring"
+description = "four point masses on a ring (sweep tests and benchmarks)"
+[sim]
+dt = 0.01
+duration = {duration}
+integrator = "rk4"
+dtype = "float32"
+seeds = 4
+seed = 7
+log_every = 5
+[reference]
+q = ["sin(t)", "0.5*cos(2*t)"]
+[robot]
+model = "point-mass"
+count = 4
+params = {{ dof = 2, m = [1.0, 2.0] }}
+[graph]
+kind = "ring"
+[gains]
+k1 = 5.0
+k2 = 1.0
+lam = 2.0
+[initial]
+q_spread = [0.5, 0.5]
+qd_spread = [0.2, 0.2]
+[disturbance]
+amplitude = [0.05, 0.05]
+"""
+PM_AXES = '"gains.k1" = [3.0, 4.5, 6.0]\n"gains.k2" = [0.5, 1.0]\n'  # 6 grid points
+
+
+def write_pm_sweep(folder, axes=PM_AXES, seeds=16, chunk=8, duration=20.0, extra=""):
+    """Write ``pm.toml`` (PM_RING, ``duration`` s) and ``sweep.toml`` over ``axes`` into ``folder``;
+    returns the sweep file's path.  ``extra``: more top-level lines of the sweep file."""
+    folder = pathlib.Path(folder)
+    (folder / "pm.toml").write_text(PM_RING.format(duration=duration))
+    f = folder / "sweep.toml"
+    f.write_text(f'scenario = "pm.toml"\nseeds = {seeds}\nchunk = {chunk}\n{extra}\n[axes]\n{axes}\n')
+    return f
+

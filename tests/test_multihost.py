@@ -19,6 +19,7 @@ import time
 import numpy as np
 import pytest
 
+from benchmarks import workloads as W
 from jaxsync import cli
 from jaxsync.cli import setup as cli_setup
 from jaxsync.errors import JaxsyncError
@@ -27,35 +28,6 @@ from jaxsync.sweep import claims, store
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 LEASE = 3.0  # seconds: short, so that a lost host's chunk is taken over within the test
 
-SCENARIO = """
-name = "pm-ring"
-[sim]
-dt = 0.01
-duration = 20.0
-integrator = "rk4"
-dtype = "float32"
-seeds = 4
-seed = 7
-log_every = 5
-[reference]
-q = ["sin(t)", "0.5*cos(2*t)"]
-[robot]
-model = "point-mass"
-count = 4
-params = { dof = 2, m = [1.0, 2.0] }
-[graph]
-kind = "ring"
-[gains]
-k1 = 5.0
-k2 = 1.0
-lam = 2.0
-[initial]
-q_spread = [0.5, 0.5]
-qd_spread = [0.2, 0.2]
-[disturbance]
-amplitude = [0.05, 0.05]
-"""
-SWEEP = 'scenario = "pm.toml"\nseeds = 16\nchunk = 8\n[axes]\n"gains.k1" = [3.0, 4.5, 6.0]\n"gains.k2" = [0.5, 1.0]\n'
 CHUNKS = 12
 
 
@@ -146,9 +118,7 @@ def _read_log(out, name):
 def job_sweep(tmp_path_factory):
     """The sweep file and its uninterrupted one-process run (results and chunk arrays)."""
     tmp = tmp_path_factory.mktemp("multihost")
-    (tmp / "pm.toml").write_text(SCENARIO)
-    f = tmp / "sweep.toml"
-    f.write_text(SWEEP)
+    f = W.write_pm_sweep(tmp)  # 6 grid points × 16 seeds in chunks of 8
     ref = tmp / "ref"
     res = subprocess.run(_cmd(f, ref, "--processes", "1"), env=_env(), capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]
@@ -220,7 +190,7 @@ def test_slurm_tasks_join_without_flags(job_sweep, tmp_path):
     """Two SLURM-like tasks (the SLURM_* variables jax.distributed's SlurmCluster reads), no job flags.
 
     Task 0 uses both cores of its 'node' through two pinned workers; task 1 computes in its process,
-    slowed so that task 0's workers, which start later, find chunks left.
+    slowed so that task 0, whose workers start later, finds chunks left.
     """
     f, ref_results, ref_chunks = job_sweep
     out = tmp_path / "out"
@@ -244,7 +214,10 @@ def test_slurm_tasks_join_without_flags(job_sweep, tmp_path):
     assert run["job"]["coordinator"] == f"localhost:{slurm['JAX_COORDINATOR_PORT']}"
     recs = store.read_compute_log(out)
     assert sorted(r["chunk"] for r in recs) == list(range(CHUNKS))
-    assert {r["process"] for r in recs} == {0, 1} and len({r["pid"] for r in recs}) == 3
+    assert {r["process"] for r in recs} == {0, 1}  # both tasks computed
+    # task 0 ran two workers (both cores of its 'node'); which of them got chunks is the machine's business
+    started = json.loads((out / store.LOG_DIR / "workers-0.json").read_text())
+    assert len(started["pids"]) == 2 and {r["pid"] for r in recs if r["process"] == 0} <= set(started["pids"])
     _assert_identical(ref_results, _results(out))
 
 

@@ -16,6 +16,7 @@ import jax
 import numpy as np
 import pytest
 
+from benchmarks import workloads as W
 import jaxsync
 from jaxsync import _program_cache, cli
 from jaxsync import scenario as S
@@ -27,34 +28,6 @@ from jaxsync.graphs import ring_spectrum
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 
-SCENARIO = """
-name = "pm-ring"
-[sim]
-dt = 0.01
-duration = {duration}
-integrator = "rk4"
-dtype = "float32"
-seeds = 4
-seed = 7
-log_every = 5
-[reference]
-q = ["sin(t)", "0.5*cos(2*t)"]
-[robot]
-model = "point-mass"
-count = 4
-params = {{ dof = 2, m = [1.0, 2.0] }}
-[graph]
-kind = "ring"
-[gains]
-k1 = 5.0
-k2 = 1.0
-lam = 2.0
-[initial]
-q_spread = [0.5, 0.5]
-qd_spread = [0.2, 0.2]
-[disturbance]
-amplitude = [0.05, 0.05]
-"""
 
 
 def _write(tmp, name, text):
@@ -64,8 +37,7 @@ def _write(tmp, name, text):
 
 
 def _sweep_file(tmp, axes, seeds=4, chunk=8, duration=3.0, extra=""):
-    _write(tmp, "pm.toml", SCENARIO.format(duration=duration))
-    return _write(tmp, "sweep.toml", f'scenario = "pm.toml"\nseeds = {seeds}\nchunk = {chunk}\n{extra}\n[axes]\n{axes}\n')
+    return W.write_pm_sweep(tmp, axes, seeds, chunk, duration, extra)
 
 
 # ----------------------------------------------------------------------------- sweep files
