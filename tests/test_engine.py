@@ -64,6 +64,25 @@ def test_per_rollout_gains_equal_one_run_per_gain(name):
         np.testing.assert_allclose(np.asarray(tr.q[0][r]), np.asarray(one.q[0][r]), rtol=tol, atol=tol)
 
 
+def test_per_rollout_weights_equal_one_run_per_graph():
+    """A sweep over edge weights batches W: row r with W·f_r (asymmetric f: a digraph) equals a run with that W."""
+    sc = _sc("four-robot", seeds=3, duration=0.5)
+    g0 = sc.network.groups[0]
+    W0 = np.asarray(g0.graph.W)  # (1, p, p)
+    Ws = [W0 * f for f in (np.full_like(W0, 0.5), np.triu(np.ones_like(W0[0]))[None] * 1.5 + 0.25, np.ones_like(W0))]
+    W = jnp.asarray(np.stack(Ws), sc.dtype)  # (B, 1, p, p)
+    graph_b = dataclasses.replace(g0.graph, W=W)
+    net_b = replace(sc.network, groups=(replace(g0, graph=graph_b),))
+    mask = jax.tree_util.tree_map(lambda _: False, sc.network)
+    mask = replace(mask, groups=(replace(mask.groups[0], graph=dataclasses.replace(mask.groups[0].graph, W=True)),))
+    tr = sim.rollout(net_b, sc.cfg, sc.x0, sc.dist, batched=mask)
+    for r, Wr in enumerate(Ws):
+        net = replace(sc.network, groups=(replace(g0, graph=dataclasses.replace(g0.graph, W=jnp.asarray(Wr, sc.dtype))),))
+        one = sim.rollout(net, sc.cfg, sc.x0, sc.dist)
+        np.testing.assert_allclose(np.asarray(tr.q[0][r]), np.asarray(one.q[0][r]), rtol=1e-12, atol=1e-12)
+    assert not np.allclose(np.asarray(tr.q[0][0]), np.asarray(tr.q[0][1]))  # the weights matter
+
+
 def test_unsupported_per_rollout_leaves_are_named():
     sc = _sc("delayed-pair", seeds=2, duration=0.5)
     mask = jax.tree_util.tree_map(lambda _: False, sc.network)
