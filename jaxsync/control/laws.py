@@ -64,8 +64,8 @@ def group_accel(group, t, c, q, qd, ref, ctrl, d, want_tau=False):
         if R.explicit(robots):
             qdd = R.law_accel(robots, q, qd, qr_d, qr_dd, f)
         else:
-            cv = R.coriolis(robots, q, qd, s)
-            qdd = qr_dd + jnp.stack(spd_solve_entries(R.mass(robots, q), [f[i] - cv[i] for i in range(n)]))
+            M, cv = R.mass_coriolis(robots, q, qd, s)
+            qdd = qr_dd + jnp.stack(spd_solve_entries(M, [f[i] - cv[i] for i in range(n)]))
         if want_tau:
             tau = R.torque(robots, q, qd, qr_d, qr_dd) + v
     elif law in ("pd", "velocity"):

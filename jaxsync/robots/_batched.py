@@ -74,6 +74,14 @@ def coriolis(robots, q, qd, v):
     return _vector(robots, "coriolis", "coriolis_entries", q, qd, v)
 
 
+def mass_coriolis(robots, q, qd, v):
+    """(M(q), C(q, q̇) v) as from ``mass`` and ``coriolis``; in one pass for robots that offer it
+    (``mass_coriolis_entries``: a scanned MJCF chain shares its frames between the two)."""
+    if joint_major(robots) and hasattr(robots, "mass_coriolis_entries"):
+        return robots.mass_coriolis_entries(q, qd, v)
+    return mass(robots, q), coriolis(robots, q, qd, v)
+
+
 def gravity(robots, q):
     return _vector(robots, "gravity", "gravity_entries", q)
 

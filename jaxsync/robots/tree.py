@@ -53,6 +53,8 @@ from jaxsync._tree import pytree_dataclass, replace, static_field
 from jaxsync.errors import JaxsyncError
 from jaxsync.robots.base import AbstractRobot
 
+import os as _os
+_EXP = set(_os.environ.get("JAXSYNC_TREE_EXP", "").split(","))
 MAX_DOF = 8  # the entry-wise solve (jaxsync._linalg.spd_solve_entries) unrolls at most this many joints
 
 # The arrays ``scaled`` multiplies: masses, rotational inertias and armature, as MJXRobot.scaled.
@@ -368,6 +370,9 @@ class TreeRobot(AbstractRobot):
     parent: tuple = static_field(default=())  # parent link, −1 for the world
     slide: tuple = static_field(default=())  # joint kind per link: True slide, False hinge
     massless: tuple = static_field(default=())  # links that carry no body (first joints of multi-joint bodies)
+    # M and C v of a serial chain (every link's parent the link before) as one lax.scan over its
+    # links instead of unrolled (see _chain_scan); chosen at build time by _scan_chain
+    scan: bool = static_field(default=False)
     # Per data field (order of _LEAVES), nested like the array: the structural constant an entry
     # is (exact zeros; ±1 in rotations) or None where the array's value is used.  Entries that are
     # structural are not read: gradients with respect to them are zero; ``scaled`` keeps them.
@@ -381,7 +386,8 @@ class TreeRobot(AbstractRobot):
     scan_stages = True
 
     @classmethod
-    def from_mjmodel(cls, m, dtype=jnp.float32, key="robot.file", armature=None, gravity=None, drop_damping=False, name="mjcf"):
+    def from_mjmodel(cls, m, dtype=jnp.float32, key="robot.file", armature=None, gravity=None, drop_damping=False, name="mjcf",
+                     scan=None):
         """Check a mujoco.MjModel (as MJXRobot does) and read its tree; returns one robot."""
         from jaxsync.robots.mjx import check_mjmodel
 
@@ -398,7 +404,10 @@ class TreeRobot(AbstractRobot):
         if why is not None:
             raise JaxsyncError(f"{key}: the tree backend cannot simulate this model: {why}; set robot.backend = 'mjx'")
         arrays, static = tree_arrays(m)
-        return cls(**{k: jnp.asarray(v, dtype) for k, v in arrays.items()}, **static, dof=int(m.nv), name=name)
+        scan = _scan_chain(static["parent"]) if scan is None else bool(scan)
+        if scan and tuple(static["parent"]) != tuple(range(-1, int(m.nv) - 1)):
+            raise ValueError("scan=True needs a serial chain (every link's parent the link before)")
+        return cls(**{k: jnp.asarray(v, dtype) for k, v in arrays.items()}, **static, scan=scan, dof=int(m.nv), name=name)
 
     @classmethod
     def from_file(cls, file, dtype=jnp.float32, key="robot.file", **kwargs):
@@ -495,19 +504,31 @@ class TreeRobot(AbstractRobot):
     def mass_entries(self, q):
         """M(q) by the composite-rigid-body algorithm in world coordinates (Featherstone ch. 6)."""
         n = self.dof
+        if "dummy" in _EXP:
+            return [[jnp.cos(q[i]) * 0.01 + 1.0 if i == j else jnp.sin(q[i]) * q[j] * 0.01 for j in range(n)] for i in range(n)]
+        if self.scan:
+            return self._chain_scan(q, None, None)[0]
         one = self._one(q)
+        if "in" in _EXP:
+            q = _once(list(q), one)
         R, p, S = self._frames(q, one)
         # Spatial inertia about the world origin (m, h = m c, I0), summed over each subtree.
         Ic = [None if body is None else _origin_inertia(*body) for body in self._bodies(R, p, one)]
+        if "oi" in _EXP:
+            Ic = _once(Ic, one)
         for k in reversed(range(n)):  # children are numbered after their parents
             par = self.parent[k]
             if par >= 0 and Ic[k] is not None:
                 Ic[par] = Ic[k] if Ic[par] is None else (
                     _add(Ic[par][0], Ic[k][0]), _vadd(Ic[par][1], Ic[k][1]), _vadd(Ic[par][2], Ic[k][2]))
+                if "ic" in _EXP:
+                    Ic[par] = _once(Ic[par], one)
         M = [[None] * n for _ in range(n)]
         for k in range(n):
             if Ic[k] is not None:
                 F = _inertia_apply(Ic[k], S[k])  # the force that moves subtree k along joint k
+                if "F" in _EXP:
+                    F = _once(F, one)
                 j = k
                 while j >= 0:  # M_jk = S_j · Ic_k S_k for j = k and every ancestor j of k
                     M[j][k] = M[k][j] = _mdot(S[j], F)
@@ -519,7 +540,13 @@ class TreeRobot(AbstractRobot):
     def coriolis_entries(self, q, qd, v):
         """C(q, q̇) v, Christoffel form: the symmetric bilinear recursive Newton-Euler (module docstring)."""
         n = self.dof
+        if "dummy" in _EXP:
+            return [qd[i] * v[i] * 0.01 for i in range(n)]
+        if self.scan:
+            return self._chain_scan(q, qd, v, want_m=False)[1]
         one = self._one(q)
+        if "in" in _EXP:
+            q, qd, v = _once((list(q), list(qd), list(v)), one)
         R, p, S = self._frames(q, one)
         bodies = self._bodies(R, p, one)
         Vw, Vv, acc = [None] * n, [None] * n, [None] * n
@@ -539,6 +566,113 @@ class TreeRobot(AbstractRobot):
                 f[par] = _madd(f[par], f[k])
         shape = self._shape(q)
         return _once([self._full(_mul(0.5, _mdot(S[k], f[k])), shape) for k in range(n)], one)
+
+    def mass_coriolis_entries(self, q, qd, v):
+        """(M(q), C(q, q̇) v) together: for a scanned chain one pass shares the frames."""
+        if self.scan:
+            return self._chain_scan(q, qd, v)
+        return self.mass_entries(q), self.coriolis_entries(q, qd, v)
+
+    # ------------------------------------------------------------------ serial chains: a scan over links
+
+    def _link_stack(self, name, comps):
+        """(n, len(comps), *param shape): the entries ``comps`` of data field ``name`` per link,
+        structural constants in place (so they are not read, as in the unrolled form)."""
+        shape = jnp.shape(self.link_mass[0])
+        out = []
+        for k in range(self.dof):
+            out.append(jnp.stack([self._full(self._entry(name, *c, k), shape) for c in comps]))
+        return jnp.stack(out)
+
+    def _chain_scan(self, q, qd, v, want_m=True):
+        """M(q) (if ``want_m``) and C(q, q̇) v (if q̇ is given) of a serial chain by one lax.scan over its links.
+
+        The same algorithms as the unrolled form (CRBA, bilinear RNE in world coordinates), one
+        link per iteration: the program holds one link's evaluation instead of ``dof``, which is
+        what XLA compiles.  The model's rotations enter as data (no folding of their 0/±1
+        entries), and the composite sums and force sums run as a second, reversed scan.
+        """
+        n, dt = self.dof, self.dtype
+        q = jnp.stack([q[k] for k in range(n)])
+        shape = self._shape(q)
+        want_c = qd is not None
+        full = lambda x: jnp.broadcast_to(x, shape)
+        hinge = jnp.asarray([0.0 if sl else 1.0 for sl in self.slide], dt)
+        xs = dict(
+            F=self._link_stack("rot", [(i, j) for i in range(3) for j in range(3)]),
+            t=self._link_stack("pos", [(i,) for i in range(3)]),
+            com=self._link_stack("com", [(i,) for i in range(3)]),
+            inertia=self._link_stack("inertia", [(i,) for i in range(6)]),
+            m=self._link_stack("link_mass", [()]),
+            hinge=hinge, q=q)
+        if want_c:
+            xs["qd"] = jnp.stack([qd[k] for k in range(n)])
+            xs["v"] = jnp.stack([v[k] for k in range(n)])
+        eye = [[full(jnp.asarray(float(i == j), dt)) for j in range(3)] for i in range(3)]
+        zero3 = [full(jnp.zeros((), dt)) for _ in range(3)]
+        carry0 = dict(R=eye, o=zero3)
+        if want_c:
+            carry0.update(Vw=(zero3, zero3), Vv=(zero3, zero3), acc=(zero3, zero3))
+
+        def link(carry, x):
+            one = x["q"] * 0.0 + 1.0
+            h = x["hinge"]
+            F = [[x["F"][3 * i + j] for j in range(3)] for i in range(3)]
+            Rp, op = carry["R"], carry["o"]
+            A = _matmul(Rp, F)
+            o = _vadd(op, _matvec(Rp, [x["t"][i] for i in range(3)]))
+            axis = [A[i][2] for i in range(3)]
+            c, s = _once(list(sincos(x["q"] * h)), one)  # a slide: (1, 0)
+            R = [[c * A[i][0] + s * A[i][1], c * A[i][1] - s * A[i][0], A[i][2]] for i in range(3)]
+            o = _vadd(o, _vscale((1.0 - h) * x["q"], axis))  # a slide moves the origin along its axis
+            S = (_vscale(h, axis), _vadd(_vscale(h, _cross(o, axis)), _vscale(1.0 - h, axis)))
+            R, o, S = _once((R, o, S), one)
+            cm = _vadd(o, _matvec(R, [x["com"][i] for i in range(3)]))
+            body = _once((x["m"][0], cm, _rotate_sym(R, [x["inertia"][i] for i in range(6)])), one)
+            out = dict(S=S)
+            new = dict(R=R, o=o)
+            if want_m:
+                out["Ic"] = _origin_inertia(*body)
+            if want_c:
+                qd_k, v_k = x["qd"], x["v"]
+                mix = _madd(_mscale(v_k, carry["Vw"]), _mscale(qd_k, carry["Vv"]))
+                acc = _madd(carry["acc"], _mcross(mix, S))
+                Vw = _madd(carry["Vw"], _mscale(qd_k, S))
+                Vv = _madd(carry["Vv"], _mscale(v_k, S))
+                Vw, Vv, acc = _once((Vw, Vv, acc), one)
+                new.update(Vw=Vw, Vv=Vv, acc=acc)
+                out["f"] = _body_force(body, Vw, Vv, acc)
+            return new, _once(out, one)
+
+        _, ys = jax.lax.scan(link, carry0, xs)
+
+        def back(carry, y):  # children first: the subtree sums of the composite inertia and the forces
+            carry = jax.tree_util.tree_map(jnp.add, carry, {k: y[k] for k in carry})
+            out = {}
+            if want_m:
+                Ic = carry["Ic"]
+                out["F"] = _inertia_apply((Ic[0], Ic[1], Ic[2]), y["S"])
+            if want_c:
+                out["cv"] = 0.5 * _mdot(y["S"], carry["f"])
+            return carry, out
+
+        acc0 = {}
+        if want_m:
+            acc0["Ic"] = jax.tree_util.tree_map(jnp.zeros_like, jax.tree_util.tree_map(lambda a: a[0], ys["Ic"]))
+        if want_c:
+            acc0["f"] = jax.tree_util.tree_map(jnp.zeros_like, jax.tree_util.tree_map(lambda a: a[0], ys["f"]))
+        _, zs = jax.lax.scan(back, acc0, ys, reverse=True)
+        M = cv = None
+        if want_m:
+            # (n, n, ...): S_j · F_k as six products of whole arrays (an XLA reduce here would be a library call)
+            Mf = _sum(*(a[:, None] * b[None, :] for a, b in zip(ys["S"][0] + ys["S"][1], zs["F"][0] + zs["F"][1])))
+            M = [[Mf[min(j, k), max(j, k)] for k in range(n)] for j in range(n)]
+            for k in range(n):
+                M[k][k] = _add(M[k][k], self._entry("armature", k))
+            M = [[self._full(x, shape) for x in row] for row in M]
+        if want_c:
+            cv = [zs["cv"][k] for k in range(n)]
+        return M, cv
 
     def gravity_entries(self, q):
         """g(q): gravity on the compensated weights plus joint springs (MuJoCo's bias − passive at rest)."""
@@ -585,6 +719,16 @@ class TreeRobot(AbstractRobot):
         """Masses, rotational inertias and armature multiplied by ``factor`` (as MJXRobot.scaled)."""
         f = jnp.asarray(factor, self.dtype)
         return replace(self, **{k: getattr(self, k) * f for k in _SCALED})
+
+
+SCAN_MIN_DOF = 4  # serial chains of at least this many joints are scanned over their links (measured)
+
+
+def _scan_chain(parent):
+    n = len(parent)
+    if "noscan" in _EXP:
+        return False
+    return n >= SCAN_MIN_DOF and tuple(parent) == tuple(range(-1, n - 1))
 
 
 def _origin_inertia(m, c, Icm):
