@@ -589,14 +589,15 @@ class TreeRobot(AbstractRobot):
 
         The same algorithms as the unrolled form (CRBA, bilinear RNE in world coordinates), one
         link per iteration: the program holds one link's evaluation instead of ``dof``, which is
-        what XLA compiles.  The model's rotations enter as data (no folding of their 0/±1
-        entries), and the composite sums and force sums run as a second, reversed scan.
+        what XLA compiles.  The model's rotations enter as data (their 0/±1 entries are not
+        folded), and the composite-inertia and force sums run as a second, reversed scan.  Each
+        layer of a link (sines; frame; body; velocities; outputs) is one stacked array, stored
+        once: one XLA kernel per layer and iteration, where separate slabs would each be one.
         """
         n, dt = self.dof, self.dtype
         q = jnp.stack([q[k] for k in range(n)])
         shape = self._shape(q)
         want_c = qd is not None
-        full = lambda x: jnp.broadcast_to(x, shape)
         hinge = jnp.asarray([0.0 if sl else 1.0 for sl in self.slide], dt)
         xs = dict(
             F=self._link_stack("rot", [(i, j) for i in range(3) for j in range(3)]),
@@ -608,70 +609,80 @@ class TreeRobot(AbstractRobot):
         if want_c:
             xs["qd"] = jnp.stack([qd[k] for k in range(n)])
             xs["v"] = jnp.stack([v[k] for k in range(n)])
-        eye = [[full(jnp.asarray(float(i == j), dt)) for j in range(3)] for i in range(3)]
-        zero3 = [full(jnp.zeros((), dt)) for _ in range(3)]
-        carry0 = dict(R=eye, o=zero3)
+        # carry: the parent's frame (R by rows, origin) and, for C v, its velocities and bilinear acceleration
+        carry0 = dict(frame=jnp.zeros((12,) + shape, dt).at[jnp.array([0, 4, 8])].set(1.0))
         if want_c:
-            carry0.update(Vw=(zero3, zero3), Vv=(zero3, zero3), acc=(zero3, zero3))
+            carry0["vel"] = jnp.zeros((18,) + shape, dt)
 
         def link(carry, x):
             one = x["q"] * 0.0 + 1.0
+            pack = lambda xs_: jnp.stack([jnp.broadcast_to(y, shape) for y in xs_]) / one  # one stored layer
             h = x["hinge"]
             F = [[x["F"][3 * i + j] for j in range(3)] for i in range(3)]
-            Rp, op = carry["R"], carry["o"]
+            fr = carry["frame"]
+            Rp, op = [[fr[3 * i + j] for j in range(3)] for i in range(3)], [fr[9 + i] for i in range(3)]
             A = _matmul(Rp, F)
             o = _vadd(op, _matvec(Rp, [x["t"][i] for i in range(3)]))
             axis = [A[i][2] for i in range(3)]
-            c, s = _once(list(sincos(x["q"] * h)), one)  # a slide: (1, 0)
+            cs = pack(sincos(x["q"] * h))  # a slide: (1, 0)
+            c, s = cs[0], cs[1]
             R = [[c * A[i][0] + s * A[i][1], c * A[i][1] - s * A[i][0], A[i][2]] for i in range(3)]
             o = _vadd(o, _vscale((1.0 - h) * x["q"], axis))  # a slide moves the origin along its axis
             S = (_vscale(h, axis), _vadd(_vscale(h, _cross(o, axis)), _vscale(1.0 - h, axis)))
-            R, o, S = _once((R, o, S), one)
+            frame = pack([R[i][j] for i in range(3) for j in range(3)] + o + S[0] + S[1])
+            R = [[frame[3 * i + j] for j in range(3)] for i in range(3)]
+            o = [frame[9 + i] for i in range(3)]
+            S = ([frame[12 + i] for i in range(3)], [frame[15 + i] for i in range(3)])
             cm = _vadd(o, _matvec(R, [x["com"][i] for i in range(3)]))
-            body = _once((x["m"][0], cm, _rotate_sym(R, [x["inertia"][i] for i in range(6)])), one)
-            out = dict(S=S)
-            new = dict(R=R, o=o)
+            bd = pack(cm + _rotate_sym(R, [x["inertia"][i] for i in range(6)]))
+            m = x["m"][0]
+            body = (m, [bd[i] for i in range(3)], [bd[3 + i] for i in range(6)])
+            new, outs = dict(frame=frame[:12]), [frame[12:]]
             if want_m:
-                out["Ic"] = _origin_inertia(*body)
+                mm, hh, I0 = _origin_inertia(*body)
+                outs.append(pack([mm] + hh + I0))
             if want_c:
-                qd_k, v_k = x["qd"], x["v"]
-                mix = _madd(_mscale(v_k, carry["Vw"]), _mscale(qd_k, carry["Vv"]))
-                acc = _madd(carry["acc"], _mcross(mix, S))
-                Vw = _madd(carry["Vw"], _mscale(qd_k, S))
-                Vv = _madd(carry["Vv"], _mscale(v_k, S))
-                Vw, Vv, acc = _once((Vw, Vv, acc), one)
-                new.update(Vw=Vw, Vv=Vv, acc=acc)
-                out["f"] = _body_force(body, Vw, Vv, acc)
-            return new, _once(out, one)
+                vel = carry["vel"]
+                Vw_p = ([vel[i] for i in range(3)], [vel[3 + i] for i in range(3)])
+                Vv_p = ([vel[6 + i] for i in range(3)], [vel[9 + i] for i in range(3)])
+                acc_p = ([vel[12 + i] for i in range(3)], [vel[15 + i] for i in range(3)])
+                mix = _madd(_mscale(x["v"], Vw_p), _mscale(x["qd"], Vv_p))
+                acc = _madd(acc_p, _mcross(mix, S))
+                Vw = _madd(Vw_p, _mscale(x["qd"], S))
+                Vv = _madd(Vv_p, _mscale(x["v"], S))
+                vel = pack(Vw[0] + Vw[1] + Vv[0] + Vv[1] + acc[0] + acc[1])
+                new["vel"] = vel
+                part = lambda a: ([vel[a + i] for i in range(3)], [vel[a + 3 + i] for i in range(3)])
+                f = _body_force(body, part(0), part(6), part(12))
+                outs.append(pack(f[0] + f[1]))
+            return new, jnp.concatenate(outs)
 
-        _, ys = jax.lax.scan(link, carry0, xs)
+        _, ys = jax.lax.scan(link, carry0, xs)  # (n, 6 [S] + 10 [Ic] + 6 [f], ...)
+        nm = 10 if want_m else 0
 
-        def back(carry, y):  # children first: the subtree sums of the composite inertia and the forces
-            carry = jax.tree_util.tree_map(jnp.add, carry, {k: y[k] for k in carry})
-            out = {}
+        def back(acc, y):  # children first: subtree sums of the composite inertias and the forces
+            acc = acc + y[6:]
+            S = ([y[i] for i in range(3)], [y[3 + i] for i in range(3)])
+            outs = []
             if want_m:
-                Ic = carry["Ic"]
-                out["F"] = _inertia_apply((Ic[0], Ic[1], Ic[2]), y["S"])
+                F = _inertia_apply((acc[0], [acc[1 + i] for i in range(3)], [acc[4 + i] for i in range(6)]), S)
+                outs += F[0] + F[1]
             if want_c:
-                out["cv"] = 0.5 * _mdot(y["S"], carry["f"])
-            return carry, out
+                f = ([acc[nm + i] for i in range(3)], [acc[nm + 3 + i] for i in range(3)])
+                outs.append(0.5 * _mdot(S, f))
+            return acc, jnp.stack(outs)
 
-        acc0 = {}
-        if want_m:
-            acc0["Ic"] = jax.tree_util.tree_map(jnp.zeros_like, jax.tree_util.tree_map(lambda a: a[0], ys["Ic"]))
-        if want_c:
-            acc0["f"] = jax.tree_util.tree_map(jnp.zeros_like, jax.tree_util.tree_map(lambda a: a[0], ys["f"]))
-        _, zs = jax.lax.scan(back, acc0, ys, reverse=True)
+        _, zs = jax.lax.scan(back, jnp.zeros((ys.shape[1] - 6,) + shape, dt), ys, reverse=True)
         M = cv = None
         if want_m:
-            # (n, n, ...): S_j · F_k as six products of whole arrays (an XLA reduce here would be a library call)
-            Mf = _sum(*(a[:, None] * b[None, :] for a, b in zip(ys["S"][0] + ys["S"][1], zs["F"][0] + zs["F"][1])))
+            # (n, n, ...): S_j · F_k as six products of whole arrays (an XLA reduce here is a library call)
+            Mf = _sum(*(ys[:, None, c] * zs[None, :, c] for c in range(6)))
             M = [[Mf[min(j, k), max(j, k)] for k in range(n)] for j in range(n)]
             for k in range(n):
                 M[k][k] = _add(M[k][k], self._entry("armature", k))
             M = [[self._full(x, shape) for x in row] for row in M]
         if want_c:
-            cv = [zs["cv"][k] for k in range(n)]
+            cv = [zs[k, -1] for k in range(n)]
         return M, cv
 
     def gravity_entries(self, q):
