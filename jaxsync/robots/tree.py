@@ -53,8 +53,6 @@ from jaxsync._tree import pytree_dataclass, replace, static_field
 from jaxsync.errors import JaxsyncError
 from jaxsync.robots.base import AbstractRobot
 
-import os as _os
-_EXP = set(_os.environ.get("JAXSYNC_TREE_EXP", "").split(","))
 MAX_DOF = 8  # the entry-wise solve (jaxsync._linalg.spd_solve_entries) unrolls at most this many joints
 
 # The arrays ``scaled`` multiplies: masses, rotational inertias and armature, as MJXRobot.scaled.
@@ -504,31 +502,21 @@ class TreeRobot(AbstractRobot):
     def mass_entries(self, q):
         """M(q) by the composite-rigid-body algorithm in world coordinates (Featherstone ch. 6)."""
         n = self.dof
-        if "dummy" in _EXP:
-            return [[jnp.cos(q[i]) * 0.01 + 1.0 if i == j else jnp.sin(q[i]) * q[j] * 0.01 for j in range(n)] for i in range(n)]
         if self.scan:
             return self._chain_scan(q, None, None)[0]
         one = self._one(q)
-        if "in" in _EXP:
-            q = _once(list(q), one)
         R, p, S = self._frames(q, one)
         # Spatial inertia about the world origin (m, h = m c, I0), summed over each subtree.
         Ic = [None if body is None else _origin_inertia(*body) for body in self._bodies(R, p, one)]
-        if "oi" in _EXP:
-            Ic = _once(Ic, one)
         for k in reversed(range(n)):  # children are numbered after their parents
             par = self.parent[k]
             if par >= 0 and Ic[k] is not None:
                 Ic[par] = Ic[k] if Ic[par] is None else (
                     _add(Ic[par][0], Ic[k][0]), _vadd(Ic[par][1], Ic[k][1]), _vadd(Ic[par][2], Ic[k][2]))
-                if "ic" in _EXP:
-                    Ic[par] = _once(Ic[par], one)
         M = [[None] * n for _ in range(n)]
         for k in range(n):
             if Ic[k] is not None:
                 F = _inertia_apply(Ic[k], S[k])  # the force that moves subtree k along joint k
-                if "F" in _EXP:
-                    F = _once(F, one)
                 j = k
                 while j >= 0:  # M_jk = S_j · Ic_k S_k for j = k and every ancestor j of k
                     M[j][k] = M[k][j] = _mdot(S[j], F)
@@ -540,13 +528,9 @@ class TreeRobot(AbstractRobot):
     def coriolis_entries(self, q, qd, v):
         """C(q, q̇) v, Christoffel form: the symmetric bilinear recursive Newton-Euler (module docstring)."""
         n = self.dof
-        if "dummy" in _EXP:
-            return [qd[i] * v[i] * 0.01 for i in range(n)]
         if self.scan:
             return self._chain_scan(q, qd, v, want_m=False)[1]
         one = self._one(q)
-        if "in" in _EXP:
-            q, qd, v = _once((list(q), list(qd), list(v)), one)
         R, p, S = self._frames(q, one)
         bodies = self._bodies(R, p, one)
         Vw, Vv, acc = [None] * n, [None] * n, [None] * n
@@ -591,8 +575,9 @@ class TreeRobot(AbstractRobot):
         link per iteration: the program holds one link's evaluation instead of ``dof``, which is
         what XLA compiles.  The model's rotations enter as data (their 0/±1 entries are not
         folded), and the composite-inertia and force sums run as a second, reversed scan.  Each
-        layer of a link (sines; frame; body; velocities; outputs) is one stacked array, stored
-        once: one XLA kernel per layer and iteration, where separate slabs would each be one.
+        layer of a link (sines; frame; motion subspace; body; velocities; outputs) is one stored
+        array (``_pack``): one XLA kernel per layer and iteration, where separate slabs would
+        each be one.
         """
         n, dt = self.dof, self.dtype
         q = jnp.stack([q[k] for k in range(n)])
@@ -609,80 +594,83 @@ class TreeRobot(AbstractRobot):
         if want_c:
             xs["qd"] = jnp.stack([qd[k] for k in range(n)])
             xs["v"] = jnp.stack([v[k] for k in range(n)])
-        # carry: the parent's frame (R by rows, origin) and, for C v, its velocities and bilinear acceleration
-        carry0 = dict(frame=jnp.zeros((12,) + shape, dt).at[jnp.array([0, 4, 8])].set(1.0))
+        ones, zeros = jnp.ones(shape, dt), jnp.zeros(shape, dt)
+        # carry: the parent's frame (R by rows, then the origin) and, for C v, its velocities
+        # V^w, V^v and bilinear acceleration (6 each)
+        carry0 = dict(frame=_pack([ones if i in (0, 4, 8) else zeros for i in range(12)], ones, shape))
         if want_c:
-            carry0["vel"] = jnp.zeros((18,) + shape, dt)
+            carry0["vel"] = _pack([zeros] * 18, ones, shape)
 
         def link(carry, x):
             one = x["q"] * 0.0 + 1.0
-            pack = lambda xs_: jnp.stack([jnp.broadcast_to(y, shape) for y in xs_]) / one  # one stored layer
+            pack = lambda xs_: _pack(xs_, one, shape)
             h = x["hinge"]
             F = [[x["F"][3 * i + j] for j in range(3)] for i in range(3)]
-            fr = carry["frame"]
-            Rp, op = [[fr[3 * i + j] for j in range(3)] for i in range(3)], [fr[9 + i] for i in range(3)]
+            fr = _unpack(carry["frame"], 12)
+            Rp, op = [fr[3 * i:3 * i + 3] for i in range(3)], fr[9:]
             A = _matmul(Rp, F)
             o = _vadd(op, _matvec(Rp, [x["t"][i] for i in range(3)]))
             axis = [A[i][2] for i in range(3)]
-            cs = pack(sincos(x["q"] * h))  # a slide: (1, 0)
-            c, s = cs[0], cs[1]
+            c, s = _unpack(pack(sincos(x["q"] * h)), 2)  # a slide: (1, 0)
             R = [[c * A[i][0] + s * A[i][1], c * A[i][1] - s * A[i][0], A[i][2]] for i in range(3)]
             o = _vadd(o, _vscale((1.0 - h) * x["q"], axis))  # a slide moves the origin along its axis
-            S = (_vscale(h, axis), _vadd(_vscale(h, _cross(o, axis)), _vscale(1.0 - h, axis)))
-            frame = pack([R[i][j] for i in range(3) for j in range(3)] + o + S[0] + S[1])
-            R = [[frame[3 * i + j] for j in range(3)] for i in range(3)]
-            o = [frame[9 + i] for i in range(3)]
-            S = ([frame[12 + i] for i in range(3)], [frame[15 + i] for i in range(3)])
+            frame = pack([R[i][j] for i in range(3) for j in range(3)] + o)
+            fr = _unpack(frame, 12)
+            R, o = [fr[3 * i:3 * i + 3] for i in range(3)], fr[9:]
+            axis = [R[i][2] for i in range(3)]
+            Sp = pack(_vscale(h, axis) + _vadd(_vscale(h, _cross(o, axis)), _vscale(1.0 - h, axis)))
+            Sl = _unpack(Sp, 6)
+            S = (Sl[:3], Sl[3:])
             cm = _vadd(o, _matvec(R, [x["com"][i] for i in range(3)]))
-            bd = pack(cm + _rotate_sym(R, [x["inertia"][i] for i in range(6)]))
-            m = x["m"][0]
-            body = (m, [bd[i] for i in range(3)], [bd[3 + i] for i in range(6)])
-            new, outs = dict(frame=frame[:12]), [frame[12:]]
+            bd = _unpack(pack(cm + _rotate_sym(R, [x["inertia"][i] for i in range(6)])), 9)
+            body = (x["m"][0], bd[:3], bd[3:])
+            new, outs = dict(frame=frame), dict(S=Sp)
             if want_m:
                 mm, hh, I0 = _origin_inertia(*body)
-                outs.append(pack([mm] + hh + I0))
+                outs["Ic"] = pack([mm] + hh + I0)
             if want_c:
-                vel = carry["vel"]
-                Vw_p = ([vel[i] for i in range(3)], [vel[3 + i] for i in range(3)])
-                Vv_p = ([vel[6 + i] for i in range(3)], [vel[9 + i] for i in range(3)])
-                acc_p = ([vel[12 + i] for i in range(3)], [vel[15 + i] for i in range(3)])
+                vel = _unpack(carry["vel"], 18)
+                part = lambda a: (vel[a:a + 3], vel[a + 3:a + 6])
+                Vw_p, Vv_p, acc_p = part(0), part(6), part(12)
                 mix = _madd(_mscale(x["v"], Vw_p), _mscale(x["qd"], Vv_p))
                 acc = _madd(acc_p, _mcross(mix, S))
                 Vw = _madd(Vw_p, _mscale(x["qd"], S))
                 Vv = _madd(Vv_p, _mscale(x["v"], S))
-                vel = pack(Vw[0] + Vw[1] + Vv[0] + Vv[1] + acc[0] + acc[1])
-                new["vel"] = vel
-                part = lambda a: ([vel[a + i] for i in range(3)], [vel[a + 3 + i] for i in range(3)])
+                new["vel"] = pack(Vw[0] + Vw[1] + Vv[0] + Vv[1] + acc[0] + acc[1])
+                vel = _unpack(new["vel"], 18)
                 f = _body_force(body, part(0), part(6), part(12))
-                outs.append(pack(f[0] + f[1]))
-            return new, jnp.concatenate(outs)
+                outs["f"] = pack(f[0] + f[1])
+            return new, outs
 
-        _, ys = jax.lax.scan(link, carry0, xs)  # (n, 6 [S] + 10 [Ic] + 6 [f], ...)
-        nm = 10 if want_m else 0
+        _, ys = jax.lax.scan(link, carry0, xs)
 
         def back(acc, y):  # children first: subtree sums of the composite inertias and the forces
-            acc = acc + y[6:]
-            S = ([y[i] for i in range(3)], [y[3 + i] for i in range(3)])
-            outs = []
+            acc = jax.tree_util.tree_map(jnp.add, acc, {k: y[k] for k in acc})
+            Sl = _unpack(y["S"], 6)
+            S = (Sl[:3], Sl[3:])
+            outs = {}
             if want_m:
-                F = _inertia_apply((acc[0], [acc[1 + i] for i in range(3)], [acc[4 + i] for i in range(6)]), S)
-                outs += F[0] + F[1]
+                Ic = _unpack(acc["Ic"], 10)
+                F = _inertia_apply((Ic[0], Ic[1:4], Ic[4:]), S)
+                outs["F"] = _pack(F[0] + F[1], None, shape)
             if want_c:
-                f = ([acc[nm + i] for i in range(3)], [acc[nm + 3 + i] for i in range(3)])
-                outs.append(0.5 * _mdot(S, f))
-            return acc, jnp.stack(outs)
+                f = _unpack(acc["f"], 6)
+                outs["cv"] = 0.5 * _mdot(S, (f[:3], f[3:]))
+            return acc, outs
 
-        _, zs = jax.lax.scan(back, jnp.zeros((ys.shape[1] - 6,) + shape, dt), ys, reverse=True)
+        acc0 = {k: jnp.zeros_like(ys[k][0]) for k in ("Ic", "f") if k in ys}
+        _, zs = jax.lax.scan(back, acc0, ys, reverse=True)
         M = cv = None
         if want_m:
             # (n, n, ...): S_j · F_k as six products of whole arrays (an XLA reduce here is a library call)
-            Mf = _sum(*(ys[:, None, c] * zs[None, :, c] for c in range(6)))
+            S_all, F_all = _unpack(ys["S"], 6, lead=1), _unpack(zs["F"], 6, lead=1)
+            Mf = _sum(*(a[:, None] * b[None, :] for a, b in zip(S_all, F_all)))
             M = [[Mf[min(j, k), max(j, k)] for k in range(n)] for j in range(n)]
             for k in range(n):
                 M[k][k] = _add(M[k][k], self._entry("armature", k))
             M = [[self._full(x, shape) for x in row] for row in M]
         if want_c:
-            cv = [zs[k, -1] for k in range(n)]
+            cv = [zs["cv"][k] for k in range(n)]
         return M, cv
 
     def gravity_entries(self, q):
@@ -732,13 +720,26 @@ class TreeRobot(AbstractRobot):
         return replace(self, **{k: getattr(self, k) * f for k in _SCALED})
 
 
+def _pack(xs, one, shape):
+    """Slabs ``xs`` as one array (len(xs), *shape), divided by ``one`` (stored once, see ``_once``;
+    None: not divided).  Measured (benchmarks/README.md): stacked slab by slab, which XLA:CPU
+    emits as one kernel per slab and a copy; grouping them into fused concatenates of up to 8
+    (its limit) cut kernels 5x but ran 2x slower (a fused concatenate branches per element)."""
+    a = jnp.stack([jnp.broadcast_to(x, shape) for x in xs])
+    return a if one is None else a / one
+
+
+def _unpack(a, k, lead=0):
+    """The first ``k`` slabs of a packed array (after ``lead`` leading axes, e.g. a scan's)."""
+    idx = (slice(None),) * lead
+    return [a[idx + (i,)] for i in range(k)]
+
+
 SCAN_MIN_DOF = 4  # serial chains of at least this many joints are scanned over their links (measured)
 
 
 def _scan_chain(parent):
     n = len(parent)
-    if "noscan" in _EXP:
-        return False
     return n >= SCAN_MIN_DOF and tuple(parent) == tuple(range(-1, n - 1))
 
 
