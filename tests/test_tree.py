@@ -142,14 +142,17 @@ _mjx_terms = jax.jit(jax.vmap(lambda r, q, qd, v: dict(M=r.mass(q), Cv=r.corioli
 _cache = {}
 
 
-def tree_case(name):
-    """(MjModel, TreeRobot, states, tree terms) per model, once per session."""
-    if name not in _cache:
+def tree_case(name, scan=None):
+    """(MjModel, TreeRobot, states, tree terms) per model, once per session.
+
+    ``scan``: None for the backend's own choice (a scanned chain for the Panda, unrolled for the
+    others), True / False to force the scan over links (serial chains only) or the unrolled form."""
+    if (name, scan) not in _cache:
         m = mjmodel(name)
-        robot = TreeRobot.from_mjmodel(m, jnp.float64)
+        robot = TreeRobot.from_mjmodel(m, jnp.float64, scan=scan)
         x = states(m.nv, seed=len(name))
-        _cache[name] = (m, robot, x, jax.tree_util.tree_map(np.asarray, _tree_terms(robot, *x)))
-    return _cache[name]
+        _cache[name, scan] = (m, robot, x, jax.tree_util.tree_map(np.asarray, _tree_terms(robot, *x)))
+    return _cache[name, scan]
 
 
 def c_engine(m, q, qd):
@@ -193,6 +196,25 @@ def test_matches_mjx(name):
         close(t[k], ref[k], TOL_MJX, f"{name} {k} vs MJX")
 
 
+# Serial chains: the backend scans the Panda's links; forced here on every chain (slide joints,
+# tilted axes, reference positions included) and forced off on the Panda.
+CHAINS = ("two_link.xml", "cart_double_pendulum.xml", "panda.xml", "chain", "chain-nospring")
+
+
+@pytest.mark.parametrize("name", CHAINS)
+def test_scanned_and_unrolled_chains_match_mujoco_c_and_each_other(name):
+    assert tree_case("panda.xml")[1].scan and not tree_case("chain")[1].scan  # the backend's own choice
+    m, _, (q, qd, _), t_scan = tree_case(name, True)
+    _, _, _, t_unrolled = tree_case(name, False)
+    ref = c_engine(m, np.asarray(q), np.asarray(qd))
+    close(t_scan["M"], ref["M"], TOL_MUJOCO, f"{name} scanned M vs mj_fullM")
+    close(t_scan["Cqd"], ref["bias"] - ref["bias0"], TOL_MUJOCO, f"{name} scanned C(q,qd)qd vs MuJoCo's bias")
+    for k in ("M", "Cv", "Cmat", "Mdot", "C_ref"):
+        close(t_scan[k], t_unrolled[k], TOL_IDENTITY, f"{name} {k}: scanned vs unrolled")
+    with pytest.raises(ValueError, match="serial chain"):
+        TreeRobot.from_mjmodel(mjmodel("branched"), jnp.float64, scan=True)
+
+
 # ----------------------------------------------------------------------------- identities
 
 
@@ -229,6 +251,10 @@ def test_batched_entries_equal_the_per_robot_methods(name):
         return (jnp.stack([jnp.stack(r) for r in slabs.mass_entries(q)]), jnp.stack(slabs.coriolis_entries(q, qd, v)),
                 jnp.stack(slabs.gravity_entries(q)))
 
+    def together(slabs, q, qd, v):  # the engine's call for the law (one pass for a scanned chain)
+        M, cv = _batched.mass_coriolis(slabs, q, qd, v)
+        return jnp.stack([jnp.stack(r) for r in M]), jnp.stack(cv)
+
     def per_robot(group, q, qd, v):
         one = lambda r, a, b, c: (r.mass(a), r.coriolis(a, b, c), r.gravity(a))
         over_seeds = jax.vmap(one, in_axes=(None, 1, 1, 1), out_axes=-1)
@@ -240,6 +266,8 @@ def test_batched_entries_equal_the_per_robot_methods(name):
     for a, b, what in zip(got, want, ("M", "C v", "g")):
         assert a.shape == b.shape, (what, a.shape, b.shape)
         close(a, b, TOL_BATCHED, f"{name} batched {what}")
+    for a, b, what in zip(compiled(together, slabs, q, qd, v), got, ("M", "C v")):
+        close(a, b, TOL_BATCHED, f"{name} mass_coriolis {what}")
 
 
 def test_scaled_scales_mass_and_coriolis():
@@ -253,10 +281,10 @@ def test_scaled_scales_mass_and_coriolis():
 # ----------------------------------------------------------------------------- derivatives
 
 
-@pytest.mark.parametrize("name", ("panda.xml", "branched", "chain"))
-def test_derivatives_match_finite_differences(name):
+@pytest.mark.parametrize("name, scan", (("panda.xml", None), ("branched", None), ("chain", None), ("chain", True)))
+def test_derivatives_match_finite_differences(name, scan):
     """JVP in q and in the inertial and kinematic parameters vs central differences; VJP vs JVP."""
-    _, robot, (q, qd, v), _ = tree_case(name)
+    _, robot, (q, qd, v), _ = tree_case(name, scan)
     jit = lambda f: jax.jit(f, compiler_options=XLA_CPU_OPTIONS)
     q0, qd0, v0 = q[0], qd[0], v[0]
     dq = jax.random.normal(jax.random.PRNGKey(3), q0.shape, jnp.float64)
