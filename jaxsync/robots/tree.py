@@ -37,6 +37,14 @@ are exact zeros (and ±1 in rotations), folded at trace time.  Spatial quantitie
 of slabs over the static tree, unrolled at trace time: one sincos per hinge, no stacking or
 matmul.  Two XLA:CPU-specific choices, measured in benchmarks/README.md: intermediate layers are
 stored once (``_once``), and the class asks the engine to run RK4's stages as one scan.
+
+**Serial chains** of ``SCAN_MIN_DOF`` joints or more (the Panda) evaluate M and C v instead by
+one ``lax.scan`` over their links (``_chain_scan``: the same algorithms, one link per iteration,
+the model's data stacked per link; the subtree sums as a reversed scan), and both in one pass
+when the engine asks for both (``mass_coriolis_entries``: the law's M and C(q, q̇) s).  XLA then
+compiles one link instead of seven: the Panda ring's cold compile is 2–3× shorter and its run
+faster, though the model's 0/±1 rotation entries are no longer folded (benchmarks/README.md).
+Smaller chains and branched trees stay unrolled; g(q) and V(q) are unrolled for every model.
 """
 from __future__ import annotations
 
