@@ -743,7 +743,7 @@ def _unpack(a, k, lead=0):
     return [a[idx + (i,)] for i in range(k)]
 
 
-SCAN_MIN_DOF = 4  # serial chains of at least this many joints are scanned over their links (measured)
+SCAN_MIN_DOF = 6  # serial chains of at least this many joints are scanned over their links (benchmarks/README.md)
 
 
 def _scan_chain(parent):
