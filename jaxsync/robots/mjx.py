@@ -47,10 +47,25 @@ from jaxsync.errors import JaxsyncError
 from jaxsync.robots import tree
 from jaxsync.robots.base import AbstractRobot
 
-# mujoco.mjx prints "Failed to import warp" to stdout when the optional warp backend is absent;
-# keep the `jaxsync` command's output clean.
-with contextlib.redirect_stdout(io.StringIO()):
-    from mujoco import mjx
+
+
+class _LazyMJX:
+    """``mujoco.mjx``, imported on first use: ~0.8 s of imports (trimesh, scipy) that the tree
+    backend, which only reads the MjModel, never needs."""
+
+    _module = None
+
+    def __getattr__(self, name):
+        if _LazyMJX._module is None:
+            # mujoco.mjx prints "Failed to import warp" to stdout when the optional warp backend
+            # is absent; keep the `jaxsync` command's output clean.
+            with contextlib.redirect_stdout(io.StringIO()):
+                from mujoco import mjx as module
+            _LazyMJX._module = module
+        return getattr(_LazyMJX._module, name)
+
+
+mjx = _LazyMJX()
 
 # Compiler options for TOP-LEVEL jits of MJX programs (jax.jit(f, compiler_options=...) or
 # .lower(...).compile(compiler_options=...); JAX refuses them on nested jits).  XLA:CPU's newer

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import importlib
 import inspect
 import math
@@ -257,24 +258,39 @@ def seed_keys(seed, seeds, offset=0):
 
 
 def sample(network, inits, dists, seeds, seed, dtype, offset=0):
-    """Initial states and disturbances of seeds offset … offset + seeds − 1."""
-    keys = seed_keys(seed, seeds, offset)
+    """Initial states and disturbances of seeds offset … offset + seeds − 1.
+
+    The random draws are one compiled program (``_draws``), not op by op: eager JAX compiles
+    every operation of a new shape (~1 s of a scenario's build).  Centre + draw × spread stays op
+    by op: fused into one program, XLA:CPU may contract it to a fused multiply-add (other bits).
+    """
     q_des0 = np.asarray(network.reference.position(jnp.asarray(0.0, dtype)), np.float64)
+    groups = tuple((g.p, g.dof) for g in network.groups)
+    bounds = tuple(None if d is None else (float(d[1]), float(d[2])) for d in dists)
+    draws = _draws(offset, seed=seed, groups=groups, bounds=bounds, seeds=seeds, dtype=jnp.dtype(dtype))
     qs, qds, ds = [], [], []
-    for g, (group, init, dist) in enumerate(zip(network.groups, inits, dists)):
-        p, n = group.p, group.dof
-        kq, kv, ka, kb = (jax.vmap(lambda k: jax.random.fold_in(k, 4 * g + j))(keys) for j in range(4))
+    for (p, n), init, dist, (uq, uv, om, ph) in zip(groups, inits, dists, draws):
         q_center = np.broadcast_to(q_des0, (p, n)) if init["q"] is None else init["q"]
         qd_center = np.zeros((p, n)) if init["qd"] is None else init["qd"]
-        uq = jax.vmap(lambda k: jax.random.uniform(k, (p, n), dtype, -1.0, 1.0))(kq)
-        uv = jax.vmap(lambda k: jax.random.uniform(k, (p, n), dtype, -1.0, 1.0))(kv)
         qs.append(jnp.asarray(q_center, dtype) + uq * jnp.asarray(init["q_spread"], dtype))
         qds.append(jnp.asarray(qd_center, dtype) + uv * jnp.asarray(init["qd_spread"], dtype))
         if dist is None:
             ds.append(None)
         else:
-            amp, wmin, wmax = dist
-            om = jax.vmap(lambda k: jax.random.uniform(k, (p, n), dtype, wmin, wmax))(ka)
-            ph = jax.vmap(lambda k: jax.random.uniform(k, (p, n), dtype, 0.0, 2 * math.pi))(kb)
-            ds.append(Disturbance(amp=jnp.broadcast_to(jnp.asarray(amp, dtype), (seeds, p, n)), omega=om, phase=ph))
+            ds.append(Disturbance(amp=jnp.broadcast_to(jnp.asarray(dist[0], dtype), (seeds, p, n)), omega=om, phase=ph))
     return State(q=tuple(qs), qd=tuple(qds)), (tuple(ds) if any(x is not None for x in ds) else None)
+
+
+@functools.partial(jax.jit, static_argnames=("seed", "groups", "bounds", "seeds", "dtype"))
+def _draws(offset, seed, groups, bounds, seeds, dtype):
+    """Per group: the uniform draws of q, q̇ in [−1, 1] and of the disturbance's ω, phase (or None)."""
+    base = jax.random.PRNGKey(seed)  # as seed_keys, with the offset traced (a sweep's chunks share the program)
+    keys = jax.vmap(lambda k: jax.random.fold_in(base, k))(jnp.arange(seeds) + offset)
+    out = []
+    for g, ((p, n), bound) in enumerate(zip(groups, bounds)):
+        kq, kv, ka, kb = (jax.vmap(lambda k: jax.random.fold_in(k, 4 * g + j))(keys) for j in range(4))
+        draw = lambda ks, lo, hi: jax.vmap(lambda k: jax.random.uniform(k, (p, n), dtype, lo, hi))(ks)
+        uq, uv = draw(kq, -1.0, 1.0), draw(kv, -1.0, 1.0)
+        om, ph = (None, None) if bound is None else (draw(ka, *bound), draw(kb, 0.0, 2 * math.pi))
+        out.append((uq, uv, om, ph))
+    return out
