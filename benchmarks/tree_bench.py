@@ -3,8 +3,9 @@
     python -m benchmarks.tree_bench [--quick] [--repeats N] [--out benchmarks/results/tree-cpu.json]
 
 Rows (every jaxsync figure: ``sim.rollout_fn`` jitted, lowered and compiled — timed as the
-compile —, one warm run, then the median of ``--repeats`` runs blocked on the outputs;
-throughput = seeds × robots × steps / run time, "robot-steps/s"):
+compile —, one warm run, then the median of ``--repeats`` runs blocked on the outputs, the runs
+of the rows compared in one ratio interleaved; throughput = seeds × robots × steps / run time,
+"robot-steps/s"):
 
 * **cart twin**: ``four-robot-mjx`` through the tree backend vs the closed-form ``four-robot``,
   the same network (benchmarks/workloads.py: dt = 2 ms, float64 as the scenario, no logs),
@@ -46,25 +47,38 @@ def _load():
     return os.getloadavg()[0] if hasattr(os, "getloadavg") else None
 
 
-def time_rollout(sc, cfg, repeats, options=None):
-    """compile_s, run_s (median), robot-steps/s of one batched rollout, blocked on its outputs."""
+def time_rollouts(cases, repeats):
+    """Per case (sc, cfg, compiler options): compile_s, run_s (median), robot-steps/s of one batched
+    rollout, blocked on its outputs.  The cases' runs are interleaved (round r runs every case
+    once), so that a change of the machine's load during the section slows all of them alike and
+    their ratios stay meaningful."""
     import jax
 
     from jaxsync import sim
 
-    args = (sc.network, cfg, sc.x0, sc.dist)
-    t0 = time.perf_counter()
-    compiled = jax.jit(sim.rollout_fn).lower(*args).compile(compiler_options=dict(options or {}))
-    compile_s = time.perf_counter() - t0
-    jax.block_until_ready(compiled(*args))
-    walls = []
-    for _ in range(repeats):
+    preps = []
+    for sc, cfg, options in cases:
+        args = (sc.network, cfg, sc.x0, sc.dist)
         t0 = time.perf_counter()
+        compiled = jax.jit(sim.rollout_fn).lower(*args).compile(compiler_options=dict(options or {}))
+        compile_s = time.perf_counter() - t0
         jax.block_until_ready(compiled(*args))
-        walls.append(time.perf_counter() - t0)
-    run_s = statistics.median(walls)
-    steps = sc.seeds * sum(g.p for g in sc.network.groups) * cfg.steps
-    return dict(compile_s=compile_s, run_s=run_s, run_s_all=walls, robot_steps=steps, robot_steps_per_s=steps / run_s)
+        preps.append((compiled, args, sc.seeds * sum(g.p for g in sc.network.groups) * cfg.steps, compile_s, []))
+    for _ in range(repeats):
+        for compiled, args, _, _, walls in preps:
+            t0 = time.perf_counter()
+            jax.block_until_ready(compiled(*args))
+            walls.append(time.perf_counter() - t0)
+    out = []
+    for _, _, steps, compile_s, walls in preps:
+        run_s = statistics.median(walls)
+        out.append(dict(compile_s=compile_s, run_s=run_s, run_s_all=walls, robot_steps=steps, robot_steps_per_s=steps / run_s))
+    return out
+
+
+def time_rollout(sc, cfg, repeats, options=None):
+    """time_rollouts of one case."""
+    return time_rollouts([(sc, cfg, options)], repeats)[0]
 
 
 def _row(label, rec):
@@ -79,10 +93,11 @@ def cart_section(batches, T_of, repeats):
     for B in batches:
         for integ in ("semi-implicit-euler", "rk4"):
             T = T_of(B)
-            sc, cfg = W.build("four-robot", B, T, "float64", integ)
-            closed = _row(f"four-robot closed form B={B} {integ}", time_rollout(sc, cfg, repeats))
-            sc, cfg = W.build("four-robot-mjx", B, T, "float64", integ, backend="tree")
-            tree = _row(f"four-robot-mjx tree B={B} {integ}", time_rollout(sc, cfg, repeats, MJCF_OPTIONS))
+            sc_c, cfg_c = W.build("four-robot", B, T, "float64", integ)
+            sc_t, cfg_t = W.build("four-robot-mjx", B, T, "float64", integ, backend="tree")
+            closed, tree = time_rollouts([(sc_c, cfg_c, None), (sc_t, cfg_t, MJCF_OPTIONS)], repeats)
+            _row(f"four-robot closed form B={B} {integ}", closed)
+            _row(f"four-robot-mjx tree B={B} {integ}", tree)
             key = f"B={B} {integ}"
             ratios[key] = closed["robot_steps_per_s"] / tree["robot_steps_per_s"]
             _log(f"    closed / tree = {ratios[key]:.2f}")
@@ -109,12 +124,10 @@ def panda_section(B, T, T_mjx, T_loop, repeats):
     from benchmarks.baselines import mujoco_rollout
 
     rows = {}
-    for integ in ("rk4", "semi-implicit-euler"):
-        sc, cfg = _panda(B, T, integ, "tree")
-        rows[f"tree {integ}"] = _row(f"four-arm-mjx tree B={B} {integ}", time_rollout(sc, cfg, repeats, MJCF_OPTIONS))
-    for integ in ("rk4", "semi-implicit-euler"):
-        sc, cfg = _panda(B, T_mjx, integ, "mjx")
-        rows[f"mjx {integ}"] = _row(f"four-arm-mjx MJX B={B} {integ}", time_rollout(sc, cfg, max(1, repeats - 1), MJCF_OPTIONS))
+    keys = [(backend, integ) for backend in ("tree", "mjx") for integ in ("rk4", "semi-implicit-euler")]
+    cases = [(*_panda(B, T if backend == "tree" else T_mjx, integ, backend), MJCF_OPTIONS) for backend, integ in keys]
+    for (backend, integ), rec in zip(keys, time_rollouts(cases, repeats)):
+        rows[f"{backend} {integ}"] = _row(f"four-arm-mjx {'MJX' if backend == 'mjx' else backend} B={B} {integ}", rec)
     sc, cfg = _panda(1, T_loop, "semi-implicit-euler", "tree")
     armature = sc.spec["robot"].get("params", {}).get("armature")
     _, _, wall = mujoco_rollout(sc, 0, T_loop, "panda.xml", armature=armature)
