@@ -585,7 +585,8 @@ class TreeRobot(AbstractRobot):
         folded), and the composite-inertia and force sums run as a second, reversed scan.  Each
         layer of a link (sines; frame; motion subspace; body; velocities; outputs) is stored once
         as one stacked array (``_pack``): the scans then carry and emit a few arrays instead of
-        ~50 slabs, which XLA:CPU copies and slices one by one (measured 1.6x the run time).
+        ~50 slabs, which XLA:CPU copies and slices one by one (measured: 103 → 61 ms per 100 Panda
+        ring steps, B = 64).
         """
         n, dt = self.dof, self.dtype
         q = jnp.stack([q[k] for k in range(n)])
