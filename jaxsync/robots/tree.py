@@ -37,6 +37,14 @@ are exact zeros (and ±1 in rotations), folded at trace time.  Spatial quantitie
 of slabs over the static tree, unrolled at trace time: one sincos per hinge, no stacking or
 matmul.  Two XLA:CPU-specific choices, measured in benchmarks/README.md: intermediate layers are
 stored once (``_once``), and the class asks the engine to run RK4's stages as one scan.
+
+**Serial chains** of ``SCAN_MIN_DOF`` joints or more (the Panda) evaluate M and C v instead by
+one ``lax.scan`` over their links (``_chain_scan``: the same algorithms, one link per iteration,
+the model's data stacked per link; the subtree sums as a reversed scan), and both in one pass
+when the engine asks for both (``mass_coriolis_entries``: the law's M and C(q, q̇) s).  XLA then
+compiles one link instead of seven: the Panda ring's cold compile is 2–3× shorter and its run
+faster, though the model's 0/±1 rotation entries are no longer folded (benchmarks/README.md).
+Smaller chains and branched trees stay unrolled; g(q) and V(q) are unrolled for every model.
 """
 from __future__ import annotations
 
@@ -368,6 +376,9 @@ class TreeRobot(AbstractRobot):
     parent: tuple = static_field(default=())  # parent link, −1 for the world
     slide: tuple = static_field(default=())  # joint kind per link: True slide, False hinge
     massless: tuple = static_field(default=())  # links that carry no body (first joints of multi-joint bodies)
+    # M and C v of a serial chain (every link's parent the link before) as one lax.scan over its
+    # links instead of unrolled (see _chain_scan); chosen at build time by _scan_chain
+    scan: bool = static_field(default=False)
     # Per data field (order of _LEAVES), nested like the array: the structural constant an entry
     # is (exact zeros; ±1 in rotations) or None where the array's value is used.  Entries that are
     # structural are not read: gradients with respect to them are zero; ``scaled`` keeps them.
@@ -381,7 +392,8 @@ class TreeRobot(AbstractRobot):
     scan_stages = True
 
     @classmethod
-    def from_mjmodel(cls, m, dtype=jnp.float32, key="robot.file", armature=None, gravity=None, drop_damping=False, name="mjcf"):
+    def from_mjmodel(cls, m, dtype=jnp.float32, key="robot.file", armature=None, gravity=None, drop_damping=False, name="mjcf",
+                     scan=None):
         """Check a mujoco.MjModel (as MJXRobot does) and read its tree; returns one robot."""
         from jaxsync.robots.mjx import check_mjmodel
 
@@ -398,7 +410,10 @@ class TreeRobot(AbstractRobot):
         if why is not None:
             raise JaxsyncError(f"{key}: the tree backend cannot simulate this model: {why}; set robot.backend = 'mjx'")
         arrays, static = tree_arrays(m)
-        return cls(**{k: jnp.asarray(v, dtype) for k, v in arrays.items()}, **static, dof=int(m.nv), name=name)
+        scan = _scan_chain(static["parent"]) if scan is None else bool(scan)
+        if scan and tuple(static["parent"]) != tuple(range(-1, int(m.nv) - 1)):
+            raise ValueError("scan=True needs a serial chain (every link's parent the link before)")
+        return cls(**{k: jnp.asarray(v, dtype) for k, v in arrays.items()}, **static, scan=scan, dof=int(m.nv), name=name)
 
     @classmethod
     def from_file(cls, file, dtype=jnp.float32, key="robot.file", **kwargs):
@@ -495,6 +510,8 @@ class TreeRobot(AbstractRobot):
     def mass_entries(self, q):
         """M(q) by the composite-rigid-body algorithm in world coordinates (Featherstone ch. 6)."""
         n = self.dof
+        if self.scan:
+            return self._chain_scan(q, None, None)[0]
         one = self._one(q)
         R, p, S = self._frames(q, one)
         # Spatial inertia about the world origin (m, h = m c, I0), summed over each subtree.
@@ -519,6 +536,8 @@ class TreeRobot(AbstractRobot):
     def coriolis_entries(self, q, qd, v):
         """C(q, q̇) v, Christoffel form: the symmetric bilinear recursive Newton-Euler (module docstring)."""
         n = self.dof
+        if self.scan:
+            return self._chain_scan(q, qd, v, want_m=False)[1]
         one = self._one(q)
         R, p, S = self._frames(q, one)
         bodies = self._bodies(R, p, one)
@@ -539,6 +558,129 @@ class TreeRobot(AbstractRobot):
                 f[par] = _madd(f[par], f[k])
         shape = self._shape(q)
         return _once([self._full(_mul(0.5, _mdot(S[k], f[k])), shape) for k in range(n)], one)
+
+    def mass_coriolis_entries(self, q, qd, v):
+        """(M(q), C(q, q̇) v) together: for a scanned chain one pass shares the frames."""
+        if self.scan:
+            return self._chain_scan(q, qd, v)
+        return self.mass_entries(q), self.coriolis_entries(q, qd, v)
+
+    # ------------------------------------------------------------------ serial chains: a scan over links
+
+    def _link_stack(self, name, comps):
+        """(n, len(comps), *param shape): the entries ``comps`` of data field ``name`` per link,
+        structural constants in place (so they are not read, as in the unrolled form)."""
+        shape = jnp.shape(self.link_mass[0])
+        out = []
+        for k in range(self.dof):
+            out.append(jnp.stack([self._full(self._entry(name, *c, k), shape) for c in comps]))
+        return jnp.stack(out)
+
+    def _chain_scan(self, q, qd, v, want_m=True):
+        """M(q) (if ``want_m``) and C(q, q̇) v (if q̇ is given) of a serial chain by one lax.scan over its links.
+
+        The same algorithms as the unrolled form (CRBA, bilinear RNE in world coordinates), one
+        link per iteration: the program holds one link's evaluation instead of ``dof``, which is
+        what XLA compiles.  The model's rotations enter as data (their 0/±1 entries are not
+        folded), and the composite-inertia and force sums run as a second, reversed scan.  Each
+        layer of a link (sines; frame; motion subspace; body; velocities; outputs) is stored once
+        as one stacked array (``_pack``): the scans then carry and emit a few arrays instead of
+        ~50 slabs, which XLA:CPU copies and slices one by one (measured: 103 → 61 ms per 100 Panda
+        ring steps, B = 64).
+        """
+        n, dt = self.dof, self.dtype
+        q = jnp.stack([q[k] for k in range(n)])
+        shape = self._shape(q)
+        want_c = qd is not None
+        hinge = jnp.asarray([0.0 if sl else 1.0 for sl in self.slide], dt)
+        xs = dict(
+            F=self._link_stack("rot", [(i, j) for i in range(3) for j in range(3)]),
+            t=self._link_stack("pos", [(i,) for i in range(3)]),
+            com=self._link_stack("com", [(i,) for i in range(3)]),
+            inertia=self._link_stack("inertia", [(i,) for i in range(6)]),
+            m=self._link_stack("link_mass", [()]),
+            hinge=hinge, q=q)
+        if want_c:
+            xs["qd"] = jnp.stack([qd[k] for k in range(n)])
+            xs["v"] = jnp.stack([v[k] for k in range(n)])
+        ones, zeros = jnp.ones(shape, dt), jnp.zeros(shape, dt)
+        # carry: the parent's frame (R by rows, then the origin) and, for C v, its velocities
+        # V^w, V^v and bilinear acceleration (6 each)
+        carry0 = dict(frame=_pack([ones if i in (0, 4, 8) else zeros for i in range(12)], ones, shape))
+        if want_c:
+            carry0["vel"] = _pack([zeros] * 18, ones, shape)
+
+        def link(carry, x):
+            one = x["q"] * 0.0 + 1.0
+            pack = lambda xs_: _pack(xs_, one, shape)
+            h = x["hinge"]
+            F = [[x["F"][3 * i + j] for j in range(3)] for i in range(3)]
+            fr = _unpack(carry["frame"], 12)
+            Rp, op = [fr[3 * i:3 * i + 3] for i in range(3)], fr[9:]
+            A = _matmul(Rp, F)
+            o = _vadd(op, _matvec(Rp, [x["t"][i] for i in range(3)]))
+            axis = [A[i][2] for i in range(3)]
+            c, s = _unpack(pack(sincos(x["q"] * h)), 2)  # a slide: (1, 0)
+            R = [[c * A[i][0] + s * A[i][1], c * A[i][1] - s * A[i][0], A[i][2]] for i in range(3)]
+            o = _vadd(o, _vscale((1.0 - h) * x["q"], axis))  # a slide moves the origin along its axis
+            frame = pack([R[i][j] for i in range(3) for j in range(3)] + o)
+            fr = _unpack(frame, 12)
+            R, o = [fr[3 * i:3 * i + 3] for i in range(3)], fr[9:]
+            axis = [R[i][2] for i in range(3)]
+            Sp = pack(_vscale(h, axis) + _vadd(_vscale(h, _cross(o, axis)), _vscale(1.0 - h, axis)))
+            Sl = _unpack(Sp, 6)
+            S = (Sl[:3], Sl[3:])
+            cm = _vadd(o, _matvec(R, [x["com"][i] for i in range(3)]))
+            bd = _unpack(pack(cm + _rotate_sym(R, [x["inertia"][i] for i in range(6)])), 9)
+            body = (x["m"][0], bd[:3], bd[3:])
+            new, outs = dict(frame=frame), dict(S=Sp)
+            if want_m:
+                mm, hh, I0 = _origin_inertia(*body)
+                outs["Ic"] = pack([mm] + hh + I0)
+            if want_c:
+                vel = _unpack(carry["vel"], 18)
+                part = lambda a: (vel[a:a + 3], vel[a + 3:a + 6])
+                Vw_p, Vv_p, acc_p = part(0), part(6), part(12)
+                mix = _madd(_mscale(x["v"], Vw_p), _mscale(x["qd"], Vv_p))
+                acc = _madd(acc_p, _mcross(mix, S))
+                Vw = _madd(Vw_p, _mscale(x["qd"], S))
+                Vv = _madd(Vv_p, _mscale(x["v"], S))
+                new["vel"] = pack(Vw[0] + Vw[1] + Vv[0] + Vv[1] + acc[0] + acc[1])
+                vel = _unpack(new["vel"], 18)
+                f = _body_force(body, part(0), part(6), part(12))
+                outs["f"] = pack(f[0] + f[1])
+            return new, outs
+
+        _, ys = jax.lax.scan(link, carry0, xs)
+
+        def back(acc, y):  # children first: subtree sums of the composite inertias and the forces
+            acc = jax.tree_util.tree_map(jnp.add, acc, {k: y[k] for k in acc})
+            Sl = _unpack(y["S"], 6)
+            S = (Sl[:3], Sl[3:])
+            outs = {}
+            if want_m:
+                Ic = _unpack(acc["Ic"], 10)
+                F = _inertia_apply((Ic[0], Ic[1:4], Ic[4:]), S)
+                outs["F"] = _pack(F[0] + F[1], None, shape)
+            if want_c:
+                f = _unpack(acc["f"], 6)
+                outs["cv"] = 0.5 * _mdot(S, (f[:3], f[3:]))
+            return acc, outs
+
+        acc0 = {k: jnp.zeros_like(ys[k][0]) for k in ("Ic", "f") if k in ys}
+        _, zs = jax.lax.scan(back, acc0, ys, reverse=True)
+        M = cv = None
+        if want_m:
+            # (n, n, ...): S_j · F_k as six products of whole arrays (an XLA reduce here is a library call)
+            S_all, F_all = _unpack(ys["S"], 6, lead=1), _unpack(zs["F"], 6, lead=1)
+            Mf = _sum(*(a[:, None] * b[None, :] for a, b in zip(S_all, F_all)))
+            M = [[Mf[min(j, k), max(j, k)] for k in range(n)] for j in range(n)]
+            for k in range(n):
+                M[k][k] = _add(M[k][k], self._entry("armature", k))
+            M = [[self._full(x, shape) for x in row] for row in M]
+        if want_c:
+            cv = [zs["cv"][k] for k in range(n)]
+        return M, cv
 
     def gravity_entries(self, q):
         """g(q): gravity on the compensated weights plus joint springs (MuJoCo's bias − passive at rest)."""
@@ -585,6 +727,29 @@ class TreeRobot(AbstractRobot):
         """Masses, rotational inertias and armature multiplied by ``factor`` (as MJXRobot.scaled)."""
         f = jnp.asarray(factor, self.dtype)
         return replace(self, **{k: getattr(self, k) * f for k in _SCALED})
+
+
+def _pack(xs, one, shape):
+    """Slabs ``xs`` as one array (len(xs), *shape), divided by ``one`` (stored once, see ``_once``;
+    None: not divided).  Measured (benchmarks/README.md): stacked slab by slab, which XLA:CPU
+    emits as one kernel per slab and a copy; grouping them into fused concatenates of up to 8
+    (its limit) cut kernels 5x but ran 2x slower (a fused concatenate branches per element)."""
+    a = jnp.stack([jnp.broadcast_to(x, shape) for x in xs])
+    return a if one is None else a / one
+
+
+def _unpack(a, k, lead=0):
+    """The first ``k`` slabs of a packed array (after ``lead`` leading axes, e.g. a scan's)."""
+    idx = (slice(None),) * lead
+    return [a[idx + (i,)] for i in range(k)]
+
+
+SCAN_MIN_DOF = 6  # serial chains of at least this many joints are scanned over their links (benchmarks/README.md)
+
+
+def _scan_chain(parent):
+    n = len(parent)
+    return n >= SCAN_MIN_DOF and tuple(parent) == tuple(range(-1, n - 1))
 
 
 def _origin_inertia(m, c, Icm):
