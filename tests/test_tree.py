@@ -102,7 +102,11 @@ _XML = {
     "chain-nospring": CHAIN.format(opt=_OPT.format(g="0 0 -9.81", flags=' spring="disable"')),
 }
 ASSETS = ("two_link.xml", "cart_double_pendulum.xml", "panda.xml")
-MODELS = ASSETS + tuple(_XML)
+# Each model costs one compile of every term (~13 s): the default run checks the shipped assets, the
+# branched tree and the chain (springs and gravity on); the chain without springs or gravity, and the
+# scanned evaluator forced onto chains the backend unrolls, run with -m slow.
+SLOW = pytest.mark.slow
+MODELS = ASSETS + ("branched", "chain") + tuple(pytest.param(n, marks=SLOW) for n in ("chain-nogravity", "chain-nospring"))
 
 
 def mjmodel(name):
@@ -198,7 +202,7 @@ def test_matches_mjx(name):
 
 # Serial chains: the backend scans the Panda's links; forced here on every chain (slide joints,
 # tilted axes, reference positions included) and forced off on the Panda.
-CHAINS = ("two_link.xml", "cart_double_pendulum.xml", "panda.xml", "chain", "chain-nospring")
+CHAINS = ("panda.xml", "chain") + tuple(pytest.param(n, marks=SLOW) for n in ("two_link.xml", "cart_double_pendulum.xml", "chain-nospring"))
 
 
 @pytest.mark.parametrize("name", CHAINS)
@@ -281,7 +285,7 @@ def test_scaled_scales_mass_and_coriolis():
 # ----------------------------------------------------------------------------- derivatives
 
 
-@pytest.mark.parametrize("name, scan", (("panda.xml", None), ("branched", None), ("chain", None), ("chain", True)))
+@pytest.mark.parametrize("name, scan", (pytest.param("panda.xml", None, marks=SLOW), ("branched", None), pytest.param("chain", None, marks=SLOW), ("chain", True)))
 def test_derivatives_match_finite_differences(name, scan):
     """JVP in q and in the inertial and kinematic parameters vs central differences; VJP vs JVP."""
     _, robot, (q, qd, v), _ = tree_case(name, scan)
