@@ -592,6 +592,24 @@ def test_a_fault_during_save_leaves_the_previous_set(tiny, tmp_path, capsys, mod
         assert sorted(os.listdir(out)) == _visible(out)  # no staging folder, no lock left
 
 
+def test_the_command_skips_the_interpreters_teardown(tmp_path):
+    """As a command, jaxsync ends with os._exit once its outputs are committed: the interpreter's
+    teardown first resets signal handlers to the system's default, so a Ctrl-C in its last moments
+    ended a complete run by the signal (status −2; seen in test_ctrl_c_at_any_moment_of_a_real_run)."""
+    code = textwrap.dedent("""
+        import sys
+        sys.argv = ["jaxsync", "--version"]
+        from jaxsync import cli
+        rc = cli.main()
+        print("the interpreter went on", rc)
+    """)
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0 and p.stdout.startswith("jaxsync ") and "went on" not in p.stdout, (p.returncode, p.stdout, p.stderr)
+    p = subprocess.run([sys.executable, "-c", code.replace('"jaxsync", "--version"', '"jaxsync", "run", "no-such-scenario"')],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and "went on" not in p.stdout and p.stderr.count("jaxsync: error") == 1, (p.returncode, p.stderr)
+
+
 @pytest.mark.parametrize("mode", ["int-compile", pytest.param("stuck-compile", marks=pytest.mark.slow)])
 def test_ctrl_c_during_compile_exits_130_and_writes_nothing(tiny, tmp_path, mode):
     out = tmp_path / "o"

@@ -147,9 +147,11 @@ def main(argv=None):
             _io.cleanup()
             code = 128 + (intr.signum or signal.SIGINT)
         intr.finished.set()
-    if as_script and intr.signum is not None:
+    if as_script and (intr.signum is not None or _as_command()):
         # Skip the interpreter's teardown: with a compile or an XLA call still running in another
-        # thread it crashed (segmentation fault) after a Ctrl-C.
+        # thread it crashed (segmentation fault) after a Ctrl-C; and it resets the signal handlers
+        # to the system's default first, so a Ctrl-C in its last moments ended the command by the
+        # signal itself (status −2) after a complete run.  The outputs are committed and fsynced.
         for stream in (sys.stdout, sys.stderr):
             try:
                 stream.flush()
