@@ -83,6 +83,22 @@ class AbstractRobot(abc.ABC):
         raise NotImplementedError(f"{type(self).__name__} cannot be scaled")
 
 
+class JointMajorRobot(AbstractRobot):
+    """A model written entry-wise (``joint_major``): it defines mass_entries, coriolis_entries and
+    gravity_entries on slabs, and M(q), C(q, q̇) v, g(q) of one robot are those entries stacked."""
+
+    joint_major = True
+
+    def mass(self, q):
+        return jnp.stack([jnp.stack(row) for row in self.mass_entries(q)])
+
+    def coriolis(self, q, qd, v):
+        return jnp.stack(self.coriolis_entries(q, qd, v))
+
+    def gravity(self, q):
+        return jnp.stack(self.gravity_entries(q))
+
+
 def christoffel_coriolis(mass_fn, q, qd, v):
     """Reference C(q, q̇) v from autodiff of M alone (Christoffel symbols of the first kind).
 

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 
 from jaxsync._math import sincos, stored
 from jaxsync._tree import pytree_dataclass, replace
-from jaxsync.robots.base import AbstractRobot
+from jaxsync.robots.base import JointMajorRobot
 
 # Chosen parameters (SI): a 2 kg cart carrying 1.0 kg / 0.6 m and 0.8 kg / 0.5 m rods.
 DEFAULT = dict(m0=2.0, m1=1.0, m2=0.8, l1=0.6, l2=0.5, grav=9.81)
@@ -27,7 +27,7 @@ _SCALED = ("m0", "m1", "m2", "l1", "l2")
 
 
 @pytree_dataclass
-class CartDoublePendulum(AbstractRobot):
+class CartDoublePendulum(JointMajorRobot):
     m0: jnp.ndarray
     m1: jnp.ndarray
     m2: jnp.ndarray
@@ -36,7 +36,6 @@ class CartDoublePendulum(AbstractRobot):
     grav: jnp.ndarray
 
     dof = 3
-    joint_major = True  # the *_entries methods below broadcast over trailing batch axes
 
     @classmethod
     def create(cls, dtype=jnp.float32, **overrides):
@@ -91,15 +90,6 @@ class CartDoublePendulum(AbstractRobot):
         _, s1, _, _, _, s12 = self._trig(q)
         s12 = b2 * s12
         return [jnp.zeros_like(s12), -self.grav * (b1 * s1 + s12), -self.grav * s12]
-
-    def mass(self, q):
-        return jnp.stack([jnp.stack(row) for row in self.mass_entries(q)])
-
-    def coriolis(self, q, qd, v):
-        return jnp.stack(self.coriolis_entries(q, qd, v))
-
-    def gravity(self, q):
-        return jnp.stack(self.gravity_entries(q))
 
     def potential(self, q):
         b1, b2, _, _, _ = self._consts()

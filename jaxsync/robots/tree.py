@@ -49,7 +49,6 @@ Smaller chains and branched trees stay unrolled; g(q) and V(q) are unrolled for 
 from __future__ import annotations
 
 import copy
-import pathlib
 
 import jax
 import jax.numpy as jnp
@@ -59,7 +58,8 @@ import numpy as np
 from jaxsync._math import sincos
 from jaxsync._tree import pytree_dataclass, replace, static_field
 from jaxsync.errors import JaxsyncError
-from jaxsync.robots.base import AbstractRobot
+from jaxsync.robots.base import JointMajorRobot
+from jaxsync.robots.mjcf import FromFile, check_mjmodel
 
 MAX_DOF = 8  # the entry-wise solve (jaxsync._linalg.spd_solve_entries) unrolls at most this many joints
 
@@ -358,7 +358,7 @@ def _once(tree, one):
 
 
 @pytree_dataclass
-class TreeRobot(AbstractRobot):
+class TreeRobot(FromFile, JointMajorRobot):
     """A fully actuated hinge/slide MJCF robot in closed form over its kinematic tree (module docstring)."""
 
     # Component-major: the link axis (n) after the components, so every entry used is rot[i, j, k].
@@ -386,7 +386,6 @@ class TreeRobot(AbstractRobot):
     dof: int = static_field(default=1)
     name: str = static_field(default="mjcf")
 
-    joint_major = True  # the *_entries methods broadcast over trailing batch axes
     # RK4's four stages as one lax.scan (robots/_batched.scan_stages): the tree's evaluation then
     # appears once in the program; measured to compile 2-5x faster at the same run time.
     scan_stages = True
@@ -395,8 +394,6 @@ class TreeRobot(AbstractRobot):
     def from_mjmodel(cls, m, dtype=jnp.float32, key="robot.file", armature=None, gravity=None, drop_damping=False, name="mjcf",
                      scan=None):
         """Check a mujoco.MjModel (as MJXRobot does) and read its tree; returns one robot."""
-        from jaxsync.robots.mjx import check_mjmodel
-
         m = copy.copy(m)
         if armature is not None:
             m.dof_armature[:] = np.broadcast_to(np.asarray(armature, np.float64), (m.nv,))
@@ -414,14 +411,6 @@ class TreeRobot(AbstractRobot):
         if scan and tuple(static["parent"]) != tuple(range(-1, int(m.nv) - 1)):
             raise ValueError("scan=True needs a serial chain (every link's parent the link before)")
         return cls(**{k: jnp.asarray(v, dtype) for k, v in arrays.items()}, **static, scan=scan, dof=int(m.nv), name=name)
-
-    @classmethod
-    def from_file(cls, file, dtype=jnp.float32, key="robot.file", **kwargs):
-        """Robot from an MJCF path or a shipped asset name (``"panda.xml"``)."""
-        from jaxsync.robots.mjx import file_label, load_mjmodel
-
-        kwargs.setdefault("name", pathlib.Path(str(file)).stem)
-        return cls.from_mjmodel(load_mjmodel(file, key), dtype, file_label(file, key), **kwargs)
 
     @property
     def dtype(self):
@@ -702,15 +691,6 @@ class TreeRobot(AbstractRobot):
                 gk = _neg(_dot(S[k][0], _cross(_vsub(G[k], _vscale(W[k], p[k])), g)))
             out.append(self._full(_add(gk, _mul(self._entry("stiffness", k), _sub(q[k], self._entry("springref", k)))), shape))
         return out
-
-    def mass(self, q):
-        return jnp.stack([jnp.stack(row) for row in self.mass_entries(q)])
-
-    def coriolis(self, q, qd, v):
-        return jnp.stack(self.coriolis_entries(q, qd, v))
-
-    def gravity(self, q):
-        return jnp.stack(self.gravity_entries(q))
 
     def potential(self, q):
         """V(q) = −gᵀ Σ_b m_b (1 − gravcomp_b) c_b + ½ Σ_k k_k (q_k − q_spring,k)², with ∇V = g(q)."""

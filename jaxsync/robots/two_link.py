@@ -17,13 +17,13 @@ import jax.numpy as jnp
 
 from jaxsync._math import sincos
 from jaxsync._tree import pytree_dataclass, replace
-from jaxsync.robots.base import AbstractRobot
+from jaxsync.robots.base import JointMajorRobot
 
 SLOTINE_LI = dict(m1=1.0, l1=1.0, me=2.0, delta_e=math.radians(30.0), I1=0.12, lc1=0.5, Ie=0.25, lce=0.6)
 
 
 @pytree_dataclass
-class TwoLinkArm(AbstractRobot):
+class TwoLinkArm(JointMajorRobot):
     m1: jnp.ndarray
     l1: jnp.ndarray
     me: jnp.ndarray
@@ -34,7 +34,6 @@ class TwoLinkArm(AbstractRobot):
     lce: jnp.ndarray
 
     dof = 2
-    joint_major = True  # the *_entries methods below broadcast over trailing batch axes
 
     @classmethod
     def create(cls, dtype=jnp.float32, **overrides):
@@ -67,15 +66,6 @@ class TwoLinkArm(AbstractRobot):
 
     def gravity_entries(self, q):
         return [jnp.zeros_like(q[0]), jnp.zeros_like(q[1])]
-
-    def mass(self, q):
-        return jnp.stack([jnp.stack(row) for row in self.mass_entries(q)])
-
-    def coriolis(self, q, qd, v):
-        return jnp.stack(self.coriolis_entries(q, qd, v))
-
-    def gravity(self, q):
-        return jnp.zeros_like(q)
 
     def regressor_entries(self, q, qd, v, a):
         """Y with M(q) a + C(q, q̇) v = Y (a1, a2, a3, a4)ᵀ (Slotine & Li, eq. 9.23 form), as [[Y_ik]]."""
