@@ -102,7 +102,7 @@ _XML = {
     "chain-nospring": CHAIN.format(opt=_OPT.format(g="0 0 -9.81", flags=' spring="disable"')),
 }
 ASSETS = ("two_link.xml", "cart_double_pendulum.xml", "panda.xml")
-# Each model costs one compile of every term (~13 s): the default run checks the shipped assets, the
+# Each model costs one evaluation of every term (see evaluator): the default run checks the shipped assets, the
 # branched tree and the chain (springs and gravity on); the chain without springs or gravity, and the
 # scanned evaluator forced onto chains the backend unrolls, run with -m slow.
 SLOW = pytest.mark.slow
@@ -139,10 +139,28 @@ def _terms(robot, q, qd, v):
     )
 
 
-# XLA:CPU's fusion emitters compile these unrolled trees several times slower (robots/mjx.py)
-_tree_terms = jax.jit(jax.vmap(_terms, in_axes=(None, 0, 0, 0)), compiler_options=XLA_CPU_OPTIONS)
-_mjx_terms = jax.jit(jax.vmap(lambda r, q, qd, v: dict(M=r.mass(q), Cv=r.coriolis(q, qd, v), g=r.gravity(q)), in_axes=(None, 0, 0, 0)),
-                     compiler_options=XLA_CPU_OPTIONS)
+def _jit(f):
+    # XLA:CPU's fusion emitters compile these trees several times slower (robots/mjx.py)
+    return jax.jit(f, compiler_options=XLA_CPU_OPTIONS)
+
+
+def evaluator(robot):
+    """How a test evaluates ``robot``'s terms: unrolled trees op by op (eagerly), scanned chains compiled.
+
+    Op by op is the same arithmetic (3e-15 from the jitted values) with each primitive compiled once
+    and reused by every model, where one jit of an unrolled tree's terms costs 13-25 s per model;
+    a scan, run eagerly, compiles its body again under every transformation, so the scanned chains
+    are jitted.  The compiled unrolled evaluation is checked by the rollouts below (cart twin vs the
+    closed form, shipped scenarios vs MJX)."""
+    return _jit if getattr(robot, "scan", False) else (lambda f: f)
+
+
+_terms_v = jax.vmap(_terms, in_axes=(None, 0, 0, 0))
+_terms_jit = _jit(_terms_v)
+_tree_terms = lambda robot, *x: (_terms_jit if getattr(robot, "scan", False) else _terms_v)(robot, *x)
+# MJX, eagerly, is slower than its compile: one program per model
+_light_terms = jax.vmap(lambda r, q, qd, v: dict(M=r.mass(q), Cv=r.coriolis(q, qd, v), g=r.gravity(q)), in_axes=(None, 0, 0, 0))
+_mjx_terms = _jit(_light_terms)
 _cache = {}
 
 
@@ -265,7 +283,7 @@ def test_batched_entries_equal_the_per_robot_methods(name):
         M, cv, g = jax.vmap(over_seeds, in_axes=(0, 1, 1, 1), out_axes=-2)(group, q, qd, v)
         return M, cv, g
 
-    compiled = lambda f, *a: jax.jit(f).lower(*a).compile(compiler_options=XLA_CPU_OPTIONS)(*a)
+    compiled = lambda f, *a: evaluator(robot)(f)(*a)
     got, want = compiled(batched, slabs, q, qd, v), compiled(per_robot, group, q, qd, v)
     for a, b, what in zip(got, want, ("M", "C v", "g")):
         assert a.shape == b.shape, (what, a.shape, b.shape)
@@ -289,29 +307,33 @@ def test_scaled_scales_mass_and_coriolis():
 def test_derivatives_match_finite_differences(name, scan):
     """JVP in q and in the inertial and kinematic parameters vs central differences; VJP vs JVP."""
     _, robot, (q, qd, v), _ = tree_case(name, scan)
-    jit = lambda f: jax.jit(f, compiler_options=XLA_CPU_OPTIONS)
     q0, qd0, v0 = q[0], qd[0], v[0]
     dq = jax.random.normal(jax.random.PRNGKey(3), q0.shape, jnp.float64)
-
-    def terms(x, r=robot):
-        return jnp.concatenate([r.mass(x).ravel(), r.coriolis(x, qd0, v0), r.gravity(x)])
-
-    f = jit(terms)
-    jvp = jit(lambda x, d: jax.jvp(terms, (x,), (d,))[1])(q0, dq)
-    fd = (f(q0 + FD_STEP * dq) - f(q0 - FD_STEP * dq)) / (2 * FD_STEP)
-    close(jvp, fd, TOL_FD, f"{name} d/dq (M, C v, g)")
-    # reverse mode agrees with forward mode: <w, J dq> two ways
-    w = jax.random.normal(jax.random.PRNGKey(4), jvp.shape, jnp.float64)
-    vjp = jit(jax.grad(lambda x: jnp.vdot(w, terms(x))))(q0)
-    np.testing.assert_allclose(float(jnp.vdot(vjp, dq)), float(jnp.vdot(w, jvp)), rtol=1e-12)
-    # parameters: every array leaf moved along a random direction (structural zeros stay zero)
     leaves, treedef = jax.tree_util.tree_flatten(robot)
+    # parameters: every array leaf moved along a random direction (structural zeros stay zero)
     dirs = [jnp.where(x != 0, jax.random.normal(jax.random.PRNGKey(10 + i), x.shape, x.dtype), 0.0) for i, x in enumerate(leaves)]
-    along_fn = lambda eps: terms(q0, jax.tree_util.tree_unflatten(treedef, [x + eps * d for x, d in zip(leaves, dirs)]))
-    along = jit(along_fn)
-    jvp_p = jit(lambda e: jax.jvp(along_fn, (e,), (jnp.ones_like(e),))[1])(jnp.zeros((), jnp.float64))
-    fd_p = (along(jnp.asarray(FD_STEP)) - along(jnp.asarray(-FD_STEP))) / (2 * FD_STEP)
-    close(jvp_p, fd_p, TOL_FD, f"{name} d/dparameters (M, C v, g)")
+
+    def checks(leaves, q0, dq, w):  # one program: every evaluation the test compares
+        def terms(x, eps=0.0):
+            r = jax.tree_util.tree_unflatten(treedef, [a + eps * d for a, d in zip(leaves, dirs)])
+            return jnp.concatenate([r.mass(x).ravel(), r.coriolis(x, qd0, v0), r.gravity(x)])
+
+        h = jnp.asarray(FD_STEP, jnp.float64)
+        return dict(
+            jvp=jax.jvp(terms, (q0,), (dq,))[1],
+            fd=(terms(q0 + h * dq) - terms(q0 - h * dq)) / (2 * h),
+            vjp=jax.grad(lambda x: jnp.vdot(w, terms(x)))(q0),
+            jvp_p=jax.jvp(lambda e: terms(q0, e), (jnp.zeros((), jnp.float64),), (jnp.ones((), jnp.float64),))[1],
+            fd_p=(terms(q0, h) - terms(q0, -h)) / (2 * h),
+        )
+
+    n_out = q0.shape[0] ** 2 + 2 * q0.shape[0]
+    w = jax.random.normal(jax.random.PRNGKey(4), (n_out,), jnp.float64)
+    c = jax.tree_util.tree_map(np.asarray, evaluator(robot)(checks)(leaves, q0, dq, w))
+    close(c["jvp"], c["fd"], TOL_FD, f"{name} d/dq (M, C v, g)")
+    # reverse mode agrees with forward mode: <w, J dq> two ways
+    np.testing.assert_allclose(float(c["vjp"] @ np.asarray(dq)), float(np.asarray(w) @ c["jvp"]), rtol=1e-12)
+    close(c["jvp_p"], c["fd_p"], TOL_FD, f"{name} d/dparameters (M, C v, g)")
 
 
 # ----------------------------------------------------------------------------- scenarios
@@ -326,7 +348,7 @@ def test_shipped_mjcf_scenarios_default_to_the_tree_and_equal_mjx(scenario):
     assert type(tree) is TreeRobot and type(mjx) is MJXRobot
     first = lambda r: jax.tree_util.tree_map(lambda a: a[0], r)
     x = states(tree.dof, seed=11)
-    ours = jax.tree_util.tree_map(np.asarray, _tree_terms(first(tree), *x))
+    ours = jax.tree_util.tree_map(np.asarray, evaluator(tree)(_light_terms)(first(tree), *x))
     ref = jax.tree_util.tree_map(np.asarray, _mjx_terms(first(mjx), *x))
     for k in ("M", "Cv", "g"):
         close(ours[k], ref[k], TOL_MJX, f"{scenario} {k}: tree vs MJX")
