@@ -1,11 +1,25 @@
-"""Test configuration: 64-bit JAX (float32 paths pass dtypes explicitly) and strict dtype promotion.
+"""Test configuration: 64-bit JAX (float32 paths pass dtypes explicitly), strict dtype promotion,
+and XLA:CPU's classic emitters.
 
 Setting JAX config here is the test suite's choice; the library itself never does it on import.
+
+Compiling is most of the test run's time (XLA's backend compile: ~60 % of it, measured with
+jax.monitoring), and XLA:CPU's classic emitters compile the suite's programs about 1.6x faster
+than its newer fusion emitters (the whole default run: 619 -> 392 s of compile, 9.1 -> 6.8 min).
+They are what the `jaxsync` command uses for MJCF scenarios (jaxsync.cli.setup.MJX_XLA_FLAG);
+for the closed forms it keeps XLA's default, so tests/test_engine_reference.py compiles every
+shipped closed-form scenario with the default emitters (per-program compiler options override
+this flag) against the saved trajectories.  JAXSYNC_TEST_XLA_DEFAULTS=1 runs the whole suite
+with XLA's defaults.  The flag reaches every subprocess the tests start through XLA_FLAGS.
 """
 import os
 import pathlib
 
-import jax
+CLASSIC_EMITTERS = "--xla_cpu_use_fusion_emitters=false"
+if os.environ.get("JAXSYNC_TEST_XLA_DEFAULTS", "") in ("", "0") and "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {CLASSIC_EMITTERS}".strip()  # before JAX starts a backend
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_dtype_promotion", "strict")

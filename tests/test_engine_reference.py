@@ -61,10 +61,17 @@ def _compare(name, tr, tag):
         _close(np.asarray(tr.extras[k])[:, idx], REF[f"{name}/{tag}/extra/{k}"], tol, f"{name} {tag} extra {k}")
 
 
+# XLA's default CPU emitters for the closed forms, as the `jaxsync` command compiles them (the
+# suite's processes use the classic ones: tests/conftest.py); the classic ones for MJCF scenarios,
+# as the command does (jaxsync.cli.setup.MJX_XLA_FLAG).
+COMMAND_OPTIONS = {n: {"xla_cpu_use_fusion_emitters": n not in MJX} for n in SCENARIOS}
+
+
 @pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in MJX else n for n in SCENARIOS])
 def test_rollout_reproduces_the_previous_engines(name):
     sc = _scenario(name)
-    tr = sim.rollout(sc.network, sc.cfg, sc.x0, sc.dist)
+    args = (sc.network, sc.cfg, sc.x0, sc.dist)
+    tr = sim.rollout.lower(*args).compile(compiler_options=COMMAND_OPTIONS[name])(*args)
     _compare(name, tr, "run")
     _compare(name, tr, "sweep")
 
