@@ -209,7 +209,9 @@ def test_matches_mujoco_c(name):
     assert np.max(np.abs(t["g"] - ref["g"])) <= TOL_MUJOCO * g_scale, f"{name} g vs qfrc_bias - qfrc_passive at rest"
 
 
-@pytest.mark.parametrize("name", ("cart_double_pendulum.xml", "panda.xml", "branched", "chain"))
+# The Panda's tree-vs-MJX check in the default run is the shipped four-arm-mjx scenario's (its robots,
+# with the scenario's parameters: test_shipped_mjcf_scenarios_...); the file's own Panda with -m slow.
+@pytest.mark.parametrize("name", ("cart_double_pendulum.xml", pytest.param("panda.xml", marks=SLOW), "branched", "chain"))
 def test_matches_mjx(name):
     """M, C v = ½ ∂/∂ε bias(q, q̇ + εv) (MJX's JVP) and g of the MJX backend, same model."""
     m, _, x, t = tree_case(name)
