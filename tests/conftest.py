@@ -5,7 +5,7 @@ Setting JAX config here is the test suite's choice; the library itself never doe
 
 Compiling is most of the test run's time (XLA's backend compile: ~60 % of it, measured with
 jax.monitoring), and XLA:CPU's classic emitters compile the suite's programs about 1.6x faster
-than its newer fusion emitters (the whole default run: 619 -> 392 s of compile, 9.1 -> 6.8 min).
+than its newer fusion emitters (backend compile in the default run: 619 -> 392 s, benchmarks/compile_profile.py).
 They are what the `jaxsync` command uses for MJCF scenarios (jaxsync.cli.setup.MJX_XLA_FLAG);
 for the closed forms it keeps XLA's default, so tests/test_engine_reference.py compiles every
 shipped closed-form scenario with the default emitters (per-program compiler options override

@@ -8,6 +8,7 @@ autodiff, Ṁ − 2C skew, ∇V = g, finite differences, and the trajectories of
 joints in one body, welded bodies, branches, armature, springs, gravity compensation, tilted
 and disabled gravity.  Float64 throughout (tests/conftest.py enables x64).
 """
+import functools
 import os
 import pathlib
 import tempfile
@@ -139,8 +140,9 @@ def _terms(robot, q, qd, v):
     )
 
 
+@functools.cache
 def _jit(f):
-    # XLA:CPU's fusion emitters compile these trees several times slower (robots/mjx.py)
+    # XLA:CPU's fusion emitters compile these trees several times slower (robots/mjx.py); one jit per function
     return jax.jit(f, compiler_options=XLA_CPU_OPTIONS)
 
 
@@ -149,18 +151,16 @@ def evaluator(robot):
 
     Op by op is the same arithmetic (3e-15 from the jitted values) with each primitive compiled once
     and reused by every model, where one jit of an unrolled tree's terms costs 13-25 s per model;
-    a scan, run eagerly, compiles its body again under every transformation, so the scanned chains
-    are jitted.  The compiled unrolled evaluation is checked by the rollouts below (cart twin vs the
-    closed form, shipped scenarios vs MJX)."""
+    a scan, run eagerly, compiles its body again under every transformation (34 s vs 17 s for the
+    chain's derivative checks), so scanned chains are jitted.  The compiled unrolled evaluation is
+    checked by the cart twin's rollout vs the closed form (test_cart_twin_rollout_equals_the_closed_form)."""
     return _jit if getattr(robot, "scan", False) else (lambda f: f)
 
 
 _terms_v = jax.vmap(_terms, in_axes=(None, 0, 0, 0))
-_terms_jit = _jit(_terms_v)
-_tree_terms = lambda robot, *x: (_terms_jit if getattr(robot, "scan", False) else _terms_v)(robot, *x)
-# MJX, eagerly, is slower than its compile: one program per model
+_tree_terms = lambda robot, *x: evaluator(robot)(_terms_v)(robot, *x)
 _light_terms = jax.vmap(lambda r, q, qd, v: dict(M=r.mass(q), Cv=r.coriolis(q, qd, v), g=r.gravity(q)), in_axes=(None, 0, 0, 0))
-_mjx_terms = _jit(_light_terms)
+_mjx_terms = _jit(_light_terms)  # MJX, eagerly, is slower than its compile: one program per model
 _cache = {}
 
 
