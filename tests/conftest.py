@@ -36,10 +36,18 @@ def _private_cache_dir(tmp_path_factory):
     a program compiled once — the same network structure, shapes and dtype, in this process, in
     a command it starts or in a notebook — is loaded, not compiled again, by every later test.
     jaxsync builds a fresh ``jax.jit`` per rollout (``_program_cache.program``), so without it
-    identical rollouts of different tests each pay their compile.
+    identical rollouts of different tests each pay their compile.  Under xdist the workers share
+    it (a folder beside theirs in this session's base folder): jaxsync's cache renames each entry
+    into place; XLA's writes in place, and its reader, should it meet a half-written entry, warns
+    and compiles instead.
     """
     if "JAXSYNC_CACHE_DIR" not in os.environ:
-        os.environ["JAXSYNC_CACHE_DIR"] = str(tmp_path_factory.mktemp("jaxsync-cache"))
+        if os.environ.get("PYTEST_XDIST_WORKER"):
+            shared = tmp_path_factory.getbasetemp().parent / "jaxsync-cache"  # the session's, above popen-gwN
+            shared.mkdir(exist_ok=True)
+            os.environ["JAXSYNC_CACHE_DIR"] = str(shared)
+        else:
+            os.environ["JAXSYNC_CACHE_DIR"] = str(tmp_path_factory.mktemp("jaxsync-cache"))
     root = os.environ["JAXSYNC_CACHE_DIR"]
     if root and root.lower() not in ("0", "off", "none"):
         xla = str(pathlib.Path(root) / "xla")

@@ -198,7 +198,7 @@ def _results(out):
 def mp_sweep(tmp_path_factory):
     """A 12-chunk point-mass sweep and its uninterrupted one-process run."""
     tmp = tmp_path_factory.mktemp("mp")
-    f = _sweep_file(tmp, '"gains.k1" = [3.0, 4.5, 6.0]\n"gains.k2" = [0.5, 1.0]\n', seeds=16, chunk=8, duration=60.0)
+    f = _sweep_file(tmp, '"gains.k1" = [3.0, 4.5, 6.0]\n"gains.k2" = [0.5, 1.0]\n', seeds=16, chunk=8, duration=6.0)
     ref = tmp / "ref"
     subprocess.run(_cmd(f, ref, 1), env=_env(), check=True, capture_output=True, timeout=300)
     return f, ref
@@ -245,7 +245,10 @@ def test_unknown_cpu_pin_mode_is_refused_before_anything_is_written(mp_sweep, tm
 def test_sigkill_mid_run_then_resume_equals_uninterrupted(mp_sweep, tmp_path):
     f, ref = mp_sweep
     out = tmp_path / "killed"
-    proc = subprocess.Popen(_cmd(f, out, 2), env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    # Each worker sleeps 0.4 s per chunk (the slow-host test hook), so the kill lands mid-sweep
+    # however fast the machine computes a chunk.
+    proc = subprocess.Popen(_cmd(f, out, 2), env=dict(_env(), JAXSYNC_SWEEP_TEST_DELAY="0.4"),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 240
     while len(store.done_chunks(out)) < 3:  # kill once some, not all, chunks are finished
         assert proc.poll() is None and time.time() < deadline, "sweep ended before it could be killed"

@@ -177,12 +177,15 @@ def test_checkpoint_and_truncation_change_memory_not_values(tmp_path):
     w = T.CostWeights(*(jnp.asarray(v, F64) for v in (1.0, 1.0, 1e-3)))
     th0 = (T.theta_from_gains(g.gains.k1, g.gains.k2, g.gains.lam, box, g.graph.W),)
 
-    def grads(checkpoint, truncate):
-        return jax.grad(lambda th: T.rollout_cost(th, (box,), sc.network, cfg, sc.x0, sc.dist, w, 10, truncate, checkpoint))(th0)
+    def grads(checkpoint, truncate, remat_steps=True):
+        return jax.grad(lambda th: T.rollout_cost(th, (box,), sc.network, cfg, sc.x0, sc.dist, w, 10, truncate, checkpoint, remat_steps))(th0)
 
-    # One program: the full gradient with and without checkpoints, a window as long as the horizon, a short window.
-    g_ck, g_plain, g_long, g_short = (np.asarray(_flat(x)[0]) for x in jax.jit(lambda: (grads(True, 0), grads(False, 0), grads(True, 40), grads(True, 10)))())
+    # One program: the full gradient with checkpoints, without, and with no rematerialization at all
+    # (sim.rollout's remat_steps off), a window as long as the horizon, a short window.
+    g_ck, g_plain, g_none, g_long, g_short = (np.asarray(_flat(x)[0]) for x in jax.jit(
+        lambda: (grads(True, 0), grads(False, 0), grads(False, 0, False), grads(True, 40), grads(True, 10)))())
     np.testing.assert_allclose(g_plain, g_ck, rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(g_none, g_ck, rtol=1e-10, atol=1e-14)
     np.testing.assert_allclose(g_long, g_ck, rtol=1e-10, atol=1e-14)
     assert np.all(np.isfinite(g_short)) and not np.allclose(g_short, g_ck, rtol=1e-3)  # truncation does cut something
     # A truncated gradient is the sum over windows of the gradient of each window's cost from its (fixed) start state.

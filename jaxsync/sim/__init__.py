@@ -12,7 +12,7 @@ from jaxsync.sim._types import (DIVERGENCE_BOUND, INTEGRATORS, CostWeights, Ctrl
 from jaxsync.sim.engine import accelerations, errors, has_extensions, init, refine, step
 from jaxsync.sim.engine import rollout as rollout_fn
 
-rollout = jax.jit(rollout_fn, static_argnames=("batched", "checkpoint", "truncate"))
+rollout = jax.jit(rollout_fn, static_argnames=("batched", "checkpoint", "truncate", "remat_steps"))
 rollout.__doc__ = rollout_fn.__doc__
 
 __all__ = [

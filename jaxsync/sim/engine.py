@@ -182,7 +182,7 @@ def _check_inputs(network, cfg, x0, dist, B):
         raise ValueError(f"cfg.steps = {cfg.steps} must be a multiple of cfg.log_every = {cfg.log_every}")
 
 
-def rollout(network, cfg, x0, dist=None, k0=0, batched=None, weights=None, checkpoint=False, truncate=0):
+def rollout(network, cfg, x0, dist=None, k0=0, batched=None, weights=None, checkpoint=False, truncate=0, remat_steps=True):
     """Simulate a batch of seeds from step index ``k0`` (time k0·dt); the one rollout every caller uses.
 
     x0: State with a leading seed axis (B,) (``ctrl`` () is initialized here, or a Trajectory's
@@ -192,7 +192,13 @@ def rollout(network, cfg, x0, dist=None, k0=0, batched=None, weights=None, check
     weights: CostWeights to accumulate the time-averaged per-step cost (Trajectory.cost; tune's
     rollout objective); checkpoint: rematerialize each inner scan of ``log_every`` steps in the
     backward pass; truncate: stop gradients through the state every ``truncate`` steps (a
-    multiple of log_every).  Returns a Trajectory with q, qd (B, T, p, n) per group, errors (B, T).
+    multiple of log_every); remat_steps: reverse mode keeps each step's incoming state only and
+    recomputes the step's internals (``jax.checkpoint`` on the scan body; the forward program is
+    unchanged, its optimized HLO identical).  Against remat_steps=False on tune's checkpointed
+    gradient of four-robot, ten-robot-concurrent and adaptive-pair (benchmarks/README, "Rollout
+    gradient"): compile CPU 0.77–0.98×, run time 0.77–1.02×, temporary memory 12–23× smaller
+    (34–68× without chunk checkpoints), gradients equal to rounding.
+    Returns a Trajectory with q, qd (B, T, p, n) per group, errors (B, T).
     Jitted as ``sim.rollout``; this is the traceable function.
     """
     dtype = cfg.dt.dtype
@@ -214,6 +220,9 @@ def rollout(network, cfg, x0, dist=None, k0=0, batched=None, weights=None, check
         q, qd, ctrl, acc = carry
         q, qd, ctrl, cost = _step(net, cfg, t_of(k), q, qd, ctrl, dist, weights)
         return (q, qd, ctrl, acc if cost is None else acc + cost), None
+
+    if remat_steps:  # inside a scan: no CSE barrier needed (jax.checkpoint's docs)
+        inner = jax.checkpoint(inner, prevent_cse=False)
 
     def segment(state, j):
         ks = j * cfg.log_every + jnp.arange(cfg.log_every, dtype=jnp.int32)

@@ -21,14 +21,13 @@ import math
 import pathlib
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from jaxsync import scenario as S
 from jaxsync._tree import replace
 from jaxsync.sim import _layout as sim_layout
 from jaxsync.errors import JaxsyncError
-from jaxsync.graphs import split_spectrum
+from jaxsync.graphs import split_spectrum_float64
 from jaxsync.sweep import store
 from jaxsync.sweep.spec import base_scenario
 
@@ -110,11 +109,13 @@ def _axis_error(spec, key, err):
 
 
 def _spectrum_min(sc):
+    """(min D1, min D2) over every group and graph of a grid point, in NumPy float64 (host-side
+    figures, as the reports'; no JAX dispatch per grid point)."""
     d1, d2 = math.inf, math.inf
     for group in sc.network.groups:
         W = np.asarray(group.graph.W, np.float64)
         for Wk in W:
-            a, b = split_spectrum(jnp.asarray(Wk, group.gains.k1.dtype), group.gains.k1, group.gains.k2)
+            a, b = split_spectrum_float64(Wk, group.gains.k1, group.gains.k2)
             d1 = min(d1, float(np.min(np.asarray(a))))
             if np.asarray(b).size:
                 d2 = min(d2, float(np.min(np.asarray(b))))

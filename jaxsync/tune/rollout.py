@@ -4,7 +4,8 @@ w_sync ‖V_syncᵀ q‖² + w_track ‖q − [1] q_d‖² + w_effort ‖τ‖²
 over a horizon, through sim.rollout itself (its ``weights``), so it runs every law and extension
 the engine runs.  Time is a scan over chunks of ``chunk`` steps; each chunk is
 ``jax.checkpoint``-ed, so reverse mode stores one state per chunk and recomputes the steps inside
-it (memory grows with horizon / chunk states, not with the per-step residuals); ``truncate``
+it (memory grows with horizon / chunk states, not with the per-step residuals), each step again
+from its incoming state (sim.rollout's ``remat_steps``); ``truncate``
 steps cuts the gradient through the state (truncated back-propagation).
 
 Neither objective knows the integrator: gains with a large separation are stiff (the fastest
@@ -25,21 +26,23 @@ from jaxsync.tune.box import network_from_theta
 CostWeights = sim.CostWeights  # sync ‖V_syncᵀq‖², tracking ‖q − [1]q_d‖², effort ‖τ‖² weights
 
 
-def gains_cost(network, cfg, x0, dist, weights, chunk=50, truncate=0, checkpoint=False):
+def gains_cost(network, cfg, x0, dist, weights, chunk=50, truncate=0, checkpoint=False, remat_steps=True):
     """Monte-Carlo cost: the mean over the seeds of x0 (leading axis B) of the time-averaged
     per-step cost (left Riemann sum; sim.rollout's ``weights``) over the whole chunks of
     ``chunk`` steps in cfg.steps.
 
     ``chunk`` steps run per (``checkpoint``-ed) inner scan; ``truncate`` > 0 (a multiple of chunk)
-    stops the gradient through the state every ``truncate`` steps.
+    stops the gradient through the state every ``truncate`` steps; ``remat_steps``: sim.rollout's
+    (reverse mode recomputes each step's internals from its incoming state).
     """
     c = replace(cfg, steps=(cfg.steps // chunk) * chunk, log_every=chunk, log_states=False)
-    return jnp.mean(sim.rollout_fn(network, c, x0, dist, weights=weights, checkpoint=checkpoint, truncate=truncate).cost)
+    return jnp.mean(sim.rollout_fn(network, c, x0, dist, weights=weights, checkpoint=checkpoint, truncate=truncate,
+                                     remat_steps=remat_steps).cost)
 
 
-def rollout_cost(theta, boxes, network, cfg, x0, dist, weights, chunk=50, truncate=0, checkpoint=True):
+def rollout_cost(theta, boxes, network, cfg, x0, dist, weights, chunk=50, truncate=0, checkpoint=True, remat_steps=True):
     """``gains_cost`` of the network under the gains (and designed edge weights) of θ."""
-    return gains_cost(network_from_theta(network, theta, boxes), cfg, x0, dist, weights, chunk, truncate, checkpoint)
+    return gains_cost(network_from_theta(network, theta, boxes), cfg, x0, dist, weights, chunk, truncate, checkpoint, remat_steps)
 
 
 def resolve_dt(network, cfg, x0, dist=None, max_halvings=4, tol=1e-2, progress=None):
