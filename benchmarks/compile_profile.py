@@ -6,6 +6,7 @@ cache hits), and prints the totals per test file at the end.
 
 Each xdist worker writes its records to ``$JAXSYNC_COMPILE_PROFILE`` (default
 ``compile-profile``)/``<worker>.json``; the controller reads them back and prints one table.
+Each record also lists the test's compiles as (function name, seconds).
 Only the tests' own processes are seen: compiles inside commands and notebooks the tests start
 are part of those tests' wall time, not of the compile columns.
 """
@@ -28,13 +29,15 @@ EVENTS = {
 }
 _acc: collections.Counter = collections.Counter()
 _rows: list[dict] = []
+_compiles: list = []  # (function name, seconds) of each XLA compile of the running test
 
 
-def _listener(event, duration, **_):
+def _listener(event, duration, **kw):
     if event in EVENTS:
         _acc[EVENTS[event]] += duration
         if event == "/jax/core/compile/backend_compile_duration":
             _acc["programs"] += 1
+            _compiles.append((str(kw.get("fun_name", "?")), round(duration, 4)))
 
 
 jax.monitoring.register_event_duration_secs_listener(_listener)
@@ -47,9 +50,10 @@ def _folder():
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_protocol(item, nextitem):
     before, t0 = dict(_acc), time.perf_counter()
+    _compiles.clear()
     yield
     row = {k: _acc[k] - before.get(k, 0) for k in _acc}
-    _rows.append(dict(id=item.nodeid, wall=time.perf_counter() - t0, **row))
+    _rows.append(dict(id=item.nodeid, wall=time.perf_counter() - t0, compiles=list(_compiles), **row))
 
 
 def pytest_sessionstart(session):

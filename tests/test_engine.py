@@ -16,6 +16,9 @@ EXTENSIONS = ["adaptive-pair", "delayed-pair", "ten-robot-concurrent:euler", "in
               pytest.param("ten-robot-concurrent", marks=pytest.mark.slow)]
 
 
+# The tests below share shapes where they can (3 seeds, 1 s): sim.rollout compiles once per
+# network structure, shapes and cfg, and a test file runs in one process, so a rollout another
+# test already ran is not compiled again.
 def _sc(name, *sets, seeds=3, duration=None):
     extra = [f"sim.seeds={seeds}"] + ([f"sim.duration={duration}"] if duration else [])
     if name.endswith(":euler"):  # see _LIGHT
@@ -48,7 +51,7 @@ def test_a_seed_is_bit_identical_whatever_the_batch(name):
 @pytest.mark.parametrize("name", ["four-robot", "adaptive-pair", "inhibition"])
 def test_per_rollout_gains_equal_one_run_per_gain(name):
     """Batched leaves (a sweep's grid points): row r with gains k1·f_r equals a run with those gains."""
-    sc = _sc(name, seeds=3, duration=0.5)
+    sc = _sc(name, seeds=3, duration=1.0)
     g0 = sc.network.groups[0]
     factors = np.array([0.8, 1.0, 1.3])
     factors = [jnp.asarray(f, sc.dtype) for f in factors]
@@ -66,7 +69,7 @@ def test_per_rollout_gains_equal_one_run_per_gain(name):
 
 def test_per_rollout_weights_equal_one_run_per_graph():
     """A sweep over edge weights batches W: row r with W·f_r (asymmetric f: a digraph) equals a run with that W."""
-    sc = _sc("four-robot", seeds=3, duration=0.5)
+    sc = _sc("four-robot", seeds=3, duration=1.0)
     g0 = sc.network.groups[0]
     W0 = np.asarray(g0.graph.W)  # (1, p, p)
     Ws = [W0 * f for f in (np.full_like(W0, 0.5), np.triu(np.ones_like(W0[0]))[None] * 1.5 + 0.25, np.ones_like(W0))]
@@ -95,7 +98,7 @@ def test_unsupported_per_rollout_leaves_are_named():
 @pytest.mark.parametrize("name", _LIGHT)
 def test_segmented_run_equals_one_rollout(name):
     """`jaxsync run` splits every network into segments that continue from the final (controller) state."""
-    sc = _sc(name, seeds=2, duration=1.0)
+    sc = _sc(name, seeds=3, duration=1.0)
     whole = jax.tree_util.tree_map(np.asarray, sim.rollout(sc.network, sc.cfg, sc.x0, sc.dist))
     parts, _, _ = experiment.rollout_segmented(sc.network, sc.cfg, sc.x0, sc.dist, progress=True)
     assert experiment._segments(sc.cfg.steps // sc.cfg.log_every) > 1

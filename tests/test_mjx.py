@@ -38,22 +38,26 @@ def _terms(robot, q, qd, v, a, f, which):
     M = robot.mass(q)
     if "M" in which:
         out["M"] = M
+    Cv = robot.coriolis(q, qd, v) if {"Cv", "fd_of_tau"} & set(which) else None
+    g = robot.gravity(q) if {"g", "fd_of_tau"} & set(which) else None
     if "Cv" in which:
-        out["Cv"] = robot.coriolis(q, qd, v)
+        out["Cv"] = Cv
     if "g" in which:
-        out["g"] = robot.gravity(q)
+        out["g"] = g
     if "bias" in which:
         out["bias"] = robot.bias(q, qd)
     if "Cmat" in which:
         out["Cmat"] = jax.vmap(lambda e: robot.coriolis(q, qd, e), out_axes=1)(jnp.eye(n, dtype=q.dtype))
     if "Mdot" in which:
         out["Mdot"] = jax.jvp(robot.mass, (q,), (qd,))[1]
-    if "fd" in which:
-        out["fd"] = robot.forward_dynamics(q, qd, f)
+    # forward_dynamics at the applied force f and at the law's torque: one MJX forward pass, vmapped
+    # over the two (MJX traces slowly; the same function either way)
+    taus = ([f] if "fd" in which else []) + ([M @ a + Cv + g + f] if "fd_of_tau" in which else [])
+    if taus:
+        fd = jax.vmap(lambda tau: robot.forward_dynamics(q, qd, tau))(jnp.stack(taus))
+        out.update(zip([k for k in ("fd", "fd_of_tau") if k in which], fd))
     if "law" in which:
         out["law"] = robot.law_accel(q, qd, v, a, f)
-    if "fd_of_tau" in which:
-        out["fd_of_tau"] = robot.forward_dynamics(q, qd, M @ a + robot.coriolis(q, qd, v) + robot.gravity(q) + f)
     if "C_ref" in which:
         out["C_ref"] = christoffel_coriolis(robot.mass, q, qd, v)
     return out

@@ -118,7 +118,7 @@ def _read_log(out, name):
 def job_sweep(tmp_path_factory):
     """The sweep file and its uninterrupted one-process run (results and chunk arrays)."""
     tmp = tmp_path_factory.mktemp("multihost")
-    f = W.write_pm_sweep(tmp)  # 6 grid points × 16 seeds in chunks of 8
+    f = W.write_pm_sweep(tmp, duration=5.0)  # 6 grid points × 16 seeds in chunks of 8, 500 RK4 steps
     ref = tmp / "ref"
     res = subprocess.run(_cmd(f, ref, "--processes", "1"), env=_env(), capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]

@@ -266,8 +266,9 @@ def sample(network, inits, dists, seeds, seed, dtype, offset=0):
     """
     q_des0 = np.asarray(network.reference.position(jnp.asarray(0.0, dtype)), np.float64)
     groups = tuple((g.p, g.dof) for g in network.groups)
-    bounds = tuple(None if d is None else (float(d[1]), float(d[2])) for d in dists)
-    draws = _draws(offset, seed=seed, groups=groups, bounds=bounds, seeds=seeds, dtype=jnp.dtype(dtype))
+    dtype = jnp.dtype(dtype)
+    bounds = tuple(None if d is None else jnp.asarray([float(d[1]), float(d[2])], dtype) for d in dists)
+    draws = _draws(offset, jax.random.PRNGKey(seed), bounds, groups=groups, seeds=seeds, dtype=dtype)
     qs, qds, ds = [], [], []
     for (p, n), init, dist, (uq, uv, om, ph) in zip(groups, inits, dists, draws):
         q_center = np.broadcast_to(q_des0, (p, n)) if init["q"] is None else init["q"]
@@ -281,16 +282,19 @@ def sample(network, inits, dists, seeds, seed, dtype, offset=0):
     return State(q=tuple(qs), qd=tuple(qds)), (tuple(ds) if any(x is not None for x in ds) else None)
 
 
-@functools.partial(jax.jit, static_argnames=("seed", "groups", "bounds", "seeds", "dtype"))
-def _draws(offset, seed, groups, bounds, seeds, dtype):
-    """Per group: the uniform draws of q, q̇ in [−1, 1] and of the disturbance's ω, phase (or None)."""
-    base = jax.random.PRNGKey(seed)  # as seed_keys, with the offset traced (a sweep's chunks share the program)
-    keys = jax.vmap(lambda k: jax.random.fold_in(base, k))(jnp.arange(seeds) + offset)
+@functools.partial(jax.jit, static_argnames=("groups", "seeds", "dtype"))
+def _draws(offset, base, bounds, groups, seeds, dtype):
+    """Per group: the uniform draws of q, q̇ in [−1, 1] and of the disturbance's ω, phase (or None).
+
+    ``base`` = PRNGKey(seed) and the ω bounds (lo, hi) per group (None: no disturbance) are traced,
+    like the offset: one program per shape and dtype, whatever the seed and the bounds (the same
+    bits as with them constant: checked on every shipped scenario)."""
+    keys = jax.vmap(lambda k: jax.random.fold_in(base, k))(jnp.arange(seeds) + offset)  # as seed_keys
     out = []
     for g, ((p, n), bound) in enumerate(zip(groups, bounds)):
         kq, kv, ka, kb = (jax.vmap(lambda k: jax.random.fold_in(k, 4 * g + j))(keys) for j in range(4))
         draw = lambda ks, lo, hi: jax.vmap(lambda k: jax.random.uniform(k, (p, n), dtype, lo, hi))(ks)
         uq, uv = draw(kq, -1.0, 1.0), draw(kv, -1.0, 1.0)
-        om, ph = (None, None) if bound is None else (draw(ka, *bound), draw(kb, 0.0, 2 * math.pi))
+        om, ph = (None, None) if bound is None else (draw(ka, bound[0], bound[1]), draw(kb, 0.0, 2 * math.pi))
         out.append((uq, uv, om, ph))
     return out
