@@ -117,9 +117,11 @@ def _key(fn, static_b, specs):
     flags = tuple((f, str(getattr(jax.config, f, None))) for f in (
         "jax_enable_x64", "jax_default_matmul_precision", "jax_numpy_dtype_promotion", "jax_numpy_rank_promotion",
         "jax_default_prng_impl", "jax_threefry_partitionable", "jax_disable_jit"))
+    engine = sys.modules.get("jaxsync.sim.engine")  # the stage layout it traces (a module setting)
+    stages = repr(getattr(engine, "RK4_STAGES_AS_SCAN", None))
     h = hashlib.sha256()
     for part in (f"{_FORMAT}", f"{fn.__module__}.{fn.__qualname__}", _source_hash(), repr(_versions()),
-                 f"{dev.platform}/{dev.device_kind}", repr(flags),
+                 f"{dev.platform}/{dev.device_kind}", repr(flags), stages,
                  repr([(s.shape, str(s.dtype), s.weak_type) for s in specs])):
         h.update(part.encode())
         h.update(b"\0")

@@ -10,7 +10,7 @@ They are what the `jaxsync` command uses for MJCF scenarios (jaxsync.cli.setup.M
 for the closed forms it keeps XLA's default, so tests/test_engine_reference.py compiles every
 shipped closed-form scenario with the default emitters (per-program compiler options override
 this flag) against the saved trajectories.  JAXSYNC_TEST_XLA_DEFAULTS=1 runs the whole suite
-with XLA's defaults.  The flag reaches every subprocess the tests start through XLA_FLAGS.
+with XLA's defaults and the library's RK4 stage layout (below).  The flag reaches every subprocess the tests start through XLA_FLAGS.
 """
 import os
 import pathlib
@@ -26,6 +26,23 @@ jax.config.update("jax_numpy_dtype_promotion", "strict")
 os.environ.setdefault("JAXSYNC_TEST", "1")
 
 import pytest  # noqa: E402
+
+from jaxsync.sim import engine as _engine  # noqa: E402
+
+# RK4's stages as one scan for the closed forms too (the MJCF models always run them so): their
+# programs compile in about half the time (benchmarks/README, "RK4 stages") while the library
+# keeps the unrolled stages, which run faster.  The unrolled programs are checked against the saved
+# trajectories of every shipped scenario (tests/test_engine_reference.py) and by tune's
+# finite-difference gradient (tests/test_tune.py); JAXSYNC_TEST_XLA_DEFAULTS=1 runs everything unrolled.
+PRODUCTION = os.environ.get("JAXSYNC_TEST_XLA_DEFAULTS", "") not in ("", "0")
+if not PRODUCTION:
+    _engine.RK4_STAGES_AS_SCAN = True
+
+
+@pytest.fixture
+def production_stages(monkeypatch):
+    """For a test that checks the library's own RK4 programs: the stages unrolled, as shipped."""
+    monkeypatch.setattr(_engine, "RK4_STAGES_AS_SCAN", False)
 
 
 @pytest.fixture(scope="session", autouse=True)

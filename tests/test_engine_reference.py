@@ -31,6 +31,11 @@ MJX = {"four-robot-mjx", "four-arm-mjx"}
 TOL = {"float32": 1e-4, "float64": 1e-11}
 
 
+@pytest.fixture(autouse=True)
+def _shipped_programs(production_stages):
+    """These tests check the programs the library ships: RK4's stages unrolled (tests/conftest.py)."""
+
+
 def _close(actual, desired, tol, what):
     actual, desired = np.asarray(actual, np.float64), np.asarray(desired, np.float64)
     assert actual.shape == desired.shape, what

@@ -124,8 +124,9 @@ def _two_link(tmp_path, duration=0.4, seeds=2):
     return S.build(S.load(str(path)))
 
 
-def test_rollout_gradient_matches_central_differences(tmp_path):
-    """Heterogeneous two-link arms with disturbances, 40 RK4 steps in 4 checkpointed chunks, 2 seeds."""
+def test_rollout_gradient_matches_central_differences(tmp_path, production_stages):
+    """Heterogeneous two-link arms with disturbances, 40 RK4 steps in 4 checkpointed chunks, 2 seeds
+    (RK4's stages unrolled, as the library ships them; the other gradient tests run them as a scan)."""
     sc = _two_link(tmp_path)
     g = sc.network.groups[0]
     box = T.make_box(g.graph.W, 2, dtype=F64)

@@ -78,6 +78,16 @@ def _ode(ctrl):
     return tuple(Ctrl(a_hat=c.a_hat, filt=c.filt) for c in ctrl)
 
 
+# True: RK4's four stages as one lax.scan over the tableau for every model (sim.integrate), as the
+# MJCF models always run them; False (the default): the closed forms' stages unrolled.  Measured in
+# one run (benchmarks/rk4_stages.py, benchmarks/README "RK4 stages"): the scan compiles in
+# 0.32–0.62× the CPU time but the forward rollout runs 1.06–1.46× slower (the gradient 0.57–1.38×),
+# so the library keeps the unrolled stages; the test suite, which compiles far more than it runs,
+# sets True (tests/conftest.py) and checks the unrolled programs against the saved trajectories of
+# every shipped scenario.  Part of the program cache's key.
+RK4_STAGES_AS_SCAN = False
+
+
 def _step(net, cfg, t, q, qd, ctrl, dist, weights=None):
     """One integrator step of the joint-major batch; returns (q, q̇, ctrl, cost at t or None)."""
     ctrl = list(ctrl)
@@ -93,7 +103,7 @@ def _step(net, cfg, t, q, qd, ctrl, dist, weights=None):
         qdd, dots, cost = derivatives(net, t + c * cfg.dt, c, qq, vv, full, dist, weights)
         return (vv, qdd, dots), cost
 
-    scan_stages = any(R.scan_stages(g.robots) for g in net.groups)
+    scan_stages = RK4_STAGES_AS_SCAN or any(R.scan_stages(g.robots) for g in net.groups)
     (q, qd, ode), cost = integrate.step(f, (tuple(q), tuple(qd), _ode(ctrl)), cfg.dt, cfg.integrator, scan_stages)
     ctrl = tuple(Ctrl(a_hat=o.a_hat, filt=o.filt, hist=b[0], k=b[1]) for o, b in zip(ode, bufs))
     return q, qd, ctrl, cost
