@@ -39,10 +39,29 @@ if not PRODUCTION:
     _engine.RK4_STAGES_AS_SCAN = True
 
 
+def _stages(scan):
+    """Set the RK4 stage layout and drop JAX's in-memory traces: sim.rollout's jit is keyed on its
+    arguments, not on this module setting, so a trace of the other layout must not be reused."""
+    _engine.RK4_STAGES_AS_SCAN = scan
+    jax.clear_caches()
+
+
 @pytest.fixture
-def production_stages(monkeypatch):
+def production_stages():
     """For a test that checks the library's own RK4 programs: the stages unrolled, as shipped."""
-    monkeypatch.setattr(_engine, "RK4_STAGES_AS_SCAN", False)
+    before = _engine.RK4_STAGES_AS_SCAN
+    _stages(False)
+    yield
+    _stages(before)
+
+
+@pytest.fixture(scope="module")
+def production_stages_module():
+    """``production_stages`` for every test of a module."""
+    before = _engine.RK4_STAGES_AS_SCAN
+    _stages(False)
+    yield
+    _stages(before)
 
 
 @pytest.fixture(scope="session", autouse=True)

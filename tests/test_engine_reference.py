@@ -31,8 +31,8 @@ MJX = {"four-robot-mjx", "four-arm-mjx"}
 TOL = {"float32": 1e-4, "float64": 1e-11}
 
 
-@pytest.fixture(autouse=True)
-def _shipped_programs(production_stages):
+@pytest.fixture(autouse=True, scope="module")
+def _shipped_programs(production_stages_module):
     """These tests check the programs the library ships: RK4's stages unrolled (tests/conftest.py)."""
 
 

@@ -73,9 +73,16 @@ def test_changed_structure_dtype_or_code_is_a_miss(tmp_path, monkeypatch):
     monkeypatch.setattr(pc, "_source_hash", lambda: "edited source")
     assert pc.program(sim.rollout_fn, a).origin == "traced", "an edit to jaxsync must invalidate entries"
     monkeypatch.undo()
+    from jaxsync.sim import engine  # the RK4 stage layout (a module setting the test suite flips)
+
+    monkeypatch.setattr(engine, "RK4_STAGES_AS_SCAN", not engine.RK4_STAGES_AS_SCAN)
+    jax.clear_caches()  # jit's own traces are not keyed on the setting (tests/conftest.py)
+    assert pc.program(sim.rollout_fn, a).origin == "traced", "the RK4 stage layout is part of the program"
+    monkeypatch.undo()
+    jax.clear_caches()
     _, d = _args(steps=40, dtype="float32")  # the float32 scenario: argument dtypes
     assert pc.program(sim.rollout_fn, d).origin == "traced"
-    assert len(_entries(tmp_path)) == 5
+    assert len(_entries(tmp_path)) == 6
 
 
 def _foreign(x):

@@ -84,7 +84,8 @@ def _ode(ctrl):
 # 0.32–0.62× the CPU time but the forward rollout runs 1.06–1.46× slower (the gradient 0.57–1.38×),
 # so the library keeps the unrolled stages; the test suite, which compiles far more than it runs,
 # sets True (tests/conftest.py) and checks the unrolled programs against the saved trajectories of
-# every shipped scenario.  Part of the program cache's key.
+# every shipped scenario.  Part of the program cache's key; jax.jit's own trace cache does not see
+# it, so after changing it call jax.clear_caches() before the next rollout.
 RK4_STAGES_AS_SCAN = False
 
 
