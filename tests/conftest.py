@@ -1,5 +1,5 @@
 """Test configuration: 64-bit JAX (float32 paths pass dtypes explicitly), strict dtype promotion,
-and XLA:CPU's classic emitters.
+XLA:CPU's classic emitters and LLVM without its optimization passes.
 
 Setting JAX config here is the test suite's choice; the library itself never does it on import.
 
@@ -7,17 +7,28 @@ Compiling is most of the test run's time (XLA's backend compile: ~60 % of it, me
 jax.monitoring), and XLA:CPU's classic emitters compile the suite's programs about 1.6x faster
 than its newer fusion emitters (backend compile in the default run: 619 -> 392 s, benchmarks/compile_profile.py).
 They are what the `jaxsync` command uses for MJCF scenarios (jaxsync.cli.setup.MJX_XLA_FLAG);
-for the closed forms it keeps XLA's default, so tests/test_engine_reference.py compiles every
-shipped closed-form scenario with the default emitters (per-program compiler options override
-this flag) against the saved trajectories.  JAXSYNC_TEST_XLA_DEFAULTS=1 runs the whole suite
-with XLA's defaults and the library's RK4 stage layout (below).  The flag reaches every subprocess the tests start through XLA_FLAGS.
+for the closed forms it keeps XLA's default.
+
+The suite also compiles without LLVM's optimization passes (--xla_backend_optimization_level=0):
+the same optimized HLO, lowered to machine code without LLVM's -O2 pipeline, which is most of
+XLA:CPU's backend compile (the suite's compile 302 -> 144 s, its wall time 312 -> 245 s; the
+programs run slower, up to ~3x, which the suite's short horizons barely see).  LLVM's passes are
+semantics-preserving (XLA:CPU compiles without fast-math either way), and what is shipped is still
+what the reference tests run: tests/test_engine_reference.py compiles every shipped scenario with
+the command's own options (per-program compiler options override these flags: XLA's default
+emitters for the closed forms, LLVM at -O2) against the saved trajectories.
+JAXSYNC_TEST_XLA_DEFAULTS=1 runs the whole suite with XLA's defaults and the library's RK4 stage
+layout (below).  The flags reach every subprocess the tests start through XLA_FLAGS.
 """
 import os
 import pathlib
 
 CLASSIC_EMITTERS = "--xla_cpu_use_fusion_emitters=false"
-if os.environ.get("JAXSYNC_TEST_XLA_DEFAULTS", "") in ("", "0") and "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {CLASSIC_EMITTERS}".strip()  # before JAX starts a backend
+LLVM_UNOPTIMIZED = "--xla_backend_optimization_level=0"
+if os.environ.get("JAXSYNC_TEST_XLA_DEFAULTS", "") in ("", "0"):
+    for _flag in (CLASSIC_EMITTERS, LLVM_UNOPTIMIZED):  # before JAX starts a backend; a flag the caller set stays
+        if _flag.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
+            os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_flag}".strip()
 
 import jax  # noqa: E402
 

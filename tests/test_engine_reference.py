@@ -66,10 +66,10 @@ def _compare(name, tr, tag):
         _close(np.asarray(tr.extras[k])[:, idx], REF[f"{name}/{tag}/extra/{k}"], tol, f"{name} {tag} extra {k}")
 
 
-# XLA's default CPU emitters for the closed forms, as the `jaxsync` command compiles them (the
-# suite's processes use the classic ones: tests/conftest.py); the classic ones for MJCF scenarios,
-# as the command does (jaxsync.cli.setup.MJX_XLA_FLAG).
-COMMAND_OPTIONS = {n: {"xla_cpu_use_fusion_emitters": n not in MJX} for n in SCENARIOS}
+# As the `jaxsync` command compiles them (the suite's processes use the classic emitters and LLVM
+# unoptimized: tests/conftest.py): XLA's default CPU emitters for the closed forms, the classic
+# ones for MJCF scenarios (jaxsync.cli.setup.MJX_XLA_FLAG); LLVM at XLA's default -O2 for all.
+COMMAND_OPTIONS = {n: {"xla_cpu_use_fusion_emitters": n not in MJX, "xla_backend_optimization_level": 2} for n in SCENARIOS}
 
 
 @pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in MJX else n for n in SCENARIOS])
