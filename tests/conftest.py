@@ -9,7 +9,8 @@ than its newer fusion emitters (backend compile in the default run: 619 -> 392 s
 They are what the `jaxsync` command uses for MJCF scenarios (jaxsync.cli.setup.MJX_XLA_FLAG);
 for the closed forms it keeps XLA's default.
 
-The suite also compiles without LLVM's optimization passes (--xla_backend_optimization_level=0):
+The default run also compiles without LLVM's optimization passes (--xla_backend_optimization_level=0;
+pytest_configure below):
 the same optimized HLO, lowered to machine code without LLVM's -O2 pipeline, which is most of
 XLA:CPU's backend compile (the suite's compile 302 -> 144 s, its wall time 312 -> 245 s; the
 programs run slower, up to ~3x, which the suite's short horizons barely see).  LLVM's passes are
@@ -25,10 +26,18 @@ import pathlib
 
 CLASSIC_EMITTERS = "--xla_cpu_use_fusion_emitters=false"
 LLVM_UNOPTIMIZED = "--xla_backend_optimization_level=0"
-if os.environ.get("JAXSYNC_TEST_XLA_DEFAULTS", "") in ("", "0"):
-    for _flag in (CLASSIC_EMITTERS, LLVM_UNOPTIMIZED):  # before JAX starts a backend; a flag the caller set stays
-        if _flag.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
-            os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_flag}".strip()
+DEFAULT_SELECTION = "not slow"  # pyproject's addopts: the default run
+
+
+def _add_xla_flag(flag):
+    """Append ``flag`` to XLA_FLAGS unless the caller set that option (XLA reads them when JAX starts its backend)."""
+    if flag.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {flag}".strip()
+
+
+PRODUCTION = os.environ.get("JAXSYNC_TEST_XLA_DEFAULTS", "") not in ("", "0")
+if not PRODUCTION:
+    _add_xla_flag(CLASSIC_EMITTERS)
 
 import jax  # noqa: E402
 
@@ -45,9 +54,17 @@ from jaxsync.sim import engine as _engine  # noqa: E402
 # keeps the unrolled stages, which run faster.  The unrolled programs are checked against the saved
 # trajectories of every shipped scenario (tests/test_engine_reference.py) and by tune's
 # finite-difference gradient (tests/test_tune.py); JAXSYNC_TEST_XLA_DEFAULTS=1 runs everything unrolled.
-PRODUCTION = os.environ.get("JAXSYNC_TEST_XLA_DEFAULTS", "") not in ("", "0")
 if not PRODUCTION:
     _engine.RK4_STAGES_AS_SCAN = True
+
+
+def pytest_configure(config):
+    """LLVM unoptimized for the default run only: its programs are compile-bound (short horizons),
+    while the `slow` cases' long horizons run ~1.3x longer at -O0 than they save in compiling
+    (`-m slow`: 6.3 -> 8.5 min measured).  Runs before collection, so before JAX starts a backend;
+    the xdist workers inherit XLA_FLAGS and see the same selection."""
+    if not PRODUCTION and (config.getoption("markexpr") or "").strip() == DEFAULT_SELECTION:
+        _add_xla_flag(LLVM_UNOPTIMIZED)
 
 
 def _stages(scan):
