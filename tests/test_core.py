@@ -247,10 +247,13 @@ def test_constant_inertia_rates_are_eig_over_m(kind):
 
 def test_batch_equals_one_by_one_and_paths_agree():
     sc = S.build(S.load("four-robot", ["sim.seeds=3", "sim.duration=1.0", 'sim.dtype="float64"', "sim.log_every=20"]))
-    tr = sim.rollout(sc.network, sc.cfg, sc.x0, None)
-    for b in range(3):
-        x0b = jax.tree_util.tree_map(lambda x: x[b:b + 1], sc.x0)
-        tb = sim.rollout(sc.network, sc.cfg, x0b, None)
+    # compiled with LLVM at -O2, as shipped (the default test run compiles at -O0: tests/conftest.py)
+    shipped = lambda *a: sim.rollout.lower(*a).compile(compiler_options={"xla_backend_optimization_level": 2})
+    tr = shipped(sc.network, sc.cfg, sc.x0, None)(sc.network, sc.cfg, sc.x0, None)
+    rows = [jax.tree_util.tree_map(lambda x: x[b:b + 1], sc.x0) for b in range(3)]
+    one = shipped(sc.network, sc.cfg, rows[0], None)
+    for b, x0b in enumerate(rows):
+        tb = one(sc.network, sc.cfg, x0b, None)
         np.testing.assert_array_equal(np.asarray(tb.q[0][0]), np.asarray(tr.q[0][b]))
     # the engine's closed loop equals forming τ per robot and solving its forward dynamics (tests/textbook.py)
     import textbook
