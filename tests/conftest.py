@@ -12,12 +12,14 @@ for the closed forms it keeps XLA's default.
 The default run also compiles without LLVM's optimization passes (--xla_backend_optimization_level=0;
 pytest_configure below):
 the same optimized HLO, lowered to machine code without LLVM's -O2 pipeline, which is most of
-XLA:CPU's backend compile (the suite's compile 302 -> 144 s, its wall time 312 -> 245 s; the
-programs run slower, up to ~3x, which the suite's short horizons barely see).  LLVM's passes are
+XLA:CPU's backend compile (the default run's compile 302 -> 123 s; its wall time 0.72-0.76x of the
+previous state's, measured alternating: README, "How long"; the programs run slower, up to ~3x, which
+the default run's short horizons barely see).  LLVM's passes are
 semantics-preserving (XLA:CPU compiles without fast-math either way), and what is shipped is still
 what the reference tests run: tests/test_engine_reference.py compiles every shipped scenario with
 the command's own options (per-program compiler options override these flags: XLA's default
-emitters for the closed forms, LLVM at -O2) against the saved trajectories.
+emitters for the closed forms, LLVM at -O2) against the saved trajectories, and the bit-for-bit
+batch-invariance tests (test_engine.py, test_core.py) compile with LLVM at -O2.
 JAXSYNC_TEST_XLA_DEFAULTS=1 runs the whole suite with XLA's defaults and the library's RK4 stage
 layout (below).  The flags reach every subprocess the tests start through XLA_FLAGS.
 """
