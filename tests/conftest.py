@@ -14,9 +14,10 @@ pytest_configure below):
 the same optimized HLO, lowered to machine code without LLVM's -O2 pipeline, which is most of
 XLA:CPU's backend compile (the default run's compile 302 -> 123 s; its wall time 0.72-0.76x of the
 previous state's, measured alternating: README, "How long"; the programs run slower, up to ~3x, which
-the default run's short horizons barely see).  LLVM's passes are
-semantics-preserving (XLA:CPU compiles without fast-math either way), and what is shipped is still
-what the reference tests run: tests/test_engine_reference.py compiles every shipped scenario with
+the default run's short horizons barely see).  The arithmetic is the same up to rounding (-O2
+contracts a*b + c into fused multiply-adds, which XLA's IR allows; -O0 does not: 23 % of 1e5
+random a*b + c differ in the last bit), the suite's tolerances hold either way, and what is shipped
+is still what the reference tests run: tests/test_engine_reference.py compiles every shipped scenario with
 the command's own options (per-program compiler options override these flags: XLA's default
 emitters for the closed forms, LLVM at -O2) against the saved trajectories, and the bit-for-bit
 batch-invariance tests (test_engine.py, test_core.py) compile with LLVM at -O2.
