@@ -11,6 +11,7 @@ import pytest
 from jaxsync import analysis, graphs, scenario as S, sim
 from jaxsync.control import Gains
 from jaxsync.reference import Reference
+from shipped import compile_as_shipped, shipped_rollout  # bit-for-bit claims on the shipped machine code
 from jaxsync.robots import CartDoublePendulum, PointMass, TwoLinkArm, christoffel_coriolis, stack
 
 F64 = jnp.float64
@@ -247,11 +248,9 @@ def test_constant_inertia_rates_are_eig_over_m(kind):
 
 def test_batch_equals_one_by_one_and_paths_agree():
     sc = S.build(S.load("four-robot", ["sim.seeds=3", "sim.duration=1.0", 'sim.dtype="float64"', "sim.log_every=20"]))
-    # compiled with LLVM at -O2, as shipped (the default test run compiles at -O0: tests/conftest.py)
-    shipped = lambda *a: sim.rollout.lower(*a).compile(compiler_options={"xla_backend_optimization_level": 2})
-    tr = shipped(sc.network, sc.cfg, sc.x0, None)(sc.network, sc.cfg, sc.x0, None)
+    tr = shipped_rollout(sc.network, sc.cfg, sc.x0, None)
     rows = [jax.tree_util.tree_map(lambda x: x[b:b + 1], sc.x0) for b in range(3)]
-    one = shipped(sc.network, sc.cfg, rows[0], None)
+    one = compile_as_shipped(sim.rollout, sc.network, sc.cfg, rows[0], None)
     for b, x0b in enumerate(rows):
         tb = one(sc.network, sc.cfg, x0b, None)
         np.testing.assert_array_equal(np.asarray(tb.q[0][0]), np.asarray(tr.q[0][b]))

@@ -10,6 +10,7 @@ import pytest
 from jaxsync import experiment, sim, tune as T
 from jaxsync import scenario as S
 from jaxsync._tree import replace
+from shipped import shipped_rollout  # bit-for-bit claims on the shipped machine code (LLVM -O2)
 
 F64 = jnp.float64
 EXTENSIONS = ["adaptive-pair", "delayed-pair", "ten-robot-concurrent:euler", "inhibition", "pd-pair", "switching-ring",
@@ -36,17 +37,11 @@ def _take(tree, sl):
     return jax.tree_util.tree_map(lambda x: x[sl], tree)
 
 
-def _shipped_rollout(*args):
-    """sim.rollout compiled with LLVM at XLA's default -O2, as the library runs it (the default test
-    run compiles at -O0: tests/conftest.py): bit-for-bit claims are checked on the shipped machine code."""
-    return sim.rollout.lower(*args).compile(compiler_options={"xla_backend_optimization_level": 2})(*args)
-
-
 @pytest.mark.parametrize("name", EXTENSIONS)
 def test_a_seed_is_bit_identical_whatever_the_batch(name):
     sc = _sc(name, seeds=3, duration=1.0)
-    full = _shipped_rollout(sc.network, sc.cfg, sc.x0, sc.dist)
-    one = _shipped_rollout(sc.network, sc.cfg, _take(sc.x0, slice(1, 2)), None if sc.dist is None else _take(sc.dist, slice(1, 2)))
+    full = shipped_rollout(sc.network, sc.cfg, sc.x0, sc.dist)
+    one = shipped_rollout(sc.network, sc.cfg, _take(sc.x0, slice(1, 2)), None if sc.dist is None else _take(sc.dist, slice(1, 2)))
     for g in range(len(full.q)):
         np.testing.assert_array_equal(np.asarray(one.q[g][0]), np.asarray(full.q[g][1]))
     np.testing.assert_array_equal(np.asarray(one.sync_error[0]), np.asarray(full.sync_error[1]))

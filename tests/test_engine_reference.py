@@ -18,6 +18,7 @@ import pytest
 from jaxsync import scenario as S
 from jaxsync import sim
 from jaxsync._tree import replace
+from shipped import compile_as_shipped  # LLVM -O2, as the command compiles
 
 DATA = pathlib.Path(__file__).parent / "data"
 REF = np.load(DATA / "reference_trajectories.npz")
@@ -69,14 +70,14 @@ def _compare(name, tr, tag):
 # As the `jaxsync` command compiles them (the suite's processes use the classic emitters and LLVM
 # unoptimized: tests/conftest.py): XLA's default CPU emitters for the closed forms, the classic
 # ones for MJCF scenarios (jaxsync.cli.setup.MJX_XLA_FLAG); LLVM at XLA's default -O2 for all.
-COMMAND_OPTIONS = {n: {"xla_cpu_use_fusion_emitters": n not in MJX, "xla_backend_optimization_level": 2} for n in SCENARIOS}
+COMMAND_OPTIONS = {n: {"xla_cpu_use_fusion_emitters": n not in MJX} for n in SCENARIOS}
 
 
 @pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in MJX else n for n in SCENARIOS])
 def test_rollout_reproduces_the_previous_engines(name):
     sc = _scenario(name)
     args = (sc.network, sc.cfg, sc.x0, sc.dist)
-    tr = sim.rollout.lower(*args).compile(compiler_options=COMMAND_OPTIONS[name])(*args)
+    tr = compile_as_shipped(sim.rollout, *args, **COMMAND_OPTIONS[name])(*args)
     _compare(name, tr, "run")
     _compare(name, tr, "sweep")
 
