@@ -50,7 +50,8 @@ class TwoLinkArm(JointMajorRobot):
         a1 = self.I1 + self.m1 * self.lc1**2 + a2 + self.me * self.l1**2
         a3 = self.me * self.l1 * self.lce * jnp.cos(self.delta_e)
         a4 = self.me * self.l1 * self.lce * jnp.sin(self.delta_e)
-        return jnp.stack([a1, a2, a3, a4])
+        # Broadcast: in a sweep some parameters vary per rollout ((p, B) slabs) and others not ((p, 1)).
+        return jnp.stack(jnp.broadcast_arrays(a1, a2, a3, a4))
 
     def mass_entries(self, q):
         a1, a2, a3, a4 = self.parameters()
