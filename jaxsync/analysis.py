@@ -10,6 +10,11 @@ from jaxsync.graphs import analyze, split_spectrum_float64
 from jaxsync.robots.point_mass import PointMass
 
 
+def fit_floor(dtype):
+    """fit_rate's default round-off floor, relative to the peak: 1e-5 for float32 errors, 1e-11 otherwise."""
+    return 1e-5 if np.dtype(dtype) == np.float32 else 1e-11
+
+
 def fit_rate(t, e, hi=0.3, lo=1e-7, floor=None, min_points=5, tail=0.5):
     """Exponential rate λ (1/s) of e(t) ≈ c e^{−λ t}, by least squares on log e.
 
@@ -17,39 +22,56 @@ def fit_rate(t, e, hi=0.3, lo=1e-7, floor=None, min_points=5, tail=0.5):
     reaches ``lo`` × peak or an absolute ``floor`` (round-off: 1e-5 in float32, 1e-11
     in float64 by default, relative to the peak), and of those only the later ``tail``
     fraction of the decades spanned (the asymptotic, slowest mode).  Returns NaN when fewer than
-    ``min_points`` samples remain.  t (T,), e (..., T) → (...,).
+    ``min_points`` samples remain, or when e is not finite or never rises above 0.
+    t (T,), e (..., T) → (...,), in NumPy float64 (``fit_rates`` on the rows).
     """
-    if floor is None:
-        floor = 1e-5 if np.asarray(e).dtype == np.float32 else 1e-11
-    t = np.asarray(t, np.float64)
-    e = np.asarray(e, np.float64)
-    flat = e.reshape(-1, e.shape[-1])
-    out = np.full(flat.shape[0], np.nan)
-    for b, row in enumerate(flat):
-        if not np.all(np.isfinite(row)):
-            continue
-        k0 = int(np.argmax(row))
-        peak = row[k0]
-        if peak <= 0:
-            continue
-        below = np.nonzero(row[k0:] <= hi * peak)[0]
-        if below.size == 0:
-            continue
-        start = k0 + below[0]
-        stop_candidates = np.nonzero(row[start:] <= max(lo, floor) * peak)[0]
-        stop = start + stop_candidates[0] if stop_candidates.size else row.size
-        if stop - start < min_points:
-            continue
-        tt, yy = t[start:stop], np.log(np.maximum(row[start:stop], 1e-300))
-        # Keep the asymptotic part: the last `tail` fraction of the log-decades spanned, where
-        # the slowest mode dominates (faster modes bias a fit over the whole window).
-        cut = yy[0] - tail * (yy[0] - yy.min())
-        late = np.nonzero(yy <= cut)[0]
-        if late.size and stop - start - late[0] >= min_points:
-            tt, yy = tt[late[0]:], yy[late[0]:]
-        slope = np.polyfit(tt, yy, 1)[0]
-        out[b] = -slope
-    return out.reshape(e.shape[:-1])
+    floor = fit_floor(np.asarray(e).dtype) if floor is None else floor
+    e = np.asarray(e)
+    flat = e.reshape(-1, e.shape[-1]).astype(np.float64)
+    out = fit_rates(np.asarray(t, np.float64), flat, hi=hi, lo=lo, floor=floor, min_points=min_points, tail=tail)
+    return np.asarray(out).reshape(e.shape[:-1])
+
+
+def _first(xp, cond):
+    """(index of the first True along the last axis, whether there is one)."""
+    return xp.argmax(cond, axis=-1), xp.any(cond, axis=-1)
+
+
+def fit_rates(t, e, floor, hi=0.3, lo=1e-7, min_points=5, tail=0.5, xp=np):
+    """``fit_rate``'s fit of every row of e (B, T) at once, without a loop: masked least squares.
+
+    ``xp`` is numpy or jax.numpy (the same rules inside a compiled program; float64 needs 64-bit
+    JAX there).  t (T,) and e in the precision to fit in (float64 for fit_rate's figures).
+    Window per row: from the first sample at or after the peak that is ≤ hi·peak, to the first
+    after it ≤ max(lo, floor)·peak (exclusive; or the end), then its part whose log lies in the
+    last ``tail`` of the decades spanned if that keeps ``min_points``; the slope of log e on t
+    over the window by the centred two-pass formula.
+    """
+    B, T = e.shape
+    idx = xp.arange(T)[None, :]
+    finite = xp.all(xp.isfinite(e), axis=-1)
+    e0 = xp.where(finite[:, None], e, 0.0)
+    k0 = xp.argmax(e0, axis=-1)
+    peak = xp.take_along_axis(e0, k0[:, None], axis=-1)[:, 0]
+    start, has_start = _first(xp, (idx >= k0[:, None]) & (e0 <= hi * peak[:, None]))
+    stop, has_stop = _first(xp, (idx >= start[:, None]) & (e0 <= max(lo, floor) * peak[:, None]))
+    stop = xp.where(has_stop, stop, T)
+    ok = finite & (peak > 0) & has_start & (stop - start >= min_points)
+    y = xp.log(xp.maximum(e0, 1e-300))
+    window = (idx >= start[:, None]) & (idx < stop[:, None])
+    y0 = xp.take_along_axis(y, start[:, None], axis=-1)[:, 0]
+    y_min = xp.min(xp.where(window, y, xp.inf), axis=-1)
+    cut = y0 - tail * (y0 - y_min)
+    late, has_late = _first(xp, window & (y <= cut[:, None]))
+    first = xp.where(has_late & (stop - late >= min_points), late, start)
+    w = ((idx >= first[:, None]) & (idx < stop[:, None]) & ok[:, None]).astype(e.dtype)
+    n = xp.maximum(xp.sum(w, axis=-1), 1.0)
+    tm = xp.sum(w * t[None, :], axis=-1) / n
+    ym = xp.sum(w * xp.where(w > 0, y, 0.0), axis=-1) / n
+    dt_ = (t[None, :] - tm[:, None]) * w
+    dy = xp.where(w > 0, y - ym[:, None], 0.0)
+    slope = xp.sum(dt_ * dy, axis=-1) / xp.maximum(xp.sum(dt_ * dt_, axis=-1), 1e-300)
+    return xp.where(ok, -slope, xp.nan)
 
 
 def group_spectra(group):

@@ -470,6 +470,7 @@ def test_corrupt_chunks_are_named_and_recomputed(capsys, tiny, tmp_path):
     c0, c1 = store.chunk_path(out, 0), store.chunk_path(out, 1)
     c0.write_bytes(c0.read_bytes()[: c0.stat().st_size // 2])  # truncated
     c1.write_bytes(os.urandom(300))  # garbage
+    (out / "run.json").unlink()  # the sweep did not get to its results (a finished one answers from run.json)
     capsys.readouterr()
     assert cli.main(argv) == 0
     err = capsys.readouterr().err
@@ -482,7 +483,7 @@ def test_corrupt_chunks_are_named_and_recomputed(capsys, tiny, tmp_path):
     assert _io.verify_set(out, "run.json") == []
     # a chunk that goes bad after the resume check is refused in one line (and removed for the next run)
     z = dict(np.load(c0))
-    z["sync_error"] = z["sync_error"] + 1.0  # a value changed, the file still a valid .npz
+    z["diverged_step"] = z["diverged_step"] + 1  # a value changed, the file still a valid .npz
     np.savez(c0, **z)
     with pytest.raises(JaxsyncError, match="checksum"):
         store.read_chunk(out, 0)

@@ -58,18 +58,21 @@ def sweep_heatmap(plan, table):
         raise JaxsyncError(f"heat map needs numeric scalar values on plot axes '{xk}' and '{yk}'") from None
     if xv.ndim != 1 or yv.ndim != 1:
         raise JaxsyncError(f"heat map needs scalar values on plot axes '{xk}' and '{yk}' (got per-joint lists)")
-    G, S = len(plan.points), plan.seeds
-    gx = np.array([list(xs).index(p[xi]) for p in plan.points])
-    gy = np.array([list(ys).index(p[yi]) for p in plan.points])
+    G, S = plan.n_points, plan.seeds
+    gx, gy = plan.index[:, xi], plan.index[:, yi]
     div = table["diverged"].reshape(G, S)
+    cell = gy * len(xv) + gx
+    order = np.argsort(cell, kind="stable")
+    bounds = np.searchsorted(cell[order], np.arange(len(xv) * len(yv) + 1))
 
     def field(values_per_point, reduce):
-        F = np.full((len(yv), len(xv)), np.nan)
-        for iy in range(len(yv)):
-            for ix in range(len(xv)):
-                sel = (gx == ix) & (gy == iy)
-                F[iy, ix] = reduce(values_per_point[sel])
-        return F
+        """Each heat-map cell: ``reduce`` over the rows of every grid point in it (pooled over the other axes)."""
+        vals = np.asarray(values_per_point)[order]
+        F = np.full(len(xv) * len(yv), np.nan)
+        for c in range(F.size):
+            if bounds[c + 1] > bounds[c]:
+                F[c] = reduce(vals[bounds[c]:bounds[c + 1]])
+        return F.reshape(len(yv), len(xv))
 
     def median_ok(m):
         v = table[m].reshape(G, S).astype(np.float64)
@@ -89,7 +92,8 @@ def sweep_heatmap(plan, table):
     for ax, (title, F, cmap) in zip(axes, panels):
         Fs = F[np.ix_(order_y, order_x)]
         cm = matplotlib.colormaps[cmap].with_extremes(bad="0.8")
-        mesh = ax.pcolormesh(ex, ey, np.ma.masked_invalid(Fs), cmap=cm, shading="flat")
+        lim = dict(vmin=0.0, vmax=1.0) if title == "diverged fraction" else {}  # a fraction: 0–1 even when nothing diverged
+        mesh = ax.pcolormesh(ex, ey, np.ma.masked_invalid(Fs), cmap=cm, shading="flat", **lim)
         fig.colorbar(mesh, ax=ax)
         handles = []
         for Z, color, label in ((D1, "red", "D1 = 0 (tracking)"), (D2, "white", "D2 = 0 (sync)")):

@@ -8,7 +8,7 @@ of every seed (``_build.py``); ``checks.warnings`` says where the paper's theore
 a built scenario.
 """
 from jaxsync.scenario import budget, checks, schema
-from jaxsync.scenario._build import ROBOT_BUILDERS, Scenario, build, sample, seed_keys
+from jaxsync.scenario._build import ROBOT_BUILDERS, Scenario, build, sample, sample_at, seed_keys
 from jaxsync.scenario._load import (SCHEMA, apply_overrides, check_keys, list_scenarios, load, parse_toml, parse_value,
                                     set_key, with_sim)
 from jaxsync.scenario.checks import warnings
@@ -16,5 +16,5 @@ from jaxsync.scenario.schema import validate
 
 __all__ = [
     "ROBOT_BUILDERS", "SCHEMA", "Scenario", "apply_overrides", "budget", "build", "check_keys", "checks", "list_scenarios",
-    "load", "parse_toml", "parse_value", "sample", "schema", "seed_keys", "set_key", "validate", "warnings", "with_sim",
+    "load", "parse_toml", "parse_value", "sample", "sample_at", "schema", "seed_keys", "set_key", "validate", "warnings", "with_sim",
 ]

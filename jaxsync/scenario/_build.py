@@ -258,17 +258,27 @@ def seed_keys(seed, seeds, offset=0):
 
 
 def sample(network, inits, dists, seeds, seed, dtype, offset=0):
-    """Initial states and disturbances of seeds offset … offset + seeds − 1.
+    """Initial states and disturbances of seeds offset … offset + seeds − 1 (``sample_at`` of those indices)."""
+    return sample_at(network, inits, dists, np.arange(offset, offset + seeds), seed, dtype)
+
+
+def sample_at(network, inits, dists, idx, seed, dtype):
+    """Initial states and disturbances of the seeds with indices ``idx`` (B,): seed k draws from
+    fold_in(PRNGKey(seed), k), whatever else is drawn beside it.
 
     The random draws are one compiled program (``_draws``), not op by op: eager JAX compiles
     every operation of a new shape (~1 s of a scenario's build).  Centre + draw × spread stays op
     by op: fused into one program, XLA:CPU may contract it to a fused multiply-add (other bits).
     """
+    idx = np.asarray(idx)
+    if idx.size and (idx.min() < 0 or idx.max() >= 2**31):
+        raise JaxsyncError(f"seed indices must lie in 0 … 2^31 − 1; got {int(idx.min())} … {int(idx.max())}")
+    seeds = int(idx.shape[0])
     q_des0 = np.asarray(network.reference.position(jnp.asarray(0.0, dtype)), np.float64)
     groups = tuple((g.p, g.dof) for g in network.groups)
     dtype = jnp.dtype(dtype)
     bounds = tuple(None if d is None else jnp.asarray([float(d[1]), float(d[2])], dtype) for d in dists)
-    draws = _draws(offset, jax.random.PRNGKey(seed), bounds, groups=groups, seeds=seeds, dtype=dtype)
+    draws = _draws(jnp.asarray(idx, jnp.int32), jax.random.PRNGKey(seed), bounds, groups=groups, dtype=dtype)
     qs, qds, ds = [], [], []
     for (p, n), init, dist, (uq, uv, om, ph) in zip(groups, inits, dists, draws):
         q_center = np.broadcast_to(q_des0, (p, n)) if init["q"] is None else init["q"]
@@ -282,14 +292,14 @@ def sample(network, inits, dists, seeds, seed, dtype, offset=0):
     return State(q=tuple(qs), qd=tuple(qds)), (tuple(ds) if any(x is not None for x in ds) else None)
 
 
-@functools.partial(jax.jit, static_argnames=("groups", "seeds", "dtype"))
-def _draws(offset, base, bounds, groups, seeds, dtype):
+@functools.partial(jax.jit, static_argnames=("groups", "dtype"))
+def _draws(idx, base, bounds, groups, dtype):
     """Per group: the uniform draws of q, q̇ in [−1, 1] and of the disturbance's ω, phase (or None).
 
     ``base`` = PRNGKey(seed) and the ω bounds (lo, hi) per group (None: no disturbance) are traced,
-    like the offset: one program per shape and dtype, whatever the seed and the bounds (the same
-    bits as with them constant: checked on every shipped scenario)."""
-    keys = jax.vmap(lambda k: jax.random.fold_in(base, k))(jnp.arange(seeds) + offset)  # as seed_keys
+    like the seed indices ``idx``: one program per shape and dtype, whatever the seed and the bounds
+    (the same bits as with them constant: checked on every shipped scenario)."""
+    keys = jax.vmap(lambda k: jax.random.fold_in(base, k))(idx)  # as seed_keys
     out = []
     for g, ((p, n), bound) in enumerate(zip(groups, bounds)):
         kq, kv, ka, kb = (jax.vmap(lambda k: jax.random.fold_in(k, 4 * g + j))(keys) for j in range(4))

@@ -157,6 +157,7 @@ class Claims:
         self.alive = self.alive_dir / f"{self.owner.id}.alive"
         self.record = json.dumps(dataclasses.asdict(self.owner)) + "\n"
         self.taken_over = []  # (chunk, previous owner record) of every claim taken from a lost owner
+        self._cursor = 0  # chunks below it were found finished or claimed (free ones are taken in order)
         self._stop = threading.Event()
         self._thread = None
 
@@ -247,7 +248,18 @@ class Claims:
         return store.chunk_path(self.out, k).exists()
 
     def next(self):
-        """Claim an unfinished chunk and return its index, or None if none is free or lost now."""
+        """Claim an unfinished chunk and return its index, or None if none is free or lost now.
+
+        Free chunks are taken in order from a cursor (a stat and a link each: no listing of the
+        folder per chunk); once the cursor has passed the last chunk, each call lists the
+        chunk and claim files to find a chunk that became free or whose owner was lost.
+        """
+        while self._cursor < self.n:
+            k = self._cursor
+            self._cursor += 1
+            if not self._done(k) and self._link(k, 0):
+                if not self._done(k):  # finished between the look and the claim
+                    return k
         done = store.done_chunks(self.out)
         held = self._listing()
         for k in range(self.n):

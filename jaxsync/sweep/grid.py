@@ -1,21 +1,34 @@
-"""The plan of a sweep: every grid point built as a scenario, grouped into programs, cut into chunks.
+"""The plan of a sweep: grid points grouped into programs, their rows cut into chunks, built in arrays.
 
-* **One compiled program per structure.** Every grid point is built as a full scenario
-  (so every value is validated exactly as ``jaxsync run`` would); grid points whose
-  network/config pytrees have the same structure (treedef, static fields, leaf shapes) share
-  one program, and the leaves that differ between them (gains, disturbance amplitudes,
-  robot parameters, graph weights, dt, …) are stacked and vmapped over rows of
-  (grid point × seed) together with the initial states.  Keys that change structure (robot
-  count, number of steps, integrator) get a program of their own.
-* **Chunks.** The rows of each program are cut into chunks of ``chunk`` rows, each computed
-  and saved as one file (compute.py, store.py).
+* **Built once per axis value, not once per grid point.** A grid point's scenario differs from
+  the first grid point's only in the keys of its axes.  The planner builds (and so validates,
+  exactly as ``jaxsync run`` would) the first grid point and, for every axis, each of its
+  values with the other axes at their first value: Σ nᵢ builds instead of Π nᵢ.  Where the
+  network/config pytrees of those builds share one structure (treedef, static fields, leaf
+  shapes), every leaf varies with at most one axis and the sampling inputs with at most one,
+  the grid is *separable*: the leaves of grid point (i, j, …) are assembled from the builds
+  of its axis values (one gather per leaf over the whole grid), one program serves every
+  point, and a few grid points (the last and seven drawn from the plan's hash) are built in
+  full and must match the assembly bit for bit.  A failing axis value is reported at the first
+  grid point (in grid order) that holds it, built in full, so the message is the one that
+  point's own build gives.  Anything else (an axis that changes structure — robot count,
+  number of steps, integrator —, the step size, leaves that depend on two axes at once) is
+  planned point by point, as before: every grid point built, grouped by structure.
+* **One compiled program per structure.** Grid points whose network/config pytrees have the
+  same structure share one program; the leaves that differ between them (gains, disturbance
+  amplitudes, robot parameters, graph weights, …) are stacked over the program's points and
+  gathered per row on the device (compute.py).  Keys that change structure (robot count,
+  number of steps, integrator) get a program of their own.
+* **Spectra in arrays.** D1 and D2 of every grid point come from one batched float64
+  eigendecomposition over the stacked gains and weights (blocks of ``_SPECTRA_BLOCK`` points).
+* **Chunks.** The rows (grid point × seed) of each program are cut into chunks of ``chunk``
+  rows, each computed and saved as one file (compute.py, store.py).
 """
 from __future__ import annotations
 
 import copy
 import dataclasses
 import hashlib
-import itertools
 import json
 import math
 import pathlib
@@ -25,39 +38,55 @@ import numpy as np
 
 from jaxsync import scenario as S
 from jaxsync._tree import replace
-from jaxsync.sim import _layout as sim_layout
 from jaxsync.errors import JaxsyncError
-from jaxsync.graphs import split_spectrum_float64
+from jaxsync.graphs import _helmert
+from jaxsync.sim import _layout as sim_layout
 from jaxsync.sweep import store
 from jaxsync.sweep.spec import base_scenario
 
 FORMAT = 1  # bump when the meaning of chunk files changes (old output folders are refused)
 METRICS = ("sync_rate_fit", "tracking_rate_fit", "sync_error_final", "tracking_error_final")
+_VERIFY = 8  # grid points of a separable plan built in full and compared with the assembly
+_SPECTRA_BLOCK = 4096  # grid points per batched eigendecomposition
 
 
 @dataclasses.dataclass
 class Program:
-    """Grid points sharing one compiled program: the leaves that differ are stacked (G, ...)."""
+    """Grid points sharing one compiled program: the leaves that differ are stacked (G, ...).
+
+    ``sampling``: the distinct sampling inputs (inits, dists) of its points, ``sample_class``
+    (per point of ``points``) the index of each point's; ``network`` and ``cfg``: those of its
+    first point (``cfg`` logs no states); ``seed``: sim.seed.
+    """
 
     index: int
-    points: list  # grid point indices
+    points: np.ndarray  # (G_p,) grid point indices, ascending
     treedef: object  # of (network, cfg)
-    mask: tuple  # per leaf: True = varies over the points (vmapped), False = shared
+    mask: tuple  # per leaf: True = varies over the points (gathered per row), False = shared
     const: list  # shared leaves
-    var: list  # varying leaves stacked over self.points (G, ...)
+    var: list  # varying leaves stacked over self.points (G_p, ...)
     dtype: object
     steps: int
     log_every: int
     robots: int  # robots in the network (for robot-steps)
+    network: object = None
+    cfg: object = None
+    sampling: list = dataclasses.field(default_factory=list)
+    sample_class: np.ndarray = None
+    seed: int = 0
     width: int = 0  # rows per chunk of this program (its last chunk is padded to it)
+    leaves: list = None  # every leaf of the first point (const and var in order)
+
+    def local(self, g):
+        """Positions of grid points ``g`` within ``self.points``."""
+        return np.searchsorted(self.points, g)
 
 
 @dataclasses.dataclass
 class Plan:
     spec: object  # SweepSpec
     base: dict  # the base scenario dict with the fixed overrides applied
-    points: list  # per grid point: tuple of axis values, in axis order
-    scenarios: list  # per grid point: scenario.Scenario built with draw=False
+    shape: tuple  # the grid's shape (values per axis)
     programs: list
     program_of: np.ndarray  # (G,) program index of each grid point
     seeds: int
@@ -65,10 +94,27 @@ class Plan:
     hash: str
     D1: np.ndarray  # (G,) min over joints/groups of the tracking gain D1
     D2: np.ndarray  # (G,) min over joints/groups of the synchronization gains D2
+    how: str = "separable"  # "separable" (built per axis value) or "points" (built per grid point)
+    builds: int = 0  # scenarios built to plan it
+
+    @property
+    def n_points(self):
+        return int(self.program_of.shape[0])
 
     @property
     def n_rows(self):
-        return len(self.points) * self.seeds
+        return self.n_points * self.seeds
+
+    @property
+    def index(self):
+        """(G, axes) the index of each grid point's value on every axis (last axis fastest)."""
+        return np.stack(np.unravel_index(np.arange(self.n_points), self.shape), axis=1) if self.shape else np.zeros((1, 0), np.int64)
+
+    @property
+    def points(self):
+        """Per grid point: the tuple of its axis values, in axis order (a list; built on demand)."""
+        vals = [v for _, v in self.spec.axes]
+        return [tuple(vals[a][i] for a, i in enumerate(row)) for row in self.index.tolist()]
 
     def robot_steps(self, chunk_ids=None):
         ids = range(len(self.chunks)) if chunk_ids is None else chunk_ids
@@ -108,22 +154,251 @@ def _axis_error(spec, key, err):
     return JaxsyncError(f"sweep file {spec.source}: axis '{key}': {err}")
 
 
-def _spectrum_min(sc):
-    """(min D1, min D2) over every group and graph of a grid point, in NumPy float64 (host-side
-    figures, as the reports'; no JAX dispatch per grid point)."""
-    d1, d2 = math.inf, math.inf
-    for group in sc.network.groups:
-        W = np.asarray(group.graph.W, np.float64)
-        for Wk in W:
-            a, b = split_spectrum_float64(Wk, group.gains.k1, group.gains.k2)
-            d1 = min(d1, float(np.min(np.asarray(a))))
-            if np.asarray(b).size:
-                d2 = min(d2, float(np.min(np.asarray(b))))
-    return d1, (d2 if math.isfinite(d2) else float("nan"))
+# ----------------------------------------------------------------------------- one grid point
+
+
+@dataclasses.dataclass
+class _Point:
+    """What the plan keeps of one built grid point."""
+
+    sig: tuple
+    treedef: object
+    leaves: list  # NumPy leaves of (network, cfg)
+    sampling: tuple
+    samp_fp: str
+    sc: object  # the Scenario (draw=False), cfg without state logging
+
+
+def _values_of(spec, idx):
+    return tuple(vals[i] for (_, vals), i in zip(spec.axes, idx))
+
+
+def _build(spec, base, idx):
+    """Build grid point ``idx`` (a tuple of value indices, one per axis): a _Point, or the one-line error naming it."""
+    values = _values_of(spec, idx)
+    d = copy.deepcopy(base)
+    for (key, _), v in zip(spec.axes, values):
+        S.set_key(d, key, copy.deepcopy(v))
+    try:
+        sc = S.build(d, draw=False)
+    except JaxsyncError as err:
+        at = ", ".join(f"{k} = {v!r}" for (k, _), v in zip(spec.axes, values))
+        raise JaxsyncError(f"sweep file {spec.source}: grid point ({at}): {err}") from None
+    cfg = replace(sc.cfg, log_states=False)
+    sc = dataclasses.replace(sc, cfg=cfg)
+    leaves, treedef = jax.tree_util.tree_flatten((sc.network, cfg))
+    leaves = [np.asarray(x) for x in leaves]
+    inits, dists = sc.sampling
+    samp_sig = tuple((tuple(k for k, v in sorted(i.items()) if v is None), d is None) for i, d in zip(inits, dists))
+    sig = (treedef, tuple((x.shape, str(x.dtype)) for x in leaves), samp_sig, str(np.dtype(sc.dtype)))
+    return _Point(sig=sig, treedef=treedef, leaves=leaves, sampling=sc.sampling, samp_fp=fingerprint(sc.sampling), sc=sc)
+
+
+def _program(index, points, first, mask, var, sampling, sample_class):
+    sc = first.sc
+    return Program(index=index, points=np.asarray(points, np.int64), treedef=first.treedef, mask=tuple(mask),
+                   const=[x for x, m in zip(first.leaves, mask) if not m], var=var, dtype=sc.dtype, steps=sc.cfg.steps,
+                   log_every=sc.cfg.log_every, robots=sum(gr.p for gr in sc.network.groups), network=sc.network,
+                   cfg=sc.cfg, sampling=list(sampling), sample_class=np.asarray(sample_class, np.int64), seed=sc.seed,
+                   leaves=first.leaves)
+
+
+def _batchable(first, mask):
+    """True when the engine can gather the leaves marked in ``mask`` per row (not the config, not sim._layout.unsupported)."""
+    net_mask, cfg_mask = jax.tree_util.tree_unflatten(first.treedef, list(mask))
+    return not any(jax.tree_util.tree_leaves(cfg_mask)) and sim_layout.unsupported(net_mask) is None
+
+
+# ----------------------------------------------------------------------------- separable plan
+
+
+def _first_failing(spec, failing):
+    """The first grid point (in grid order) holding a failing axis value: {axis: [value indices]} → index tuple."""
+    n = len(spec.axes)
+    cands = []
+    for a, bad in failing.items():
+        if bad:
+            idx = [0] * n
+            idx[a] = min(bad)
+            cands.append(tuple(idx))
+    return min(cands)
+
+
+def _separable(spec, base, shape, first):
+    """The one Program of a separable grid (module docstring) and the number of builds, or None."""
+    n_axes = len(shape)
+    slices, failing, builds = [], {}, 1
+    for a in range(n_axes):
+        row = [first]
+        for i in range(1, shape[a]):
+            idx = [0] * n_axes
+            idx[a] = i
+            builds += 1
+            try:
+                row.append(_build(spec, base, tuple(idx)))
+            except JaxsyncError:
+                failing.setdefault(a, []).append(i)
+                row.append(None)
+        slices.append(row)
+    if failing:
+        _build(spec, base, _first_failing(spec, failing))  # raises that point's own message
+        return None, builds  # pragma: no cover - the failure depends on more than one axis: plan point by point
+    n_leaves = len(first.leaves)
+    dep = [set() for _ in range(n_leaves)]  # axes each leaf varies with
+    samp_axes = set()
+    for a, row in enumerate(slices):
+        for pt in row[1:]:
+            if pt.sig != first.sig:
+                return None, builds
+            for j in range(n_leaves):
+                if a not in dep[j] and not np.array_equal(pt.leaves[j], first.leaves[j]):
+                    dep[j].add(a)
+            if pt.samp_fp != first.samp_fp:
+                samp_axes.add(a)
+    if any(len(d) > 1 for d in dep) or len(samp_axes) > 1:
+        return None, builds
+    mask = [bool(d) for d in dep]
+    if any(mask) and not _batchable(first, mask):
+        return None, builds
+    G = math.prod(shape)
+    index = np.stack(np.unravel_index(np.arange(G), shape), axis=1)
+    var = []
+    for j in range(n_leaves):
+        if mask[j]:
+            (a,) = dep[j]
+            table = np.stack([pt.leaves[j] for pt in slices[a]])
+            var.append(table[index[:, a]])
+    if samp_axes:
+        (a,) = samp_axes
+        fps, sampling, of_value = {}, [], []
+        for pt in slices[a]:
+            if pt.samp_fp not in fps:
+                fps[pt.samp_fp] = len(sampling)
+                sampling.append(pt.sampling)
+            of_value.append(fps[pt.samp_fp])
+        sample_class = np.asarray(of_value, np.int64)[index[:, a]]
+    else:
+        sampling, sample_class = [first.sampling], np.zeros(G, np.int64)
+    prog = _program(0, np.arange(G), first, mask, var, sampling, sample_class)
+    # Verify: a few grid points built in full equal the assembly bit for bit (leaves and sampling).
+    rng = np.random.default_rng(int(hashlib.sha256(repr(spec.axes).encode()).hexdigest()[:8], 16))
+    check = sorted({G - 1, *rng.integers(0, G, size=min(_VERIFY - 1, G)).tolist()} - {0})
+    for g in check:
+        builds += 1
+        pt = _build(spec, base, tuple(int(i) for i in index[g]))
+        it_v = iter(v[g] for v in var)
+        assembled = [next(it_v) if m else x for x, m in zip(first.leaves, mask)]
+        same = pt.sig == first.sig and all(np.array_equal(x, y) and x.dtype == y.dtype for x, y in zip(pt.leaves, assembled))
+        if not same or pt.samp_fp != fingerprint(sampling[int(sample_class[g])]):
+            return None, builds
+    return prog, builds
+
+
+# ----------------------------------------------------------------------------- point-by-point plan
+
+
+def _by_point(spec, base, shape):
+    """Programs from every grid point built in full (a grid the separable plan does not cover)."""
+    G = math.prod(shape)
+    index = np.stack(np.unravel_index(np.arange(G), shape), axis=1)
+    pts, by_sig, groups = [], {}, []
+    for g in range(G):
+        pt = _build(spec, base, tuple(int(i) for i in index[g]))
+        pts.append(pt)
+        if pt.sig not in by_sig:
+            by_sig[pt.sig] = len(groups)
+            groups.append([])
+        groups[by_sig[pt.sig]].append(g)
+
+    def leaf_mask(points):
+        first = pts[points[0]].leaves
+        return tuple(any(not np.array_equal(first[j], pts[g].leaves[j]) for g in points[1:]) for j in range(len(first)))
+
+    # Grid points whose differing leaves the engine cannot batch (the step size, a delay, a switching
+    # schedule, MJX robot parameters: sim._layout.unsupported) run as one program each.
+    split = []
+    for points in groups:
+        if len(points) > 1 and not _batchable(pts[points[0]], leaf_mask(points)):
+            split += [[g] for g in points]
+        else:
+            split.append(points)
+    programs = []
+    for i, points in enumerate(split):
+        mask = leaf_mask(points)
+        var = [np.stack([pts[g].leaves[j] for g in points]) for j in range(len(mask)) if mask[j]]
+        fps, sampling, cls = {}, [], []
+        for g in points:
+            if pts[g].samp_fp not in fps:
+                fps[pts[g].samp_fp] = len(sampling)
+                sampling.append(pts[g].sampling)
+            cls.append(fps[pts[g].samp_fp])
+        programs.append(_program(i, points, pts[points[0]], mask, var, sampling, cls))
+    return programs, G
+
+
+# ----------------------------------------------------------------------------- spectra
+
+
+def _leaf_positions(prog):
+    """Per group: the leaf indices of graph.W, gains.k1, gains.k2 in the flattened (network, cfg)."""
+    paths, _ = jax.tree_util.tree_flatten_with_path((prog.network, prog.cfg))
+    where = {jax.tree_util.keystr(p): j for j, (p, _) in enumerate(paths)}
+    return [tuple(where[f"[0].groups[{g}].{name}"] for name in ("graph.W", "gains.k1", "gains.k2"))
+            for g in range(len(prog.network.groups))]
+
+
+def split_spectra_min(W, k1, k2):
+    """Batched graphs.split_spectrum_float64, reduced: W (B, S, p, p), k1, k2 (B, n) → (min D1, min D2) (B,) each.
+
+    D1 = 1ᵀ L_s 1 / p and D2 = eig(Vᵀ L_s V) per joint and schedule graph of L = K1 ⊗ I − K2 ⊗ W
+    (L_s its symmetric part; V the orthonormal complement of [1]), in float64, min over joints and graphs.
+    """
+    W, k1, k2 = (np.asarray(x, np.float64) for x in (W, k1, k2))
+    p = W.shape[-1]
+    Lk = k1[:, None, :, None, None] * np.eye(p) - k2[:, None, :, None, None] * W[:, :, None]  # (B, S, n, p, p)
+    Ls = 0.5 * (Lk + np.swapaxes(Lk, -1, -2))
+    one = np.ones(p) / np.sqrt(p)
+    D1 = np.einsum("i,...ij,j->...", one, Ls, one).reshape(len(W), -1).min(axis=1)
+    if p > 1:
+        V = _helmert(p)
+        D2 = np.linalg.eigvalsh(np.einsum("ia,...ij,jb->...ab", V, Ls, V)).reshape(len(W), -1).min(axis=1)
+    else:
+        D2 = np.full(len(W), np.inf)
+    return D1, D2
+
+
+def _spectra(programs, G):
+    """(D1, D2) (G,) of every grid point: min over every group, joint and schedule graph, in float64."""
+    D1, D2 = np.full(G, np.inf), np.full(G, np.inf)
+    for prog in programs:
+        var_of = {}
+        it = iter(range(len(prog.var)))
+        for j, m in enumerate(prog.mask):
+            if m:
+                var_of[j] = next(it)
+        n_p = len(prog.points)
+        for jw, j1, j2 in _leaf_positions(prog):
+            for a in range(0, n_p, _SPECTRA_BLOCK):
+                b = min(n_p, a + _SPECTRA_BLOCK)
+
+                def take(j):
+                    if j in var_of:
+                        return prog.var[var_of[j]][a:b]
+                    return np.broadcast_to(prog.leaves[j], (b - a,) + prog.leaves[j].shape)
+
+                d1, d2 = split_spectra_min(take(jw), take(j1), take(j2))
+                pts = prog.points[a:b]
+                D1[pts] = np.minimum(D1[pts], d1)
+                D2[pts] = np.minimum(D2[pts], d2)
+    D2[~np.isfinite(D2)] = np.nan
+    return D1, D2
+
+
+# ----------------------------------------------------------------------------- the plan
 
 
 def plan(spec):
-    """Build every grid point, group them into programs, cut the rows into chunks."""
+    """Plan a sweep: its programs (separable: built per axis value; else per grid point), chunks and spectra."""
     base = base_scenario(spec)
     seeds = spec.seeds if spec.seeds is not None else int(base.get("sim", {}).get("seeds", 16))
     # An axis key must name a scenario key: check each alone first so the message names it.
@@ -134,81 +409,38 @@ def plan(spec):
             S.check_keys(d)
         except JaxsyncError as err:
             raise _axis_error(spec, key, err) from None
-
-    points = list(itertools.product(*[vals for _, vals in spec.axes]))
-    scenarios, sigs = [], []
-    for values in points:
-        d = copy.deepcopy(base)
-        for (key, _), v in zip(spec.axes, values):
-            S.set_key(d, key, copy.deepcopy(v))
-        try:
-            sc = S.build(d, draw=False)
-        except JaxsyncError as err:
-            at = ", ".join(f"{k} = {v!r}" for (k, _), v in zip(spec.axes, values))
-            raise JaxsyncError(f"sweep file {spec.source}: grid point ({at}): {err}") from None
-        cfg = replace(sc.cfg, log_states=False)
-        sc = dataclasses.replace(sc, cfg=cfg)
-        leaves, treedef = jax.tree_util.tree_flatten((sc.network, cfg))
-        inits, dists = sc.sampling
-        samp_sig = tuple(
-            (tuple(k for k, v in sorted(i.items()) if v is None), d is None) for i, d in zip(inits, dists)
-        )
-        sig = (treedef, tuple((np.shape(x), str(np.asarray(x).dtype)) for x in leaves), samp_sig, str(np.dtype(sc.dtype)))
-        scenarios.append(sc)
-        sigs.append((sig, leaves, treedef))
-
-    programs, program_of, by_sig = [], np.zeros(len(points), np.int64), {}
-    for g, (sig, leaves, treedef) in enumerate(sigs):
-        if sig not in by_sig:
-            by_sig[sig] = len(programs)
-            sc = scenarios[g]
-            programs.append(Program(index=len(programs), points=[], treedef=treedef, mask=(), const=[], var=[],
-                                    dtype=sc.dtype, steps=sc.cfg.steps, log_every=sc.cfg.log_every,
-                                    robots=sum(gr.p for gr in sc.network.groups)))
-        programs[by_sig[sig]].points.append(g)
-        program_of[g] = by_sig[sig]
-    def leaf_mask(prog):
-        all_leaves = [[np.asarray(x) for x in sigs[g][1]] for g in prog.points]
-        first = all_leaves[0]
-        return all_leaves, tuple(any(not np.array_equal(first[j], other[j]) for other in all_leaves[1:]) for j in range(len(first)))
-
-    # Grid points whose differing leaves the engine cannot batch (the step size, a delay, a switching
-    # schedule, MJX robot parameters: sim._layout.unsupported) run as one program each.
-    split = []
+    shape = tuple(spec.grid_shape)
+    G = math.prod(shape)
+    first = _build(spec, base, (0,) * len(shape))
+    prog, builds = _separable(spec, base, shape, first) if G > 1 else (None, 1)
+    if prog is not None:
+        programs, how = [prog], "separable"
+    elif G == 1:
+        programs, how = [_program(0, [0], first, [False] * len(first.leaves), [], [first.sampling], [0])], "points"
+    else:
+        programs, _ = _by_point(spec, base, shape)
+        how, builds = "points", builds + G
+    program_of = np.zeros(G, np.int64)
     for prog in programs:
-        _, mask = leaf_mask(prog)
-        net_mask, cfg_mask = jax.tree_util.tree_unflatten(prog.treedef, list(mask))
-        if len(prog.points) > 1 and (any(jax.tree_util.tree_leaves(cfg_mask)) or sim_layout.unsupported(net_mask)):
-            split += [dataclasses.replace(prog, points=[g]) for g in prog.points]
-        else:
-            split.append(prog)
-    programs = split
-    for i, prog in enumerate(programs):
-        prog.index = i
-        for g in prog.points:
-            program_of[g] = i
-    for prog in programs:
-        all_leaves, mask = leaf_mask(prog)
-        first = all_leaves[0]
-        prog.mask = mask
-        prog.const = [first[j] for j in range(len(first)) if not mask[j]]
-        prog.var = [np.stack([lv[j] for lv in all_leaves]) for j in range(len(first)) if mask[j]]
+        program_of[prog.points] = prog.index
 
     chunks = []
     for prog in programs:
-        rows = np.array([(g, s) for g in prog.points for s in range(seeds)], np.int64).reshape(-1, 2)
+        n = len(prog.points)
+        rows = np.empty((n * seeds, 2), np.int64)
+        rows[:, 0] = np.repeat(prog.points, seeds)
+        rows[:, 1] = np.tile(np.arange(seeds, dtype=np.int64), n)
         prog.width = min(spec.chunk, len(rows))
         for a in range(0, len(rows), spec.chunk):
             chunks.append((prog.index, rows[a:a + spec.chunk]))
 
-    spectra = [_spectrum_min(sc) for sc in scenarios]
+    D1, D2 = _spectra(programs, G)
     h = fingerprint({
         "format": FORMAT, "base": base, "axes": [[k, list(v)] for k, v in spec.axes], "seeds": seeds,
         "chunk": spec.chunk, "common_seeds": spec.common_seeds,
     })
-    return Plan(spec=spec, base=base, points=points, scenarios=scenarios, programs=programs, program_of=program_of,
-                seeds=seeds, chunks=chunks, hash=h[:16],
-                D1=np.array([a for a, _ in spectra]), D2=np.array([b for _, b in spectra]))
+    return Plan(spec=spec, base=base, shape=shape, programs=programs, program_of=program_of, seeds=seeds, chunks=chunks,
+                hash=h[:16], D1=D1, D2=D2, how=how, builds=builds)
 
 
 def describe(plan):
@@ -223,20 +455,19 @@ def describe(plan):
         "axes": {k: list(v) for k, v in spec.axes},
         "fixed": {k: v for k, v in spec.fixed},
         "grid_shape": list(spec.grid_shape),
-        "grid_points": len(plan.points),
+        "grid_points": plan.n_points,
         "seeds_per_point": plan.seeds,
         "common_seeds": spec.common_seeds,
         "rows": plan.n_rows,
         "chunk": spec.chunk,
         "chunks": len(plan.chunks),
+        "planned": {"how": plan.how, "scenarios_built": plan.builds},
         "programs": [{"points": len(p.points), "steps": p.steps, "robots": p.robots, "log_every": p.log_every,
                       "vmapped_leaves": int(sum(p.mask)), "shared_leaves": int(len(p.mask) - sum(p.mask))}
                      for p in plan.programs],
         "robot_steps": plan.robot_steps(),
         "plot": list(spec.plot),
     }
-
-
 def prepare_out(plan, out):
     """Create DIR (chunks/, log/) and sweep.json; refuse a DIR that holds a different sweep."""
     out = pathlib.Path(out)

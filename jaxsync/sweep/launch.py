@@ -196,7 +196,15 @@ def run(sweep, out, processes=1, figures=True, overrides=(), job=None, lease=cla
     procs = resolve_processes(processes)
     if procs.n > 1:
         _check_launchable(spec, procs)
+    t_plan = time.perf_counter()
     p = grid.plan(spec)
+    plan_s = time.perf_counter() - t_plan
+    done = report.finished(p, out, figures)
+    if done is not None:  # a finished sweep: answer from its files
+        print(f"sweep {spec.name}: nothing left to compute in {out} (all {len(p.chunks)} chunks were saved and its results "
+              "written before)", flush=True)
+        print(report.finished_line(p, out, done), flush=True)
+        return done
     _prepare(p, out)
     t0 = time.perf_counter()
     if procs.n == 1:
@@ -204,7 +212,7 @@ def run(sweep, out, processes=1, figures=True, overrides=(), job=None, lease=cla
     else:
         _launch(spec, p, out, procs, job, lease, schedule)
     info = {"processes": procs.n, "platform": procs.platform or jax.default_backend(), "wall_s": time.perf_counter() - t0,
-            "schedule": schedule}
+            "schedule": schedule, "plan_s": plan_s, "planned": {"how": p.how, "scenarios_built": p.builds}}
     if job is not None:
         info["job"] = job.describe()
         if not claims.take_results(out, job.token, job.index):  # another process of this job writes them
@@ -242,7 +250,16 @@ def _run_here(p, out, job, lease, schedule, delay):
     member = job.index if job else 0
     slots = job.count if job else 1
     with _chunk_progress(p, out) as bar, _schedule_for(p, out, schedule, member, slots, lease, member, 0) as sched:
-        run_chunks(p, out, sched, process=member, delay=delay, on_chunk=lambda k: bar.update(len(store.done_chunks(out))))
+        seen = {"done": bar.done, "t": time.monotonic()}
+
+        def on_chunk(k):  # count this worker's chunks; recount the folder (other hosts') at most twice a second
+            seen["done"] += 1
+            now = time.monotonic()
+            if now - seen["t"] >= 0.5:
+                seen["done"], seen["t"] = len(store.done_chunks(out)), now
+            bar.update(min(seen["done"], len(p.chunks)))
+
+        run_chunks(p, out, sched, process=member, delay=delay, on_chunk=on_chunk)
         if bar.done != len(p.chunks):  # the last chunks were saved by other processes
             bar.update(len(p.chunks))
 

@@ -9,12 +9,16 @@ Files written to DIR:
   heatmap.png                 median sync and tracking rate fits and the failure fraction over
                               the two plot axes, with the theory's D1 = 0 and D2 = 0 curves
   run.json                    how this run went: processes, wall time, robot-steps/s
+
+Everything is computed column-wise (no Python work per row): the table is filled chunk by
+chunk, the quantiles come from one sort of the (grid points × seeds) matrix, and the CSV files
+are written in blocks of ``CSV_BLOCK`` rows, each column formatted once (an axis value once per
+grid value, not per row).
 """
 from __future__ import annotations
 
-import csv
-import io
 import json
+import math
 import pathlib
 import time
 
@@ -28,10 +32,11 @@ from jaxsync.sweep import store
 from jaxsync.sweep.grid import METRICS
 
 QUANTILES = (("q10", 0.10), ("q25", 0.25), ("median", 0.50), ("q75", 0.75), ("q90", 0.90))
+CSV_BLOCK = 1 << 16
 
 
 def _axis_column(values):
-    """An axis as an array column: float (G,) or (G, n) for per-joint lists, else strings."""
+    """An axis's values as an array: float (n,) or (n, k) for per-joint lists, else strings."""
     try:
         a = np.asarray(values, np.float64)
         if a.dtype != object:
@@ -43,7 +48,7 @@ def _axis_column(values):
 
 def collect(plan, out):
     """The consolidated table (dict of column arrays, rows ordered by grid point then seed)."""
-    G, S = len(plan.points), plan.seeds
+    G, S = plan.n_points, plan.seeds
     done = store.done_chunks(out)
     missing = sorted(set(range(len(plan.chunks))) - done)
     if missing:
@@ -67,79 +72,150 @@ def collect(plan, out):
     assert filled.all(), "chunks do not cover every row"
     point = np.repeat(np.arange(G, dtype=np.int64), S)
     table = {"point": point, "seed": np.tile(np.arange(S, dtype=np.int64), G)}
-    for j, (key, _) in enumerate(plan.spec.axes):
-        col = _axis_column([v[j] for v in plan.points])
-        table[key] = col[point]
+    index = plan.index
+    for j, (key, vals) in enumerate(plan.spec.axes):
+        table[key] = _axis_column(list(vals))[np.repeat(index[:, j], S)]
     table["D1"] = plan.D1[point]
     table["D2"] = plan.D2[point]
     table.update(cols)
     return table
 
 
-def summarize(plan, table):
-    """Per grid point: failures and quantiles of every metric over the non-diverged seeds."""
-    G, S = len(plan.points), plan.seeds
-    rows = []
+def quantiles(v, qs):
+    """np.quantile (linear) of every row of v (G, S) over its finite entries: {q: (G,)}, NaN where none.
+
+    One sort of the matrix (NaN last) and numpy's own interpolation rule (``_lerp``), so each
+    value equals np.quantile of the row's finite entries.
+    """
+    v = np.where(np.isfinite(v), v, np.nan)
+    srt = np.sort(v, axis=1)
+    n = np.sum(np.isfinite(srt), axis=1)
+    rows = np.arange(len(v))
+    out = {}
+    for q in qs:
+        vi = (n - 1) * np.float64(q)
+        lo = np.floor(vi).astype(np.int64)
+        lo_c, hi_c = np.clip(lo, 0, None), np.clip(np.minimum(lo + 1, n - 1), 0, None)
+        a, b = srt[rows, lo_c], srt[rows, hi_c]
+        g = vi - lo
+        d = b - a
+        res = a + d * g
+        res = np.where(g >= 0.5, b - d * (1 - g), res)
+        out[q] = np.where(n > 0, res, np.nan)
+    return out
+
+
+def summary_columns(plan, table):
+    """Per grid point (columns, G rows): the axes, D1, D2, failures and quantiles of every metric over the non-diverged seeds."""
+    G, S = plan.n_points, plan.seeds
     div = table["diverged"].reshape(G, S)
-    for g in range(G):
-        row = {"point": g}
-        for j, (key, _) in enumerate(plan.spec.axes):
-            row[key] = plan.points[g][j]
-        row.update(D1=float(plan.D1[g]), D2=float(plan.D2[g]), seeds=S, failures=int(div[g].sum()),
-                   failure_fraction=float(div[g].mean()))
-        for m in METRICS:
-            v = table[m].reshape(G, S)[g]
-            v = v[~div[g] & np.isfinite(v)]
-            row[f"{m}_n"] = int(v.size)
-            for name, q in QUANTILES:
-                row[f"{m}_{name}"] = float(np.quantile(v, q)) if v.size else float("nan")
-        rows.append(row)
-    return rows
+    cols = {"point": np.arange(G, dtype=np.int64)}
+    index = plan.index
+    for j, (key, vals) in enumerate(plan.spec.axes):
+        cols[key] = _Coded(list(vals), index[:, j])
+    cols.update(D1=plan.D1.astype(np.float64), D2=plan.D2.astype(np.float64), seeds=np.full(G, S, np.int64),
+                failures=div.sum(axis=1).astype(np.int64), failure_fraction=div.mean(axis=1))
+    for m in METRICS:
+        v = np.where(div, np.nan, table[m].reshape(G, S))
+        cols[f"{m}_n"] = np.sum(np.isfinite(v), axis=1).astype(np.int64)
+        qv = quantiles(v, [q for _, q in QUANTILES])
+        for name, q in QUANTILES:
+            cols[f"{m}_{name}"] = qv[q]
+    return cols
 
 
-def _csv_text(columns, n):
-    buf = io.StringIO()
-    w = csv.writer(buf)
+def summarize(plan, table):
+    """Per grid point: failures and quantiles of every metric over the non-diverged seeds (a list of dicts)."""
+    cols = summary_columns(plan, table)
+    names = list(cols)
+    lists = [cols[c].python() if isinstance(cols[c], _Coded) else cols[c].tolist() for c in names]
+    return [dict(zip(names, row)) for row in zip(*lists)]
+
+
+class _Coded:
+    """A column of few distinct values: ``values`` (Python objects) and each row's index into them."""
+
+    def __init__(self, values, codes):
+        self.values, self.codes = list(values), np.asarray(codes)
+
+    def python(self):
+        return [self.values[i] for i in self.codes.tolist()]
+
+    def cells(self, a, b):
+        text = [_cell_text(v) for v in self.values]
+        return [text[i] for i in self.codes[a:b].tolist()]
+
+
+def _quote(s):
+    """A CSV field as the csv module's default (excel) dialect writes it: quoted if it holds , " CR or LF."""
+    return '"' + s.replace('"', '""') + '"' if any(c in s for c in ',"\r\n') else s
+
+
+def _cell_text(v):
+    if isinstance(v, np.ndarray):
+        v = v.tolist()
+    if isinstance(v, (list, tuple)):
+        return _quote(json.dumps(list(v)))
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return repr(v)
+    return _quote(str(v))
+
+
+def _cells(col, a, b):
+    """The CSV fields of rows a … b − 1 of one column (formatted column-wise)."""
+    if isinstance(col, _Coded):
+        return col.cells(a, b)
+    x = col[a:b]
+    if x.dtype == bool:
+        return np.where(x, "true", "false").tolist()
+    if np.issubdtype(x.dtype, np.floating):
+        return list(map(repr, x.astype(np.float64).tolist()))
+    if np.issubdtype(x.dtype, np.integer):
+        return list(map(str, x.tolist()))
+    if x.ndim > 1:  # per-joint values
+        return [_quote(json.dumps(r)) for r in x.tolist()]
+    return [_quote(str(s)) for s in x.tolist()]
+
+
+def write_csv(path, columns, n):
+    """Write ``columns`` (name → array or _Coded, n rows) as CSV, CSV_BLOCK rows at a time (excel dialect, CRLF)."""
     names = list(columns)
-    w.writerow(names)
-    for i in range(n):
-        out = []
-        for c in names:
-            v = columns[c][i]
-            if isinstance(v, np.ndarray):
-                out.append(json.dumps(v.tolist()))
-            elif isinstance(v, (list, tuple)):
-                out.append(json.dumps(list(v)))
-            elif isinstance(v, (float, np.floating)):
-                out.append(repr(float(v)))
-            elif isinstance(v, (bool, np.bool_)):
-                out.append("true" if v else "false")
-            else:
-                out.append(str(v.item() if isinstance(v, np.generic) else v))
-        w.writerow(out)
-    return buf.getvalue()
+    with open(path, "w", newline="") as f:
+        f.write(",".join(_quote(c) for c in names) + "\r\n")
+        for a in range(0, n, CSV_BLOCK):
+            b = min(n, a + CSV_BLOCK)
+            cells = [_cells(columns[c], a, b) for c in names]
+            f.write("\r\n".join(map(",".join, zip(*cells))) + "\r\n")
 
 
-def _npz_bytes(table):
-    buf = io.BytesIO()
-    np.savez(buf, **{k: np.asarray(v) for k, v in table.items()})
-    return buf.getvalue()
+def _results_columns(plan, table):
+    """results.csv's columns: the axes coded per grid value (each formatted once)."""
+    S = plan.seeds
+    index = plan.index
+    cols = {}
+    for c, v in table.items():
+        cols[c] = v
+    for j, (key, vals) in enumerate(plan.spec.axes):
+        cols[key] = _Coded(_axis_column(list(vals)).tolist(), np.repeat(index[:, j], S))
+    return cols
 
 
 def consolidate(plan, out, figures=True, run_info=None):
     """Write results.*, summary.*, heatmap.png and run.json; returns the run description."""
     out = pathlib.Path(out)
+    t0 = time.perf_counter()
     table = collect(plan, out)
     n = len(table["point"])
     # One set (jaxsync._io.Output): staged, then renamed in with run.json last (listing every file).
     writer = _io.Output(out, marker="run.json", lock=False).open()
     try:
-        writer.write_bytes("results.npz", _npz_bytes(table))
-        writer.write_bytes("results.csv", _csv_text(table, n).encode())
-        summary = summarize(plan, table)
-        sum_cols = {k: [r[k] for r in summary] for k in summary[0]}
-        writer.write_bytes("summary.csv", _csv_text(sum_cols, len(summary)).encode())
-        writer.write_json("summary.json", json_safe(summary))
+        np.savez(writer.file("results.npz"), **{k: np.asarray(v) for k, v in table.items()})
+        write_csv(writer.file("results.csv"), _results_columns(plan, table), n)
+        sum_cols = summary_columns(plan, table)
+        write_csv(writer.file("summary.csv"), sum_cols, plan.n_points)
+        writer.write_json("summary.json", json_safe(summarize(plan, table)))
         info = dict(run_info or {})
         recs = store.read_compute_log(out)
         t_start = time.time() - float(info.get("wall_s", 0.0))
@@ -161,11 +237,35 @@ def consolidate(plan, out, figures=True, run_info=None):
                 info["heatmap"] = str(path)
             except JaxsyncError as err:
                 info["heatmap"] = f"skipped: {err}"
+        info["consolidate_s"] = time.perf_counter() - t0  # reading the chunks, the tables, the figures (not run.json)
         writer.write_json("run.json", json_safe(info))
         writer.commit()
     finally:
         writer.abort()
-    print(f"sweep {plan.spec.name}: {n} rows ({len(plan.points)} grid points × {plan.seeds} seeds), "
-          f"{info['failures']} diverged; results in {out}/results.npz, results.csv, summary.csv"
-          + (", heatmap.png" if info.get("heatmap", "").endswith("png") else ""), flush=True)
+    print(finished_line(plan, out, info), flush=True)
+    return info
+
+
+def finished_line(plan, out, info):
+    return (f"sweep {plan.spec.name}: {info.get('rows', plan.n_rows)} rows ({plan.n_points} grid points × {plan.seeds} seeds), "
+            f"{info.get('failures', '?')} diverged; results in {out}/results.npz, results.csv, summary.csv"
+            + (", heatmap.png" if str(info.get("heatmap", "")).endswith("png") else ""))
+
+
+def finished(plan, out, figures=True):
+    """run.json of a finished sweep of this plan in ``out`` whose files are all intact, or None.
+
+    A rerun of a finished sweep answers from it (no chunk read, nothing recomputed).
+    """
+    out = pathlib.Path(out)
+    try:
+        info = json.loads((out / "run.json").read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(info, dict) or info.get("plan_hash") != plan.hash or not isinstance(info.get("files"), dict):
+        return None
+    if figures and plan.spec.plot and "heatmap.png" not in info["files"]:
+        return None
+    if _io.verify_set(out, "run.json"):
+        return None
     return info

@@ -123,38 +123,39 @@ def done_chunks(out):
 
     A chunk file is read back once (then remembered by inode, size and time); one that does not
     match its checksum is named in a warning, removed and left out, so the sweep recomputes it.
+    One scan of the folder (os.scandir: names and stats, no path objects per file).
     """
-    d = pathlib.Path(out) / CHUNK_DIR
-    if not d.is_dir():
+    d = os.path.join(os.fspath(out), CHUNK_DIR)
+    try:
+        entries = os.scandir(d)
+    except (FileNotFoundError, NotADirectoryError):
         return set()
     done = set()
-    for name in os.listdir(d):
-        if not (name.startswith("chunk-") and name.endswith(".npz")):
-            continue
-        try:
-            k = int(name[6:-4])
-        except ValueError:
-            continue
-        path = d / name
-        try:
-            stamp = _stamp(os.stat(path))
-        except OSError:
-            continue
-        key = str(path)
-        with _verified_lock:
-            known = _verified.get(key) == stamp
-        if not known:
+    with entries:
+        for entry in entries:
+            name = entry.name
+            if not (name.startswith("chunk-") and name.endswith(".npz")):
+                continue
             try:
-                _load_checked(path)
-            except FileNotFoundError:
+                k = int(name[6:-4])
+                stamp = _stamp(entry.stat())
+            except (ValueError, OSError):
                 continue
-            except CorruptChunk as err:
-                warn(f"{err}; recomputing chunk {k}")
-                _discard(path, stamp)
-                continue
+            key = entry.path
             with _verified_lock:
-                _verified[key] = stamp
-        done.add(k)
+                known = _verified.get(key) == stamp
+            if not known:
+                try:
+                    _load_checked(key)
+                except FileNotFoundError:
+                    continue
+                except CorruptChunk as err:
+                    warn(f"{err}; recomputing chunk {k}")
+                    _discard(key, stamp)
+                    continue
+                with _verified_lock:
+                    _verified[key] = stamp
+            done.add(k)
     return done
 
 
