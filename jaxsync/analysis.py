@@ -74,6 +74,30 @@ def fit_rates(t, e, floor, hi=0.3, lo=1e-7, min_points=5, tail=0.5, xp=np):
     return xp.where(ok, -slope, xp.nan)
 
 
+def row_quantiles(v, qs):
+    """np.quantile (linear) of every row of v (G, S) over its finite entries: {q: (G,)}, NaN where none.
+
+    One sort of the matrix (NaN last) and numpy's own interpolation rule (``_lerp``), so each
+    value equals np.quantile of the row's finite entries.
+    """
+    v = np.where(np.isfinite(v), v, np.nan)
+    srt = np.sort(v, axis=1)
+    n = np.sum(np.isfinite(srt), axis=1)
+    rows = np.arange(len(v))
+    out = {}
+    for q in qs:
+        vi = (n - 1) * np.float64(q)
+        lo = np.floor(vi).astype(np.int64)
+        lo_c, hi_c = np.clip(lo, 0, None), np.clip(np.minimum(lo + 1, n - 1), 0, None)
+        a, b = srt[rows, lo_c], srt[rows, hi_c]
+        g = vi - lo
+        d = b - a
+        res = a + d * g
+        res = np.where(g >= 0.5, b - d * (1 - g), res)
+        out[q] = np.where(n > 0, res, np.nan)
+    return out
+
+
 def group_spectra(group):
     """graphs.analyze (D1, D2, the paper's conditions) of each graph of a group's schedule: a list of dicts."""
     W = np.asarray(group.graph.W, np.float64)

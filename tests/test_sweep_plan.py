@@ -123,7 +123,7 @@ def test_quantiles_equal_np_quantile_of_each_rows_finite_entries():
     v[5] = np.nan  # a row with nothing finite
     v[6, 1:] = np.nan  # one value
     qs = [0.1, 0.25, 0.5, 0.75, 0.9]
-    got = report.quantiles(v, qs)
+    got = report.quantiles(v, qs)  # analysis.row_quantiles
     for g in range(len(v)):
         row = v[g][np.isfinite(v[g])]
         for q in qs:

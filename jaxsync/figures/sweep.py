@@ -1,8 +1,11 @@
 """The heat maps of ``jaxsync sweep``: fitted rates and failures over two axes of the grid (PNG)."""
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
+from jaxsync.analysis import row_quantiles as quantiles
 from jaxsync.errors import JaxsyncError
 from jaxsync.figures._plot import pyplot, save
 
@@ -65,25 +68,31 @@ def sweep_heatmap(plan, table):
     order = np.argsort(cell, kind="stable")
     bounds = np.searchsorted(cell[order], np.arange(len(xv) * len(yv) + 1))
 
-    def field(values_per_point, reduce):
-        """Each heat-map cell: ``reduce`` over the rows of every grid point in it (pooled over the other axes)."""
-        vals = np.asarray(values_per_point)[order]
-        F = np.full(len(xv) * len(yv), np.nan)
-        for c in range(F.size):
-            if bounds[c + 1] > bounds[c]:
-                F[c] = reduce(vals[bounds[c]:bounds[c + 1]])
+    counts = np.diff(bounds)
+    slot = np.arange(G) - bounds[cell[order]]  # each point's place within its cell
+
+    def field(values_per_point, how):
+        """Each heat-map cell: the median, mean or min over the rows of every grid point in it (pooled over
+        the other axes), NaN entries left out; one padded (cells × rows) matrix, no loop over cells."""
+        vals = np.asarray(values_per_point, np.float64)[order]  # (G, k)
+        k = vals.shape[1]
+        M = np.full((len(xv) * len(yv), max(1, counts.max()) * k), np.nan)
+        M[np.repeat(cell[order], k), (slot[:, None] * k + np.arange(k)).ravel()] = vals.ravel()
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # a cell with nothing finite: NaN
+            F = {"median": lambda: quantiles(M, [0.5])[0.5], "mean": lambda: np.nanmean(M, axis=1),
+                 "min": lambda: np.nanmin(M, axis=1)}[how]()
         return F.reshape(len(yv), len(xv))
 
     def median_ok(m):
         v = table[m].reshape(G, S).astype(np.float64)
-        v = np.where(div, np.nan, v)
-        return field(v, lambda a: np.nanmedian(a) if np.isfinite(a).any() else np.nan)
+        return field(np.where(div, np.nan, v), "median")
 
     panels = [("median fitted sync rate [1/s]", median_ok("sync_rate_fit"), "viridis"),
               ("median fitted tracking rate [1/s]", median_ok("tracking_rate_fit"), "viridis"),
-              ("diverged fraction", field(div.astype(np.float64), np.mean), "magma")]
-    D1 = field(plan.D1[:, None], np.min)
-    D2 = field(plan.D2[:, None], np.min)
+              ("diverged fraction", field(div.astype(np.float64), "mean"), "magma")]
+    D1 = field(plan.D1[:, None], "min")
+    D2 = field(plan.D2[:, None], "min")
     order_x, order_y = np.argsort(xv), np.argsort(yv)
     X, Y = np.meshgrid(xv[order_x], yv[order_y])
     ex, ey = _edges(xv[order_x]), _edges(yv[order_y])

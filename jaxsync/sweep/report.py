@@ -26,6 +26,7 @@ import numpy as np
 
 from jaxsync import _io
 from jaxsync._records import json_safe, versions
+from jaxsync.analysis import row_quantiles as quantiles
 from jaxsync.errors import JaxsyncError
 from jaxsync.figures import sweep_heatmap
 from jaxsync.sweep import store
@@ -79,30 +80,6 @@ def collect(plan, out):
     table["D2"] = plan.D2[point]
     table.update(cols)
     return table
-
-
-def quantiles(v, qs):
-    """np.quantile (linear) of every row of v (G, S) over its finite entries: {q: (G,)}, NaN where none.
-
-    One sort of the matrix (NaN last) and numpy's own interpolation rule (``_lerp``), so each
-    value equals np.quantile of the row's finite entries.
-    """
-    v = np.where(np.isfinite(v), v, np.nan)
-    srt = np.sort(v, axis=1)
-    n = np.sum(np.isfinite(srt), axis=1)
-    rows = np.arange(len(v))
-    out = {}
-    for q in qs:
-        vi = (n - 1) * np.float64(q)
-        lo = np.floor(vi).astype(np.int64)
-        lo_c, hi_c = np.clip(lo, 0, None), np.clip(np.minimum(lo + 1, n - 1), 0, None)
-        a, b = srt[rows, lo_c], srt[rows, hi_c]
-        g = vi - lo
-        d = b - a
-        res = a + d * g
-        res = np.where(g >= 0.5, b - d * (1 - g), res)
-        out[q] = np.where(n > 0, res, np.nan)
-    return out
 
 
 def summary_columns(plan, table):
@@ -215,7 +192,7 @@ def consolidate(plan, out, figures=True, run_info=None):
         write_csv(writer.file("results.csv"), _results_columns(plan, table), n)
         sum_cols = summary_columns(plan, table)
         write_csv(writer.file("summary.csv"), sum_cols, plan.n_points)
-        writer.write_json("summary.json", json_safe(summarize(plan, table)))
+        writer.write_bytes("summary.json", _json_rows(json_safe(summarize(plan, table))))
         info = dict(run_info or {})
         recs = store.read_compute_log(out)
         t_start = time.time() - float(info.get("wall_s", 0.0))
@@ -244,6 +221,11 @@ def consolidate(plan, out, figures=True, run_info=None):
         writer.abort()
     print(finished_line(plan, out, info), flush=True)
     return info
+
+
+def _json_rows(rows):
+    """A JSON list with one object per line (the C encoder: indent=2 would take the pure-Python one, ~1 s per 10⁴ points)."""
+    return ("[\n" + ",\n".join(json.dumps(r, allow_nan=True) for r in rows) + "\n]\n").encode()
 
 
 def finished_line(plan, out, info):
