@@ -17,7 +17,11 @@ compiles), the sweep and its baseline alternating over ``--rounds``:
   process's peak resident memory (wait4).  Targets at 10⁶ rows: planning ≤ 10 s,
   consolidation ≤ 10 s, peak ≤ 2 GB.
 
-    PYTHONPATH=. python -m benchmarks.sweep_speed [--rounds 2] [--only steady,command,scaling] [--out FILE]
+    PYTHONPATH=. python -m benchmarks.sweep_speed [--rounds 2] [--only steady,command,scaling] [--seeds 2048]
+        [--old CHECKOUT] [--out FILE]
+
+``--old``: a checkout of the tree before this work (3d6e827), whose sweeps run beside this
+tree's in the same run (the baseline); the 10⁶-row scaling rows skip it (minutes of per-row Python).
 """
 from __future__ import annotations
 
@@ -35,16 +39,19 @@ import tomli_w
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
-def _env():
+OLD = None  # --old: a checkout of the tree before issue 24, run beside this one (its sweeps measured in the same run)
+
+
+def _env(tree):
     env = dict(os.environ, JAXSYNC_CACHE_DIR="off", PYTHONPATH=os.pathsep.join(
-        [str(ROOT)] + [x for x in os.environ.get("PYTHONPATH", "").split(os.pathsep) if x]))
+        [str(tree)] + [x for x in os.environ.get("PYTHONPATH", "").split(os.pathsep) if x]))
     return env
 
 
-def _command(args, cwd):
-    """Run ``python -m jaxsync.cli ARGS``: (wall s, peak resident bytes)."""
+def _command(args, cwd, tree=ROOT):
+    """Run ``python -m jaxsync.cli ARGS`` of checkout ``tree``: (wall s, peak resident bytes)."""
     t0 = time.perf_counter()
-    proc = subprocess.Popen([sys.executable, "-m", "jaxsync.cli", *args], cwd=cwd, env=_env(),
+    proc = subprocess.Popen([sys.executable, "-m", "jaxsync.cli", *args], cwd=cwd, env=_env(tree),
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     _, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - t0
@@ -83,21 +90,26 @@ def _steady_rate(out):
     return rows * per_row / (recs[-1]["time"] - recs[0]["time"]), len(recs)
 
 
-def steady(tmp, rounds):
+def steady(tmp, rounds, seeds=2048):
     rows = []
     for name, integ, dtype, steps in (("two-link-ring", "semi-implicit-euler", "float32", 2000),
                                       ("four-robot", "rk4", "float64", 500)):
-        sc = _scenario(tmp, name, 2048, steps, integ, dtype)
-        sw = _sweep_file(tmp, f"steady-{name}", sc, 2048, 2048, {"gains.k1": [4.0, 4.5, 5.0, 5.5, 6.0, 6.5]})
+        sc = _scenario(tmp, name, seeds, steps, integ, dtype)
+        sw = _sweep_file(tmp, f"steady-{name}", sc, seeds, seeds, {"gains.k1": [4.0, 4.5, 5.0, 5.5, 6.0, 6.5]})
         for r in range(rounds):
             out_s, out_r = tmp / f"s-{name}-{r}", tmp / f"r-{name}-{r}"
             _command(["sweep", str(sw), "--out", str(out_s), "--processes", "1", "--no-figures"], tmp)
             rate_s, n = _steady_rate(out_s)
             _command(["run", str(sc), "--out", str(out_r), "--no-figures"], tmp)
             rate_r = json.loads((out_r / "summary.json").read_text())["robot_steps_per_s"]
-            rows.append({"workload": name, "integrator": integ, "dtype": dtype, "steps": steps, "seeds": 2048,
+            rows.append({"workload": name, "integrator": integ, "dtype": dtype, "steps": steps, "seeds": seeds,
                          "round": r, "chunks": n, "sweep_steady_robot_steps_per_s": rate_s,
                          "run_robot_steps_per_s": rate_r, "ratio_sweep_over_run": rate_s / rate_r})
+            if OLD:
+                out_o = tmp / f"o-{name}-{r}"
+                _command(["sweep", str(sw), "--out", str(out_o), "--processes", "1", "--no-figures"], tmp, OLD)
+                rows[-1]["old_sweep_steady_robot_steps_per_s"] = _steady_rate(out_o)[0]
+                rows[-1]["old_ratio_sweep_over_run"] = rows[-1]["old_sweep_steady_robot_steps_per_s"] / rate_r
             print(json.dumps(rows[-1]), flush=True)
     return rows
 
@@ -116,11 +128,14 @@ def command(tmp, rounds, grid=32, seeds=64):
             rows.append({"grid": [grid, grid], "seeds": seeds, "rows": grid * grid * seeds, "figures": figures, "round": r,
                          "sweep_wall_s": ws, "run_wall_s": wr, "ratio_sweep_over_run": ws / wr,
                          "sweep_peak_bytes": ms, "run_peak_bytes": mr})
+            if OLD:
+                wo, mo = _command(["sweep", str(sw), "--out", str(tmp / f"c-o-{r}-{figures}"), "--processes", "1", *flag], tmp, OLD)
+                rows[-1].update(old_sweep_wall_s=wo, old_ratio_sweep_over_run=wo / wr, old_sweep_peak_bytes=mo)
             print(json.dumps(rows[-1]), flush=True)
     return rows
 
 
-def scaling(tmp, sizes=((8, 8), (32, 32), (64, 64), (128, 128)), seeds=64):
+def scaling(tmp, sizes=((8, 8), (32, 32), (64, 64), (128, 128)), seeds=64, old_up_to=65536):
     sc = _scenario(tmp, "two-link-ring", seeds, 100, "semi-implicit-euler", "float32", duration=0.1)
     rows = []
     for gx, gy in sizes:
@@ -132,6 +147,9 @@ def scaling(tmp, sizes=((8, 8), (32, 32), (64, 64), (128, 128)), seeds=64):
         rows.append({"grid": [gx, gy], "seeds": seeds, "rows": gx * gy * seeds, "chunks": info["chunks_total"],
                      "plan_s": info["plan_s"], "chunks_s": info["wall_s"], "consolidate_s": info["consolidate_s"],
                      "command_wall_s": wall, "peak_bytes": peak, "planned": info.get("planned")})
+        if OLD and gx * gy * seeds <= old_up_to:  # the old tree's per-row Python: minutes beyond this
+            wo, mo = _command(["sweep", str(sw), "--out", str(tmp / f"scale-old-{gx}x{gy}"), "--processes", "1"], tmp, OLD)
+            rows[-1].update(old_command_wall_s=wo, old_peak_bytes=mo)
         print(json.dumps(rows[-1]), flush=True)
     return rows
 
@@ -141,16 +159,21 @@ def main(argv=None):
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--only", default="steady,command,scaling")
     ap.add_argument("--out", default=None, help="write the JSON here too")
+    ap.add_argument("--seeds", type=int, default=2048, help="seeds a grid point (= rows a chunk) of the steady rows")
+    ap.add_argument("--old", default=None, help="a checkout of the tree before issue 24 (git worktree add /tmp/old 3d6e827): "
+                                                "its sweeps run beside this tree's")
     args = ap.parse_args(argv)
+    global OLD
+    OLD = pathlib.Path(args.old).resolve() if args.old else None
     import jax
 
     tmp = pathlib.Path(tempfile.mkdtemp(prefix="jaxsync-sweep-speed-"))
     parts = args.only.split(",")
     load0 = os.getloadavg()
-    result = {"benchmark": "sweep_speed", "device": str(jax.devices()[0]), "jax": jax.__version__,
+    result = {"benchmark": "sweep_speed", "device": str(jax.devices()[0]), "jax": jax.__version__, "old_tree": str(OLD),
               "cpu_cores": len(os.sched_getaffinity(0)), "loadavg_before": load0}
     if "steady" in parts:
-        result["steady"] = steady(tmp, args.rounds)
+        result["steady"] = steady(tmp, args.rounds, args.seeds)
     if "command" in parts:
         result["command"] = command(tmp, args.rounds)
     if "scaling" in parts:

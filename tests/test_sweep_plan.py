@@ -289,3 +289,88 @@ def test_a_finished_sweep_answers_from_its_files(tmp_path, capsys):
         fh.write("junk\n")
     sw.run(f, out, processes=1, figures=False)
     assert "nothing left" not in capsys.readouterr().out and "junk" not in (out / "results.csv").read_text()
+
+
+# ----------------------------------------------------------------------------- today's results, to rounding
+
+
+def _close(a, b):
+    """Equal NaN patterns and |a − b| ≤ 1e-12 max(1, |a|) (floats), equal otherwise."""
+    if a.dtype.kind != "f":
+        return a.dtype == b.dtype and np.array_equal(a, b)
+    return np.array_equal(np.isnan(a), np.isnan(b)) and bool(np.all(np.abs(a - b)[~np.isnan(a)] <= 1e-12 * np.maximum(1.0, np.abs(a[~np.isnan(a)]))))
+
+
+def _reference_sweeps():
+    import importlib.util
+
+    path = os.path.join(os.path.dirname(__file__), "data", "make_reference_sweeps.py")
+    spec = importlib.util.spec_from_file_location("make_reference_sweeps", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.SWEEPS
+
+
+_AS_THE_COMMAND = """
+import sys, jax
+jax.config.update("jax_enable_x64", True)  # as the sweep command (cli/sweep.py)
+from jaxsync import sweep as sw
+for name, f, sets, out in eval(sys.argv[1]):
+    sw.run(sw.load(f, sets), out, processes=1, figures=False)
+"""
+
+
+@pytest.fixture(scope="module")
+def as_shipped(tmp_path_factory):
+    """The reference sweeps run as the command runs them: a process of its own, compiled with XLA's and
+    the library's defaults (LLVM -O2, unrolled RK4 stages), not this test run's compile-time options."""
+    import subprocess
+    import sys
+
+    tmp = tmp_path_factory.mktemp("reference-sweeps")
+    jobs = [(n, f, sets, str(tmp / n)) for n, f, sets in _reference_sweeps()]
+    flags = " ".join(x for x in os.environ.get("XLA_FLAGS", "").split()
+                     if not x.startswith(("--xla_backend_optimization_level", "--xla_cpu_use_fusion_emitters")))
+    env = dict(os.environ, XLA_FLAGS=flags, PYTHONPATH=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    subprocess.run([sys.executable, "-c", _AS_THE_COMMAND, repr(jobs)], env=env, check=True, capture_output=True, timeout=600)
+    return tmp
+
+
+@pytest.mark.parametrize("name", [n for n, _, _ in _reference_sweeps()])
+def test_reference_sweeps_give_the_results_of_the_tree_before(as_shipped, name):
+    """The shipped sweep (shortened) and sweeps over every kind of axis equal the results.npz that the
+    tree before issue 24 wrote (tests/data/make_reference_sweeps.py): final errors, divergence and the
+    grid columns bit for bit, fitted rates and spectra to 1e-12."""
+    ref = np.load(os.path.join(os.path.dirname(__file__), "data", "reference_sweeps.npz"))
+    got = np.load(as_shipped / name / "results.npz")
+    cols = sorted(k.split("/", 1)[1] for k in ref.files if k.startswith(name + "/"))
+    assert cols == sorted(got.files)
+    for c in cols:
+        a, b = ref[f"{name}/{c}"], got[c]
+        if c in ("sync_error_final", "tracking_error_final", "diverged", "diverged_step", "point", "seed") or c.startswith(("gains", "initial", "robot", "disturbance")):
+            assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), c
+        else:
+            assert _close(a, b), c
+
+
+@pytest.mark.parametrize("scenario, key, values", [
+    ("disturbed-ring", "robot.params.m1", [1.0, 1.5]),  # two-link: one of its four textbook parameters per rollout
+    ("disturbed-ring", "robot.params.delta_e", [0.3, 0.6]),
+    ("four-robot", "robot.params.l2", [0.5, 0.7]),  # cart + double pendulum
+    ("four-robot", "robot.params.m0", [2.0, 3.0]),
+])
+def test_a_sweep_over_one_robot_parameter_equals_each_point_run_alone(tmp_path, scenario, key, values):
+    """A physical parameter on an axis varies per rollout (the others shared) and each row equals the rollout
+    of that point's own scenario (a two-link axis used to crash: 'All input arrays must have the same shape')."""
+    from jaxsync import sim
+
+    f = tmp_path / "sweep.toml"
+    f.write_text(f'scenario = "{scenario}"\nseeds = 2\nchunk = 3\n[set]\n"sim.duration" = 0.5\n[axes]\n"{key}" = {values}\n')
+    p = sw.plan(sw.load(f))
+    assert p.how == "separable" and sum(p.programs[0].mask) >= 1
+    sw.run(sw.load(f), tmp_path / "o", processes=1, figures=False)
+    res = np.load(tmp_path / "o" / "results.npz")
+    for g, v in enumerate(values):
+        sc = S.build(S.load(scenario, ["sim.duration=0.5", "sim.seeds=2", f"{key}={v}"]))
+        tr = sim.rollout(sc.network, sc.cfg, sc.x0, sc.dist)
+        np.testing.assert_allclose(res["sync_error_final"][res["point"] == g], np.asarray(tr.sync_error[:, -1]), rtol=1e-5, atol=1e-9)

@@ -12,6 +12,8 @@ import argparse
 import math
 import os
 
+import jax
+
 from jaxsync import _io, sweep
 from jaxsync.cli import _checks
 from jaxsync.cli.setup import find_job, join_job, set_local_devices, setup_jax, setup_sweep_worker
@@ -82,6 +84,13 @@ def _check_args(args):
         raise JaxsyncError(f"--lease must be a positive number of seconds; got {args.lease!r}")
 
 
+def _metrics_on_device():
+    """64-bit JAX for every sweep process, so that its chunk programs compute the per-row metrics in
+    float64 on the device (sweep.compute); a float32 scenario's rollout stays float32 and bit-identical
+    (its dtypes are explicit: measured on the two-link ring, final errors equal bit for bit)."""
+    jax.config.update("jax_enable_x64", True)
+
+
 def main(args):
     _check_args(args)
     spec = sweep.load(args.sweep_file, args.set or ())
@@ -91,6 +100,7 @@ def main(args):
     processes = sweep.resolve_processes(args.processes, req.local_device_ids if req else None)
     # A process that starts workers only plans: on the CPU, leaving every accelerator to them.
     setup_jax(sweep.base_scenario(spec), platform="cpu" if processes.n > 1 else None)
+    _metrics_on_device()
     job = join_job(req, sweep.job_fingerprint(spec)) if req is not None else None
     sweep.run(spec, args.out, processes=processes, figures=not args.no_figures, job=job, lease=args.lease,
               schedule=args.schedule)
@@ -104,6 +114,7 @@ def _worker(args, spec):
     if not (member.isdigit() and worker.isdigit()):
         raise JaxsyncError(f"--worker must be PROCESS.WORKER; got {args.worker!r}")
     setup_jax(sweep.base_scenario(spec))
+    _metrics_on_device()
     if args.local_devices:
         set_local_devices(args.local_devices.split(","))
     sweep.run_worker(spec, args.out, int(member), int(worker), lease=args.lease, schedule=args.schedule)

@@ -41,7 +41,7 @@ def _fsync_dir(path):
 
 def atomic_write(path, data: bytes):
     """Write ``data`` to ``path`` atomically (temp file, flush, fsync, rename, fsync folder)."""
-    _io.atomic_write(path, data)
+    return _io.atomic_write(path, data)
 
 
 def write_json(path, obj):
@@ -70,7 +70,13 @@ def write_chunk(out, k, arrays):
     arrays[CHECKSUM] = np.array(checksum(arrays))
     buf = io.BytesIO()
     np.savez(buf, **arrays)
-    atomic_write(chunk_path(out, k), buf.getvalue())
+    path = atomic_write(chunk_path(out, k), buf.getvalue())
+    try:  # written whole and synced here: done_chunks need not read it back
+        stamp = _stamp(os.stat(path))
+    except OSError:  # pragma: no cover - removed at once by another process
+        return
+    with _verified_lock:
+        _verified[os.path.join(str(pathlib.Path(out)), CHUNK_DIR, path.name)] = stamp  # done_chunks' key
 
 
 def _load_checked(path):
@@ -125,7 +131,7 @@ def done_chunks(out):
     match its checksum is named in a warning, removed and left out, so the sweep recomputes it.
     One scan of the folder (os.scandir: names and stats, no path objects per file).
     """
-    d = os.path.join(os.fspath(out), CHUNK_DIR)
+    d = os.path.join(str(pathlib.Path(out)), CHUNK_DIR)
     try:
         entries = os.scandir(d)
     except (FileNotFoundError, NotADirectoryError):
