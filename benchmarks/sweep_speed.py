@@ -117,19 +117,20 @@ def steady(tmp, rounds, seeds=2048):
 def command(tmp, rounds, grid=32, seeds=64):
     sc = _scenario(tmp, "two-link-ring", seeds, 500, "semi-implicit-euler", "float32", duration=0.5)
     axes = {"gains.k1": {"start": 2.0, "stop": 10.0, "num": grid}, "gains.k2": {"start": 0.5, "stop": 3.0, "num": grid}}
-    sw = _sweep_file(tmp, "command", sc, seeds, 4096, axes)
     rows = []
     for r in range(rounds):
-        for figures in (True, False):
+        # chunk 4096 with and without figures; chunk 64 (a sweep file's default) with figures
+        for chunk, figures in ((4096, True), (4096, False), (64, True)):
+            sw = _sweep_file(tmp, f"command-{chunk}", sc, seeds, chunk, axes)
             flag = [] if figures else ["--no-figures"]
-            ws, ms = _command(["sweep", str(sw), "--out", str(tmp / f"c-s-{r}-{figures}"), "--processes", "1", *flag], tmp)
-            wr, mr = _command(["run", str(sc), "--set", f"sim.seeds={grid * grid * seeds}", "--out", str(tmp / f"c-r-{r}-{figures}"),
+            ws, ms = _command(["sweep", str(sw), "--out", str(tmp / f"c-s-{r}-{chunk}-{figures}"), "--processes", "1", *flag], tmp)
+            wr, mr = _command(["run", str(sc), "--set", f"sim.seeds={grid * grid * seeds}", "--out", str(tmp / f"c-r-{r}-{chunk}-{figures}"),
                                *flag], tmp)
-            rows.append({"grid": [grid, grid], "seeds": seeds, "rows": grid * grid * seeds, "figures": figures, "round": r,
-                         "sweep_wall_s": ws, "run_wall_s": wr, "ratio_sweep_over_run": ws / wr,
+            rows.append({"grid": [grid, grid], "seeds": seeds, "rows": grid * grid * seeds, "chunk": chunk, "figures": figures,
+                         "round": r, "sweep_wall_s": ws, "run_wall_s": wr, "ratio_sweep_over_run": ws / wr,
                          "sweep_peak_bytes": ms, "run_peak_bytes": mr})
             if OLD:
-                wo, mo = _command(["sweep", str(sw), "--out", str(tmp / f"c-o-{r}-{figures}"), "--processes", "1", *flag], tmp, OLD)
+                wo, mo = _command(["sweep", str(sw), "--out", str(tmp / f"c-o-{r}-{chunk}-{figures}"), "--processes", "1", *flag], tmp, OLD)
                 rows[-1].update(old_sweep_wall_s=wo, old_ratio_sweep_over_run=wo / wr, old_sweep_peak_bytes=mo)
             print(json.dumps(rows[-1]), flush=True)
     return rows

@@ -325,9 +325,18 @@ def test_tune_command_spectral(tmp_path, capsys):
     rc = cli.main(["tune", "four-robot", "--objective", "spectral", "--steps", "40", "--lr", "0.3", "--quiet", "--out", str(out),
                    "--set", "sim.duration=5.0", "--set", "sim.seeds=4"])
     assert rc == 0
-    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    printed = capsys.readouterr()
+    summary = json.loads(printed.out.strip().splitlines()[-1])
     assert summary["ratio_final"][0] > summary["ratio_start"][0]
+    # The start is the scenario as written: jaxsync spectrum's min D2 / max D1 (5 on the paper's ring),
+    # and the optimizer's first iterate, just inside the box (D1 = d1-min is its boundary), is said.
+    from jaxsync.experiment import spectrum
+    a = spectrum(S.load("four-robot"))[0]
+    own = float(np.min(a["D2"]) / np.max(a["D1"]))
+    assert summary["ratio_start"][0] == pytest.approx(own, rel=1e-12) and own == pytest.approx(5.0)
+    assert summary["ratio_first_iterate"][0] < own and "boundary" in printed.err
     d = S.load(str(out / "tuned.toml"))  # what `jaxsync run DIR/tuned.toml` loads
+    assert f"5 → {summary['ratio_final'][0]:.4g}" in d["description"]
     sc = S.build(d)
     k1, k2 = np.asarray(sc.network.groups[0].gains.k1), np.asarray(sc.network.groups[0].gains.k2)
     np.testing.assert_allclose(k1, summary["gains"][0]["k1"], rtol=1e-6)
@@ -372,6 +381,8 @@ def test_rollout_design_beats_paper_gains_on_held_out_seeds(tmp_path, capsys):
                    "--seeds", "8", "--held-out", "16", "--quiet", "--out", str(out)])
     assert rc == 0
     hist = json.loads((out / "history.json").read_text())
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["cost_start"] == hist["cost_train_scenario"]  # the start: the scenario's own gains, as written
     print(f"\nrollout design: train {hist['cost_train_scenario']:.5g} -> {hist['cost_train_tuned']:.5g}; "
           f"held-out {hist['cost_held_out_scenario']:.5g} -> {hist['cost_held_out_tuned']:.5g}; {time.perf_counter() - t0:.0f}s")
     start = hist["start"]["groups"][0]

@@ -20,6 +20,7 @@ from jaxsync._console import Progress, warn
 from jaxsync._tree import replace
 from jaxsync.errors import JaxsyncError
 from jaxsync.figures import tune_history
+from jaxsync.graphs import split_spectrum_float64
 from jaxsync.tune.box import gains_from_theta, make_box, theorem_gap, theta_from_gains
 from jaxsync.tune.optimize import optimize
 from jaxsync.tune.rollout import CostWeights, gains_cost, resolve_dt, rollout_cost
@@ -41,6 +42,32 @@ def design_spectral(Ws, dof, k1, k2, lam, steps=300, lr=0.1, temperature=0.01, d
     loss = lambda th, W: -spectral_objective(th, (box,), (W,), temperature)
     theta, hist = optimize(loss, theta0, (Ws,), (box,), (Ws,), steps, lr, 0.0, progress, sign=-1.0)
     return theta[0], box, hist
+
+
+def scenario_groups(network):
+    """Per group: the scenario's own K1, K2, Λ, D1, D2 and min D2 / max D1, as history.json records an iterate."""
+    out = []
+    for group in network.groups:
+        k1, k2, lam = (np.asarray(x, np.float64) for x in (group.gains.k1, group.gains.k2 * group.gains.mask, group.gains.lam))
+        W = np.asarray(group.graph.W, np.float64)
+        D1, D2 = split_spectrum_float64(W[0], k1, k2)
+        for Wk in W[1:]:
+            d1, d2 = split_spectrum_float64(Wk, k1, k2)
+            D1, D2 = np.maximum(D1, d1), np.minimum(D2, d2)
+        out.append(dict(k1=k1.tolist(), k2=k2.tolist(), lam=lam.tolist(), D1=[D1.tolist()], D2=[D2.tolist()],
+                        ratio=float(np.min(D2) / np.max(D1)) if D2.size else float("nan")))
+    return out
+
+
+def start_moved(own, first, d1_min, rtol=1e-6):
+    """None when the optimizer's first iterate holds the scenario's gains; else {why, ratio_first_iterate, gains}."""
+    for g, (a, b) in enumerate(zip(own, first)):
+        diff = [k for k in ("k1", "k2") if not np.allclose(a[k], b[k], rtol=rtol, atol=0)]
+        if diff:
+            on_edge = np.min(a["D1"]) <= d1_min * (1 + 1e-9)
+            why = (f"D1 = {np.min(a['D1']):.6g} ≤ d1-min = {d1_min:g}" if on_edge else "a gain at the box's edge (k-max)")
+            return dict(group=g, why=why, ratio_first_iterate=b["ratio"], gains_first_iterate={k: b[k] for k in ("k1", "k2")})
+    return None
 
 
 def run(spec, out, objective="spectral", source=None, steps=None, lr=None, d1_min=1.0, k_max=10.0, lam_max=10.0,
@@ -143,9 +170,16 @@ def _design(spec, writer, objective, source, rollout, steps, lr, d1_min, k_max, 
                   f"bounded steps recovered, but consider --set sim.dt={float(cfg.dt) / 2:g} or a lower --k-max/--lam-max")
     final = hist[-1]
     # What the README promises and the command prints: the plain min D2 / max D1 (the worst group),
-    # not the soft minimum the spectral design climbs (it sits a little below, by design).
-    ratio_start = min(g["ratio"] for g in hist[0]["groups"])
+    # not the soft minimum the spectral design climbs (it sits a little below, by design).  The start
+    # is the scenario as written (jaxsync spectrum's ratio); where its gains lie on the box's boundary
+    # the optimizer's first iterate sits just inside it, and the record says where and why.
+    own = scenario_groups(net)
+    ratio_start = min(g["ratio"] for g in own)
     ratio_final = min(g["ratio"] for g in final["groups"])
+    moved = start_moved(own, hist[0]["groups"], d1_min)
+    if moved:
+        warn(f"the scenario's gains lie on the design box's boundary ({moved['why']}); the optimizer starts just inside it "
+             f"(min D2 / max D1 {moved['ratio_first_iterate']:.4g} instead of {ratio_start:.4g}), the reported start is the scenario's own")
     base = str(spec.get("name") or pathlib.Path(str(source)).stem or "scenario")
     if rollout:
         what = (f"held-out Monte-Carlo cost {extra['cost_held_out_scenario']:.4g} → {extra['cost_held_out_tuned']:.4g} "
@@ -180,7 +214,7 @@ def _design(spec, writer, objective, source, rollout, steps, lr, d1_min, k_max, 
     writer.write_text("tuned.toml", to_toml(tuned, header=header))
     record = dict(objective=objective, scenario=str(source), steps=steps, lr=lr, d1_min=d1_min,
                   k_max=k_max, lam_max=lam_max, tune_edges=tune_edges, temperature=temperature,
-                  ratio_start=ratio_start, ratio_final=ratio_final,
+                  ratio_start=ratio_start, ratio_final=ratio_final, scenario_groups=own, start_moved=moved,
                   wall_s=wall, start=hist[0], final=final, history=hist, **extra)
     if figures:
         tune_history(hist, writer.file("tune.png"), objective)
@@ -188,9 +222,11 @@ def _design(spec, writer, objective, source, rollout, steps, lr, d1_min, k_max, 
     writer.commit()
     out = writer.path
     # The plain ratio first: min D2 / max D1 per group (the optimizer's soft objective is in history.json).
-    summary = dict(ratio_start=[g["ratio"] for g in hist[0]["groups"]], ratio_final=[g["ratio"] for g in final["groups"]])
-    if rollout:
-        summary.update(cost_start=hist[0]["objective"], cost_final=final["objective"])
+    summary = dict(ratio_start=[g["ratio"] for g in own], ratio_final=[g["ratio"] for g in final["groups"]])
+    if moved:
+        summary["ratio_first_iterate"] = [g["ratio"] for g in hist[0]["groups"]]
+    if rollout:  # the start: the scenario's own gains on the training seeds (the first iterate's cost is in history.json)
+        summary.update(cost_start=extra["cost_train_scenario"], cost_final=final["objective"])
     summary.update(dt=extra["dt_check"]["dt_written"], gains=[{k: g[k] for k in ("k1", "k2", "lam")} for g in final["groups"]],
                    wall_s=round(wall, 3), **{k: v for k, v in extra.items() if k.startswith("cost_") and k not in summary},
                    tuned=str(out / "tuned.toml"))
