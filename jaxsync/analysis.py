@@ -142,8 +142,12 @@ def theory_rates(network, m_bounds=None):
 
     s obeys [M]ṡ + [C]s + L s = 0 and q̃̇ + Λ q̃ = s, so with λ_min(M) ≤ M ≤ λ_max(M) the
     s-modes decay at least as fast as D/λ_max(M) (contraction in the metric M) and at most
-    as D/λ_min(M); q errors add the filter rate Λ: rate = min(Λ, D/m).  For a constant
-    diagonal inertia the per-joint rates are exact: min_k min(Λ_k, D_k / m_k).
+    as D/λ_min(M); q errors add the filter rate Λ: rate = min(Λ, D/m).  The tracking error holds
+    every mode, so its D is λ_min(L_sym) (= min(D1, D2) where the split is exact); the
+    synchronization error's is min D2.  For a constant identical inertia the per-joint rates are
+    exact, min_k min(Λ_k, D_k / m_k), where graphs.analyze finds ``rates_exact`` (L 1 = D1 1,
+    1ᵀ L = D1 1ᵀ, L normal: D1, D2 are then the real parts of L's eigenvalues); otherwise they are
+    lower bounds, and ``theory_exact`` is false.
 
     A rate is given only where a theorem covers every group and every graph of its schedule:
     tracking needs L > 0 (Theorem tracking_sync_conv), synchronization Theorem tracking_sync
@@ -168,6 +172,7 @@ def theory_rates(network, m_bounds=None):
                 continue
             a = analyze(Wk, k1, k2)
             cond = a["conditions"]
+            exact = exact and a["rates_exact"]
             if not cond["tracking_sync_conv"]:
                 track_ok = False
                 notes.append(f"{tag}: L is not positive definite (min eig {min(map(min, a['eig_L_sym'])):.4g}), "
@@ -178,12 +183,15 @@ def theory_rates(network, m_bounds=None):
                 notes.append(f"{tag}: {why}, so no synchronization rate (Theorems tracking_sync, tracking_sync_unstable)")
         with np.errstate(all="ignore"):
             D1, D2 = split_spectrum_float64(W_all[0], k1, k2)
+            # The tracking error holds every mode: its rate is the slowest eigenvalue of L_sym, per joint.
+            L_min = np.stack([np.linalg.eigvalsh(k1[:, None, None] * np.eye(Wk.shape[0]) - k2[:, None, None] * 0.5 * (Wk + Wk.T)).min(axis=1)
+                              for Wk in W_all]).min(axis=0)  # (n,)
             if isinstance(group.robots, PointMass):
                 m = np.asarray(group.robots.m, np.float64)  # (p, n)
                 m_max = m.max(axis=0)
                 m_min = m.min(axis=0)
-                track_lo.append(np.min(np.minimum(lam, D1 / m_max)))
-                track_hi.append(np.min(np.minimum(lam, D1 / m_min)))
+                track_lo.append(np.min(np.minimum(lam, L_min / m_max)))
+                track_hi.append(np.min(np.minimum(lam, L_min / m_min)))
                 if D2.size:
                     sync_lo.append(np.min(np.minimum(lam, D2.min(axis=1) / m_max)))
                     sync_hi.append(np.min(np.minimum(lam, D2.min(axis=1) / m_min)))
@@ -196,8 +204,8 @@ def theory_rates(network, m_bounds=None):
                     notes.append(f"group '{group.name}': no bounds on M(q) (every seed diverged, or no states were given), "
                                  "so no rate")
                     continue
-                track_lo.append(min(lam.min(), D1.min() / mhi))
-                track_hi.append(min(lam.min(), D1.min() / mlo))
+                track_lo.append(min(lam.min(), L_min.min() / mhi))
+                track_hi.append(min(lam.min(), L_min.min() / mlo))
                 if D2.size:
                     sync_lo.append(min(lam.min(), D2.min() / mhi))
                     sync_hi.append(min(lam.min(), D2.min() / mlo))
@@ -212,3 +220,62 @@ def theory_rates(network, m_bounds=None):
     if notes:
         out["theory_note"] = "; ".join(dict.fromkeys(notes))
     return out
+
+
+STEADY_FRACTION = 0.2  # the last fifth of a run: where the errors of a disturbed network are read
+
+
+def robust_bounds(network, amplitudes, m_bounds=None):
+    """Ultimate bounds of the tracking and sync errors under bounded disturbances (Remark "Robust Synchronization").
+
+    With τ = (the law) + d(t), ‖d(t)‖ ≤ δ = ‖a‖ (every robot and joint at its amplitude at once), the
+    composite variable obeys [M]ṡ + [C]s + L s = d; with V = sᵀ[M]s and Ṁ − 2C skew,
+    V̇ = −2 sᵀL_sym s + 2 sᵀd, negative wherever ‖s‖ > δ / λ_min(L_sym), so s ends in the ellipsoid
+    sᵀ[M]s ≤ λ_max(M) (δ/λ)², i.e. ‖s‖ ≤ √κ δ / λ with κ = λ_max(M)/λ_min(M) (the contraction
+    argument of Lohmiller & Slotine 1998, Sec. 3.7, that the remark extends).  q̃̇ = −Λ q̃ + s then
+    gives ‖q̃‖ ≤ √κ δ / (λ Λ_min) for the tracking error; the sync error ‖V_syncᵀq‖ = ‖V_syncᵀq̃‖
+    is at most the same, and, for identical constant inertia on a regular graph (V_syncᵀ s decoupled,
+    V_syncᵀ L_sym V_sync ≥ min D2), at most δ / (min D2 · Λ_min).  Errors enter the ball
+    exponentially at the contraction rate.  Returns {"tracking_error_bound", "sync_error_bound",
+    "disturbance_bound"} (NaN where no theorem covers a group) — ``amplitudes`` per group: (p, n)
+    or None.  Groups combine in quadrature, as the errors do.
+    """
+    nan = float("nan")
+    track2 = sync2 = delta2 = 0.0
+    for group, amp in zip(network.groups, amplitudes):
+        W_all = np.asarray(group.graph.W, np.float64)
+        k1 = np.asarray(group.gains.k1, np.float64)
+        k2 = np.asarray(group.gains.k2, np.float64)
+        lam = float(np.min(np.asarray(group.gains.lam, np.float64)))
+        delta = 0.0 if amp is None else float(np.sqrt(np.sum(np.asarray(amp, np.float64) ** 2)))
+        a = [analyze(Wk, k1, k2) for Wk in W_all]
+        lam_L = min(float(np.min(x["eig_L_sym"])) for x in a)
+        if not all(x["conditions"]["tracking_sync_conv"] for x in a) or not lam_L > 0:
+            return {"tracking_error_bound": nan, "sync_error_bound": nan, "disturbance_bound": nan}
+        if isinstance(group.robots, PointMass):
+            m = np.asarray(group.robots.m, np.float64)
+            kappa = float(m.max() / m.min())
+            identical = bool(np.allclose(m.max(axis=0), m.min(axis=0)) and np.ptp(m) == 0)
+        else:
+            mlo, mhi = m_bounds if m_bounds is not None else (nan, nan)
+            if not (np.isfinite(mlo) and np.isfinite(mhi) and 0 < mlo <= mhi):
+                return {"tracking_error_bound": nan, "sync_error_bound": nan, "disturbance_bound": nan}
+            kappa, identical = mhi / mlo, False
+        track = np.sqrt(kappa) * delta / (lam_L * lam)
+        sync = track
+        if identical and all(x["regular"] for x in a):
+            d2 = min(float(np.min(x["D2"])) if np.size(x["D2"]) else np.inf for x in a)
+            if d2 > 0:
+                sync = min(sync, delta / (d2 * lam))
+        track2, sync2, delta2 = track2 + track**2, sync2 + sync**2, delta2 + delta**2
+    return {"tracking_error_bound": float(np.sqrt(track2)), "sync_error_bound": float(np.sqrt(sync2)),
+            "disturbance_bound": float(np.sqrt(delta2))}
+
+
+def steady_errors(e, fraction=STEADY_FRACTION):
+    """The largest error of any seed over the last ``fraction`` of the run (NaN where none is finite)."""
+    e = np.asarray(e, np.float64)
+    if e.size == 0:
+        return float("nan")
+    tail = e[:, -max(1, int(round(fraction * e.shape[1]))):]
+    return float(np.nanmax(tail)) if np.isfinite(tail).any() else float("nan")

@@ -133,6 +133,18 @@ def summarize(sc, traj, compile_s, run_s):
         theory["theory_note"] = f"no exponential-rate theory for groups {special} (laws {sorted(laws)}, delay or inhibition)"
     e_sync = traj.sync_error[ok]
     e_track = traj.tracking_error[ok]
+    robust = {}
+    amplitudes = [None if d is None else np.broadcast_to(np.asarray(d[0], np.float64), (g.p, g.dof))
+                  for g, d in zip(sc.network.groups, sc.sampling[1] if sc.sampling else [None] * len(sc.network.groups))]
+    if any(a is not None for a in amplitudes) and not special:
+        # Bounded disturbances: not an exponential rate but exponential convergence into a ball
+        # (Remark "Robust Synchronization"; analysis.robust_bounds states the bound and its source).
+        robust = analysis.robust_bounds(sc.network, amplitudes, m_bounds)
+        robust.update(sync_error_steady=analysis.steady_errors(e_sync), tracking_error_steady=analysis.steady_errors(e_track),
+                      steady_fraction=analysis.STEADY_FRACTION)
+        theory = {k: (float("nan") if isinstance(v, float) else v) for k, v in theory.items()}
+        theory["theory_note"] = ("bounded disturbances: the theory gives no exponential rate of the errors but their exponential "
+                                 "convergence into a ball (Remark Robust Synchronization): see tracking_error_bound, sync_error_bound")
     n_robots = sum(g.p for g in sc.network.groups)
     total_robot_steps = sc.seeds * n_robots * sc.cfg.steps
     return {
@@ -141,6 +153,7 @@ def summarize(sc, traj, compile_s, run_s):
         "D2": groups[0]["D2"],
         "groups": groups,
         **theory,
+        **robust,
         "tracking_rate_fit": _nanmedian(analysis.fit_rate(traj.t, e_track)) if e_track.size else float("nan"),
         "sync_rate_fit": _nanmedian(analysis.fit_rate(traj.t, e_sync)) if e_sync.size else float("nan"),
         "sync_error_final": _nanmedian(e_sync[:, -1]) if e_sync.size else float("nan"),

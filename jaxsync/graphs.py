@@ -215,11 +215,27 @@ def split_spectrum_float64(W, k1, k2):
     return D1, D2
 
 
+def _equal(x, tol):
+    x = np.asarray(x, np.float64)
+    return bool(np.ptp(x) <= tol * max(1.0, np.abs(x).max()))
+
+
 def is_regular(W, tol=1e-9):
-    """True when [1] is an eigenvector of the symmetric part of W (equal row sums)."""
-    Ws = 0.5 * (np.asarray(W) + np.asarray(W).T)
-    rs = Ws.sum(axis=1)
-    return bool(np.ptp(rs) <= tol * max(1.0, np.abs(rs).max()))
+    """True when [1] is an eigenvector of W itself (equal row sums), so of L = K1 − K2 W: the synchronized
+    state is then a particular solution of the coupled dynamics, which Theorem tracking_sync needs.
+    (Equal row sums of W's symmetric part alone do not make it one: L 1 ≠ D1 1 for a W that is not symmetric.)"""
+    return _equal(np.asarray(W, np.float64).sum(axis=1), tol)
+
+
+def is_column_regular(W, tol=1e-9):
+    """True when [1]ᵀ is a left eigenvector of W (equal column sums)."""
+    return _equal(np.asarray(W, np.float64).sum(axis=0), tol)
+
+
+def is_normal(W, tol=1e-9):
+    """W Wᵀ = Wᵀ W: then the eigenvalues of L's symmetric part are the real parts of L's own (the decay rates)."""
+    W = np.asarray(W, np.float64)
+    return bool(np.abs(W @ W.T - W.T @ W).max() <= tol * max(1.0, np.abs(W).max() ** 2))
 
 
 def is_balanced(W, tol=1e-9):
@@ -243,6 +259,8 @@ def analyze(W, k1, k2, tol=1e-9):
     eig_LU = np.linalg.eigvalsh(Ls + k2[:, None, None] * np.ones((p, p)))
     D1, D2 = split_spectrum_float64(W, k1, k2)
     regular = is_regular(W)
+    column_regular = is_column_regular(W)
+    normal = is_normal(W)
     balanced = is_balanced(W)
     scale = max(1.0, float(np.abs(Ls).max()))
     L_pos = bool(eig_L.min() > tol * scale)
@@ -280,7 +298,13 @@ def analyze(W, k1, k2, tol=1e-9):
         "eig_L_plus_U": eig_LU.tolist(),
         "conditions": conditions,
         "theorem": theorem,
-        "split_exact": regular,
+        "column_regular": column_regular,
+        "normal": normal,
+        # [1] an eigenvector of L and of Lᵀ: D1 is an eigenvalue of L and the synchronization modes are the rest.
+        "split_exact": bool(regular and column_regular),
+        # ... and L normal: D1, D2 (from L's symmetric part) are the real parts of L's eigenvalues, the exact
+        # decay rates of m ṡ + L s = 0; otherwise they bound them from below (contraction of the symmetric part).
+        "rates_exact": bool(regular and column_regular and normal),
     }
 
 

@@ -399,7 +399,8 @@ def test_theory_rates_only_where_a_theorem_covers(tmp_path):
     assert "not positive definite" in indefinite["theory_note"]
     indifferent = analysis.theory_rates(_network(tmp_path, ["gains.k2=2.0"]).network)  # D1 = 0: sync still covered
     assert np.isnan(indifferent["tracking_rate_theory"]) and np.isfinite(indifferent["sync_rate_theory"])
-    irregular = _network(tmp_path, ["graph.kind='edges'", "graph.edges=[[0, 1], [1, 0], [1, 2], [2, 1]]"])
+    irregular = _network(tmp_path, ["graph.kind='edges'", "graph.edges=[[0, 1], [1, 0], [1, 2], [2, 1]]",
+                                    "graph.weights=[1.0, 1.0, 1.0, 1.0]"])  # row sums 1, 2, 1
     th = analysis.theory_rates(irregular.network)
     assert np.isnan(th["sync_rate_theory"]) and "not regular" in th["theory_note"]
 
@@ -438,8 +439,9 @@ def test_tune_edges_stays_regular_and_positive(capsys, tmp_path):
 
 
 def test_tune_refuses_a_spectral_design_on_an_irregular_graph(capsys, tiny, tmp_path):
+    # a path of 3 with unit weights: row sums 1, 2, 1, so L 1 ≠ D1 1
     refused(capsys, ["tune", str(tiny), "--set", "graph.kind='edges'", "--set", "graph.edges=[[0, 1], [1, 0], [1, 2], [2, 1]]",
-                     "--out", str(tmp_path / "o")], "not regular", where=tmp_path)
+                     "--set", "graph.weights=[1.0, 1.0, 1.0, 1.0]", "--out", str(tmp_path / "o")], "not regular", where=tmp_path)
 
 
 def test_tune_never_writes_a_design_outside_the_theorems(capsys, tiny, tmp_path, monkeypatch):

@@ -52,6 +52,15 @@ def rate_text(fit, theory, exact):
     return f"{head}, {_pct(rel)} BELOW the bound {theory:.4g} /s"
 
 
+def _within(measured, bound):
+    """'≤ bound 6.35' / 'ABOVE the bound 6.35' / '' where no bound is given."""
+    if not _finite(bound):
+        return "(no bound: no theorem covers the network)"
+    if not _finite(measured):
+        return f"(bound {bound:.4g})"
+    return f"≤ bound {bound:.4g}" if measured <= bound else f"ABOVE the bound {bound:.4g}"
+
+
 def _pct(rel):
     r = 100 * abs(rel)
     return f"{r:.2g}%" if r < 10 else f"{r:.0f}%"
@@ -66,10 +75,17 @@ def main(args):
     how = " (program from the cache)" if s.get("program") == "loaded" else ""
     print(f"compiled in {s['compile_s']:.2f} s{how}, ran in {s['wall_s']:.2f} s ({s['robot_steps_per_s']:.3g} robot-steps/s)")
     exact = bool(s.get("theory_exact"))
-    print(f"sync rate: {rate_text(s.get('sync_rate_fit'), s.get('sync_rate_theory'), exact)};  "
-          f"tracking rate: {rate_text(s.get('tracking_rate_fit'), s.get('tracking_rate_theory'), exact)}")
-    if s.get("theory_note"):
-        print(f"rate theory: none here ({s['theory_note']})")
+    if "tracking_error_bound" in s:  # bounded disturbances: a ball, not a rate
+        pct = f"{100 * s['steady_fraction']:.0f} %"
+        print(f"robust synchronization (bounded disturbances, |d| ≤ {_fmt(s['disturbance_bound'])}): over the last {pct} of the "
+              f"run the errors stay within sync {_fmt(s['sync_error_steady'])} {_within(s['sync_error_steady'], s['sync_error_bound'])}, "
+              f"tracking {_fmt(s['tracking_error_steady'])} {_within(s['tracking_error_steady'], s['tracking_error_bound'])} "
+              "(the contraction argument's ultimate bounds; every seed)")
+    else:
+        print(f"sync rate: {rate_text(s.get('sync_rate_fit'), s.get('sync_rate_theory'), exact)};  "
+              f"tracking rate: {rate_text(s.get('tracking_rate_fit'), s.get('tracking_rate_theory'), exact)}")
+        if s.get("theory_note"):
+            print(f"rate theory: none here ({s['theory_note']})")
     print(f"final errors (median over seeds): sync {_fmt(s['sync_error_final'])}, tracking {_fmt(s['tracking_error_final'])}; "
           f"diverged seeds: {s['diverged_seeds']} of {s['seeds']}")
     print(f"wrote {', '.join(str(p) for p in paths.values())}")

@@ -117,8 +117,10 @@ def tracking_errors(t, q, q_des, names, path, seed=0, joint_labels=None, switche
 
 def _title(summary):
     """What the error figure may claim: the theory's time-scale separation only where it applies."""
+    if "tracking_error_bound" in summary:
+        return "Robust synchronization, bounded disturbances: errors enter a ball (dotted: ultimate bounds)"
     if summary.get("theory_note"):
-        return "Sync and tracking errors (no exponential-rate theory for this law, delay or inhibition link)"
+        return "Sync and tracking errors (no exponential-rate theory covers this network: summary.json's theory_note)"
     groups = summary.get("groups") or [{}]
     every = [g for g in groups if "D1" in g and "D2" in g] or [summary]  # every group's spectra, else the first's
     D1 = max(float(np.max(np.asarray(g.get("D1", [np.nan]), np.float64))) for g in every)
@@ -159,6 +161,12 @@ def error_decay(t, e_sync, e_track, summary, path, floor=None, switches=()):
         ax.fill_between(t, np.maximum(lo, floor), hi, where=band, color=color, alpha=0.15, lw=0)
         drawn.append(_above(hi, floor))
         e0 = float(med[0]) if np.isfinite(med[0]) and med[0] > 0 else np.nan
+        bound = summary.get(kth.replace("_rate_theory", "_error_bound"))
+        if bound is not None:  # bounded disturbances: the ball the errors enter, not an exponential
+            if np.isfinite(bound):
+                ax.axhline(bound, color=color, ls=":", lw=1.2, label=f"ultimate bound {bound:.3g} (robust synchronization)")
+                drawn.append(np.array([bound]))
+            continue
         for key, style, what in ((kth, ":", "theory (exact)" if exact else "theory bound"), (kfit, "--", "fitted")):
             r = summary.get(key)
             if r is not None and np.isfinite(r) and np.isfinite(e0):

@@ -70,8 +70,8 @@ def make_box(W, dof, k_max=10.0, d1_min=1.0, lam_max=10.0, w_max=2.0, tune_edges
     if regular and not tune_edges:
         bad = [k for k, Wk in enumerate(W) if not is_regular(Wk)]
         if bad:
-            rows = np.round(0.5 * (W[bad[0]] + W[bad[0]].T).sum(axis=1), 6).tolist()
-            raise JaxsyncError(f"{key}: the graph is not regular (row sums of W_sym {rows}{' in schedule graph ' + str(bad[0]) if W.shape[0] > 1 else ''}): "
+            rows = np.round(W[bad[0]].sum(axis=1), 6).tolist()
+            raise JaxsyncError(f"{key}: the graph is not regular (row sums of W {rows}{' in schedule graph ' + str(bad[0]) if W.shape[0] > 1 else ''}): "
                                "[1] is not an eigenvector of L, so min D2 / max D1 is not the separation of Theorem tracking_sync; "
                                "use a regular graph, --tune-edges (which balances the design with self-loops) or --objective rollout")
     if tune_edges:
@@ -92,8 +92,9 @@ def make_box(W, dof, k_max=10.0, d1_min=1.0, lam_max=10.0, w_max=2.0, tune_edges
 def _weights_W(W, box, theta):
     """W (S, p, p) with the designed edge weights w_max·sigmoid(θ_w) written in (edges only), made regular.
 
-    Self-loops W_ii += r_max − r_i (r the row sums of W_sym) give every row of W_sym the sum r_max:
-    [1] is then an eigenvector of L and the D1/D2 split exact (see the module docstring).
+    Self-loops W_ii += r_max − r_i (r the row sums of W) give every row of W the sum r_max: [1] is then
+    an eigenvector of L (L 1 = D1 1), which Theorem tracking_sync needs (see the module docstring);
+    equalizing the rows of W's symmetric part alone would not make it one where W is not symmetric.
     """
     if not box.edges:
         return W
@@ -102,7 +103,7 @@ def _weights_W(W, box, theta):
     W0 = jnp.zeros_like(W[0]).at[idx[:, 0], idx[:, 1]].set(w)
     if box.symmetric:
         W0 = W0.at[idx[:, 1], idx[:, 0]].set(w)
-    r = 0.5 * (jnp.sum(W0, axis=0) + jnp.sum(W0, axis=1))
+    r = jnp.sum(W0, axis=1)  # W's own row sums: L 1 = D1 1 needs them equal (a symmetric design: W_sym's too)
     W0 = W0 + jnp.diag(jnp.max(r) - r)
     return W0[None]
 
@@ -185,7 +186,7 @@ def written_weights(W0, quantum=2.0**-16):
     """
     W = np.round(np.asarray(W0, np.float64) / quantum) * quantum
     W = np.maximum(W, 0.0)
-    r = 0.5 * (W.sum(axis=0) + W.sum(axis=1))
+    r = W.sum(axis=1)
     return W + np.diag(r.max() - r)
 
 
