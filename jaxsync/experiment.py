@@ -136,7 +136,7 @@ def summarize(sc, traj, compile_s, run_s):
     robust = {}
     amplitudes = [None if d is None else np.broadcast_to(np.asarray(d[0], np.float64), (g.p, g.dof))
                   for g, d in zip(sc.network.groups, sc.sampling[1] if sc.sampling else [None] * len(sc.network.groups))]
-    if any(a is not None for a in amplitudes) and not special:
+    if any(a is not None for a in amplitudes) and not special and ok.any():
         # Bounded disturbances: not an exponential rate but exponential convergence into a ball
         # (Remark "Robust Synchronization"; analysis.robust_bounds states the bound and its source).
         robust = analysis.robust_bounds(sc.network, amplitudes, m_bounds)

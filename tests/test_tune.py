@@ -392,3 +392,47 @@ def test_rollout_design_beats_paper_gains_on_held_out_seeds(tmp_path, capsys):
     assert hist["cost_held_out_tuned"] < hist["cost_held_out_scenario"]
     assert hist["cost_train_tuned"] < hist["cost_train_scenario"]
     _check_feasible(hist["history"], 1.0, 10.0)
+
+
+# ----------------------------------------------------------------------------- the spectral design reaches its optimum
+
+
+def _edge_transitive(kind, p):
+    """W of a ring, complete graph or star (unit weights) and the closed-form optimum of the spectral design with
+    designed weights: with self-loops equalizing the rows, D2_j = D1 + K2 λ_j(Lap(w)) and c = max degree r, so at
+    D1 = d1-min, K1 = k-max the ratio is 1 + (k_max − d1) λ₂(Lap(w)) / (d1 r); on an edge-transitive graph λ₂/r is
+    largest for equal weights (λ₂ concave, r linear in w, averaging over the graph's symmetries)."""
+    A = np.zeros((p, p))
+    if kind == "ring":
+        for i in range(p):
+            A[i, (i + 1) % p] = A[(i + 1) % p, i] = 1.0
+        frac = 1 - np.cos(2 * np.pi / p)  # λ₂ / r of the ring: (2 − 2 cos 2π/p) / 2
+    elif kind == "complete":
+        A = np.ones((p, p)) - np.eye(p)
+        frac = p / (p - 1)  # λ₂ = p, r = p − 1
+    else:  # star
+        A[0, 1:] = A[1:, 0] = 1.0
+        frac = 1 / (p - 1)  # λ₂ = 1, r = p − 1
+    return A, 1 + (10.0 - 1.0) * frac / 1.0
+
+
+@pytest.mark.parametrize("kind, p", [(k, p) for k in ("ring", "complete", "star") for p in (3, 5, 8)]
+                         + [pytest.param(k, p, marks=pytest.mark.slow) for k in ("ring", "complete", "star") for p in (4, 6, 7)])
+def test_spectral_design_with_designed_weights_reaches_the_closed_form_optimum(kind, p):
+    """--tune-edges at its default settings (300 steps, temperature 0.01) within 0.5 % of the optimum of its box."""
+    from jaxsync.tune.design import design_spectral
+
+    W, best = _edge_transitive(kind, p)
+    theta, box, hist = design_spectral(W[None], 1, np.array([5.0]), np.array([1.0]), np.array([5.0]), dtype=jnp.float64,
+                                       tune_edges=True, k_max=10.0, d1_min=1.0)
+    ratio = hist[-1]["groups"][0]["ratio"]
+    assert best * (1 - 0.005) <= ratio <= best * (1 + 1e-9), (kind, p, ratio, best)
+
+
+def test_spectral_design_on_the_papers_ring_reaches_its_closed_form_optimum():
+    """The fixed ring of 4 (weights as given): D2 = K1 (double), K1 + 2K2; optimum K1 = 10, K2 = 4.5: ratio 10."""
+    from jaxsync.tune.design import design_spectral
+
+    W = np.roll(np.eye(4), 1, axis=1) + np.roll(np.eye(4), -1, axis=1)
+    _, _, hist = design_spectral(W[None], 3, np.full(3, 5.0), np.full(3, 2.0), np.full(3, 5.0), dtype=jnp.float64)
+    assert 10.0 * (1 - 0.005) <= hist[-1]["groups"][0]["ratio"] <= 10.0 * (1 + 1e-9)

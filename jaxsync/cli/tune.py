@@ -21,7 +21,7 @@ def add_parser(sub):
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a dotted scenario key first (repeatable)")
     p.add_argument("--out", required=True, help="output directory: tuned.toml, history.json, tune.png")
     p.add_argument("--steps", type=int, default=None, help="optimizer steps (default 300 spectral, 60 rollout)")
-    p.add_argument("--lr", type=float, default=None, help="Adam learning rate on the logits (default 0.1 spectral, 0.1 rollout)")
+    p.add_argument("--lr", type=float, default=None, help="Adam learning rate on the logits (default 0.3 spectral, decaying geometrically to 1 %% of it over the steps; 0.1 rollout)")
     p.add_argument("--d1-min", type=float, default=1.0, help="required minimum tracking gain D1 = K1 − c K2 (default 1)")
     p.add_argument("--k-max", default="10", help="upper bound on K1 and K2: a number or a JSON list per joint (default 10)")
     p.add_argument("--lam-max", default="10", help="upper bound on Λ (rollout design): a number or a JSON list per joint (default 10)")

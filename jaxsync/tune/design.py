@@ -22,7 +22,7 @@ from jaxsync.errors import JaxsyncError
 from jaxsync.figures import tune_history
 from jaxsync.graphs import split_spectrum_float64
 from jaxsync.tune.box import gains_from_theta, make_box, theorem_gap, theta_from_gains
-from jaxsync.tune.optimize import optimize
+from jaxsync.tune.optimize import LR_DECAY, optimize, temperature_schedule
 from jaxsync.tune.rollout import CostWeights, gains_cost, resolve_dt, rollout_cost
 from jaxsync.tune.spectral import spectral_objective
 from jaxsync.tune.toml import to_toml, tuned_spec
@@ -30,7 +30,7 @@ from jaxsync.tune.toml import to_toml, tuned_spec
 OBJECTIVES = ("spectral", "rollout")
 
 
-def design_spectral(Ws, dof, k1, k2, lam, steps=300, lr=0.1, temperature=0.01, dtype=jnp.float32, progress=None, **box_kw):
+def design_spectral(Ws, dof, k1, k2, lam, steps=300, lr=0.3, temperature=0.01, dtype=jnp.float32, progress=None, **box_kw):
     """Spectral design for one group: maximize softmin(D2)/softmax(D1) from starting gains (k1, k2, lam).
 
     Ws (S, p, p); gains (n,).  Returns (theta, box, history); gains_from_theta(theta, box, Ws) are the result.
@@ -39,8 +39,9 @@ def design_spectral(Ws, dof, k1, k2, lam, steps=300, lr=0.1, temperature=0.01, d
     box_kw.setdefault("regular", True)  # min D2 / max D1 is the separation only on a regular graph
     box = make_box(Ws, dof, dtype=dtype, **box_kw)
     theta0 = (theta_from_gains(k1, k2, lam, box, Ws),)
-    loss = lambda th, W: -spectral_objective(th, (box,), (W,), temperature)
-    theta, hist = optimize(loss, theta0, (Ws,), (box,), (Ws,), steps, lr, 0.0, progress, sign=-1.0)
+    loss = lambda th, W, tau: -spectral_objective(th, (box,), (W,), tau)
+    theta, hist = optimize(loss, theta0, (Ws,), (box,), (Ws,), steps, lr, 0.0, progress, sign=-1.0, lr_end=lr * LR_DECAY,
+                           schedule=temperature_schedule(temperature, steps))
     return theta[0], box, hist
 
 
@@ -85,7 +86,7 @@ def run(spec, out, objective="spectral", source=None, steps=None, lr=None, d1_mi
         raise JaxsyncError(f"--objective {objective!r}: expected one of {', '.join(OBJECTIVES)}")
     rollout = objective == "rollout"
     steps = steps if steps is not None else (60 if rollout else 300)
-    lr = lr if lr is not None else 0.1
+    lr = lr if lr is not None else (0.1 if rollout else 0.3)
 
     if rollout:
         spec = dict(spec)
@@ -128,8 +129,9 @@ def _design(spec, writer, objective, source, rollout, steps, lr, d1_min, k_max, 
     t0 = time.perf_counter()
     extra = {}
     if not rollout:
-        loss = lambda th, W: -spectral_objective(th, boxes, W, temperature)
-        theta, hist = optimize(loss, theta0, (Ws,), boxes, Ws, steps, lr, 0.0, bar, sign=-1.0)
+        loss = lambda th, W, tau: -spectral_objective(th, boxes, W, tau)
+        theta, hist = optimize(loss, theta0, (Ws,), boxes, Ws, steps, lr, 0.0, bar, sign=-1.0, lr_end=lr * LR_DECAY,
+                               schedule=temperature_schedule(temperature, steps))
     else:
         B = seeds
         weights = CostWeights(*(jnp.asarray(v, dtype) for v in (w_sync, w_track, w_effort)))

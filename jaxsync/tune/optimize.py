@@ -1,5 +1,13 @@
 """The optimizer both designs run: Adam after global-norm gradient clipping, one jitted step,
-and a history of every iterate (objective, gradient norm, gains and spectra)."""
+and a history of every iterate (objective, gradient norm, gains and spectra).
+
+The spectral design decays the learning rate geometrically to ``LR_DECAY`` of its start and lowers
+the soft minimum's temperature geometrically to ``TEMPERATURE_DECAY`` of its start over the steps
+(continuation: the soft objective tends to the plain min D2 / max D1 the command reports).  Measured
+against the closed-form optima with designed edge weights (rings, complete graphs, stars, p = 3 … 8;
+tests/test_tune.py): within 0.28 % at the default 300 steps, where a constant rate and temperature
+stopped 1.0–1.4 % below (issue 25).
+"""
 from __future__ import annotations
 
 import jax
@@ -27,9 +35,20 @@ def make_step(loss_fn, optimizer):
     return jax.jit(step)
 
 
-def make_optimizer(lr, clip):
-    """Adam after global-norm gradient clipping (clip ≤ 0: no clipping)."""
-    parts = ([optax.clip_by_global_norm(clip)] if clip and clip > 0 else []) + [optax.adam(lr)]
+LR_DECAY = 0.01  # the spectral design's last learning rate, relative to its first
+TEMPERATURE_DECAY = 0.01  # its last temperature, relative to --temperature
+
+
+def temperature_schedule(temperature, steps, decay=TEMPERATURE_DECAY):
+    """The soft minimum's temperature at each of steps + 1 evaluations: geometric from ``temperature`` to decay × it."""
+    return temperature * decay ** (np.arange(steps + 1) / max(steps, 1))
+
+
+def make_optimizer(lr, clip, lr_end=None, steps=None):
+    """Adam after global-norm gradient clipping (clip ≤ 0: no clipping); with ``lr_end`` the rate decays
+    geometrically from ``lr`` to ``lr_end`` over ``steps`` steps."""
+    rate = lr if lr_end is None else optax.exponential_decay(lr, transition_steps=max(steps, 1), decay_rate=lr_end / lr)
+    parts = ([optax.clip_by_global_norm(clip)] if clip and clip > 0 else []) + [optax.adam(rate)]
     return optax.chain(*parts)
 
 
@@ -55,15 +74,23 @@ def _record(arrays):
     return out
 
 
-def optimize(loss_fn, theta0, data, boxes, Ws, steps=200, lr=0.05, clip=1.0, progress=None, sign=1.0):
+def optimize(loss_fn, theta0, data, boxes, Ws, steps=200, lr=0.05, clip=1.0, progress=None, sign=1.0, lr_end=None,
+             schedule=None):
     """Run ``steps`` optimizer steps of loss_fn(θ, *data); returns (θ_final, history list).
 
     Each history entry holds the iterate's objective (sign · loss), gradient norm, gains and
-    spectra (D1, D2, hard ratio per group); entry 0 is the start.
+    spectra (D1, D2, hard ratio per group); entry 0 is the start.  ``lr_end``: decay the rate
+    to it (make_optimizer); ``schedule`` (steps + 1 values): step k evaluates loss_fn(θ, *data, schedule[k])
+    (the spectral design's temperature), recorded as ``schedule`` in its history entry.
     """
-    opt = make_optimizer(lr, clip)
+    opt = make_optimizer(lr, clip, lr_end, steps)
     step = make_step(loss_fn, opt)
     final_loss = jax.jit(loss_fn)
+    if schedule is not None:
+        values = [jnp.asarray(v) for v in np.asarray(schedule, np.float64)]
+        extra = lambda it: (values[it].astype(jax.tree_util.tree_leaves(theta0)[0].dtype),)
+    else:
+        extra = lambda it: ()
     describe = jax.jit(lambda th: _spectra_of(th, boxes, Ws))
     theta, opt_state = theta0, opt.init(theta0)
     history = []
@@ -71,10 +98,11 @@ def optimize(loss_fn, theta0, data, boxes, Ws, steps=200, lr=0.05, clip=1.0, pro
         progress.phase("compiling the optimizer step")
     for it in range(steps + 1):
         if it < steps:
-            new_theta, new_state, loss, gnorm = step(theta, opt_state, *data)
+            new_theta, new_state, loss, gnorm = step(theta, opt_state, *data, *extra(it))
         else:
-            loss, gnorm = final_loss(theta, *data), jnp.asarray(jnp.nan)
-        history.append(dict(step=it, objective=float(sign * loss), grad_norm=float(gnorm), groups=_record(describe(theta))))
+            loss, gnorm = final_loss(theta, *data, *extra(it)), jnp.asarray(jnp.nan)
+        history.append(dict(step=it, objective=float(sign * loss), grad_norm=float(gnorm), groups=_record(describe(theta)),
+                            **({"schedule": float(schedule[it])} if schedule is not None else {})))
         if not np.isfinite(float(loss)):
             raise JaxsyncError(f"tune: the objective became {float(loss)} at step {it}; lower --lr or --k-max, or shorten --horizon")
         if it < steps:
