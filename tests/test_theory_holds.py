@@ -167,3 +167,30 @@ def test_point_mass_ball_under_the_worst_disturbance_direction():
     b = analysis.robust_bounds(sc.network, [np.full((P, 1), delta / np.sqrt(P))])  # same ‖d‖ = δ
     assert b["sync_error_bound"] == pytest.approx(delta / (ev[1] * LAM), rel=1e-9)
     assert np.linalg.norm(s_inf) / LAM == pytest.approx(b["sync_error_bound"], rel=1e-9)
+
+
+def _designed(seed):
+    """W of a --tune-edges spectral design on a random (non-symmetric) graph: rows equalized by its self-loops."""
+    import jax.numpy as jnp
+
+    from jaxsync.tune.box import gains_from_theta
+    from jaxsync.tune.design import design_spectral
+
+    rng = np.random.default_rng(seed)
+    B = (rng.random((P, P)) < 0.5).astype(float)
+    np.fill_diagonal(B, 0.0)
+    B[np.arange(P), (np.arange(P) + 1) % P] = 1.0  # connected
+    theta, box, _ = design_spectral(B[None], 1, np.array([5.0]), np.array([1.0]), np.array([5.0]), steps=60, dtype=jnp.float64,
+                                    tune_edges=True, k_max=10.0, d1_min=1.0)
+    _, _, _, W = gains_from_theta(theta, box, jnp.asarray(B[None]))
+    return np.asarray(W[0], np.float64)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_reported_theory_holds_on_tune_edges_designs(seed):
+    """A --tune-edges design (self-loops equalizing W's own rows) is covered by Theorem tracking_sync and its bounds hold."""
+    W = _designed(seed)
+    assert graphs.is_regular(W)
+    fits, theory = _fits(W)
+    assert np.isfinite(theory["sync_rate_theory"]) and np.isfinite(theory["tracking_rate_theory"])
+    _check(theory, fits, f"design {seed}")
