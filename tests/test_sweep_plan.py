@@ -374,3 +374,27 @@ def test_a_sweep_over_one_robot_parameter_equals_each_point_run_alone(tmp_path, 
         sc = S.build(S.load(scenario, ["sim.duration=0.5", "sim.seeds=2", f"{key}={v}"]))
         tr = sim.rollout(sc.network, sc.cfg, sc.x0, sc.dist)
         np.testing.assert_allclose(res["sync_error_final"][res["point"] == g], np.asarray(tr.sync_error[:, -1]), rtol=1e-5, atol=1e-9)
+
+
+def test_each_grid_points_split_is_labelled_as_graphs_analyze_labels_it(tmp_path):
+    """summary.json says per grid point whether D1, D2 are eigenvalues of L (graphs.analyze's split_exact);
+    a weight axis that unbalances the graph makes it false there."""
+    rng = np.random.default_rng(5)
+    Ws = rng.uniform(0, 1, (40, 1, 4, 4))
+    Ws[::3] = Ws[::3] + np.transpose(Ws[::3], (0, 1, 3, 2))  # symmetric: rows equal only by chance
+    Ws[1::3] = np.ones((4, 4))  # regular both ways
+    want = [graphs_analyze(W[0]) for W in Ws]
+    np.testing.assert_array_equal(grid._exact_split(Ws), want)
+    f = W.write_pm_sweep(tmp_path, '"graph.weights" = [[1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0], [1.0, 2.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]]\n',
+                         seeds=2, chunk=4, duration=1.0, extra="")
+    text = f.read_text().replace('[axes]', '[set]\n"graph.kind" = "edges"\n"graph.edges" = [[0, 1], [1, 0], [1, 2], [2, 1], [2, 3], [3, 2], [3, 0], [0, 3]]\n[axes]')
+    f.write_text(text)
+    sw.run(f, tmp_path / "o", processes=1, figures=False)
+    rows = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert [r["split_exact"] for r in rows] == [True, False]
+
+
+def graphs_analyze(W):
+    from jaxsync.graphs import analyze
+
+    return analyze(W, [5.0], [1.0])["split_exact"]

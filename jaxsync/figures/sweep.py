@@ -105,7 +105,8 @@ def sweep_heatmap(plan, table):
         mesh = ax.pcolormesh(ex, ey, np.ma.masked_invalid(Fs), cmap=cm, shading="flat", **lim)
         fig.colorbar(mesh, ax=ax)
         handles = []
-        for Z, color, label in ((D1, "red", "D1 = 0 (tracking)"), (D2, "white", "D2 = 0 (sync)")):
+        split = "" if np.all(plan.split_exact) else ", a projection where the graph is not regular"
+        for Z, color, label in ((D1, "red", f"D1 = 0 (tracking{split})"), (D2, "white", f"D2 = 0 (sync{split})")):
             Zs = Z[np.ix_(order_y, order_x)]
             crosses = len(xv) > 1 and len(yv) > 1 and np.nanmin(Zs) < 0 < np.nanmax(Zs)
             if crosses:

@@ -95,6 +95,7 @@ class Plan:
     D1: np.ndarray  # (G,) min over joints/groups of the tracking gain D1
     D2: np.ndarray  # (G,) min over joints/groups of the synchronization gains D2
     how: str = "separable"  # "separable" (built per axis value) or "points" (built per grid point)
+    split_exact: np.ndarray = None  # (G,) D1/D2 are eigenvalues of L (graphs.analyze's split_exact) at each point
     builds: int = 0  # scenarios built to plan it
 
     @property
@@ -367,9 +368,22 @@ def split_spectra_min(W, k1, k2):
     return D1, D2
 
 
+def _exact_split(W, tol=1e-9):
+    """Per batch entry of W (B, S, p, p): [1] an eigenvector of W and of Wᵀ on every schedule graph (graphs.analyze's
+    ``split_exact``: D1 is then an eigenvalue of L and the synchronization modes are the rest)."""
+    W = np.asarray(W, np.float64)
+    out = np.ones(W.shape[0], bool)
+    for axis in (-1, -2):
+        r = W.sum(axis=axis)  # (B, S, p)
+        out &= (np.ptp(r, axis=-1) <= tol * np.maximum(1.0, np.abs(r).max(axis=-1))).all(axis=-1)
+    return out
+
+
 def _spectra(programs, G):
-    """(D1, D2) (G,) of every grid point: min over every group, joint and schedule graph, in float64."""
+    """(D1, D2, split_exact) (G,) of every grid point: min over every group, joint and schedule graph, in float64;
+    split_exact where every group's graphs split exactly (else D1, D2 are projections, not eigenvalues of L)."""
     D1, D2 = np.full(G, np.inf), np.full(G, np.inf)
+    exact = np.ones(G, bool)
     for prog in programs:
         var_of = {}
         it = iter(range(len(prog.var)))
@@ -390,8 +404,9 @@ def _spectra(programs, G):
                 pts = prog.points[a:b]
                 D1[pts] = np.minimum(D1[pts], d1)
                 D2[pts] = np.minimum(D2[pts], d2)
+                exact[pts] &= _exact_split(take(jw))
     D2[~np.isfinite(D2)] = np.nan
-    return D1, D2
+    return D1, D2, exact
 
 
 # ----------------------------------------------------------------------------- the plan
@@ -434,13 +449,13 @@ def plan(spec):
         for a in range(0, len(rows), spec.chunk):
             chunks.append((prog.index, rows[a:a + spec.chunk]))
 
-    D1, D2 = _spectra(programs, G)
+    D1, D2, split_exact = _spectra(programs, G)
     h = fingerprint({
         "format": FORMAT, "base": base, "axes": [[k, list(v)] for k, v in spec.axes], "seeds": seeds,
         "chunk": spec.chunk, "common_seeds": spec.common_seeds,
     })
     return Plan(spec=spec, base=base, shape=shape, programs=programs, program_of=program_of, seeds=seeds, chunks=chunks,
-                hash=h[:16], D1=D1, D2=D2, how=how, builds=builds)
+                hash=h[:16], D1=D1, D2=D2, how=how, builds=builds, split_exact=split_exact)
 
 
 def describe(plan):

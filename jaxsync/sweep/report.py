@@ -90,7 +90,8 @@ def summary_columns(plan, table):
     index = plan.index
     for j, (key, vals) in enumerate(plan.spec.axes):
         cols[key] = _Coded(list(vals), index[:, j])
-    cols.update(D1=plan.D1.astype(np.float64), D2=plan.D2.astype(np.float64), seeds=np.full(G, S, np.int64),
+    cols.update(D1=plan.D1.astype(np.float64), D2=plan.D2.astype(np.float64), split_exact=np.asarray(plan.split_exact, bool),
+                seeds=np.full(G, S, np.int64),
                 failures=div.sum(axis=1).astype(np.int64), failure_fraction=div.mean(axis=1))
     for m in METRICS:
         v = np.where(div, np.nan, table[m].reshape(G, S))
