@@ -49,7 +49,7 @@ K_MAX, D1_MIN = 10.0, 1.0
 sc = scenario.build(scenario.load("four-robot", ["sim.seeds=1"]))
 group = sc.network.groups[0]
 theta, box, hist = tune.design_spectral(group.graph.W, group.dof, group.gains.k1, group.gains.k2, group.gains.lam,
-                                        steps=nb.pick(300, 150), lr=0.1, k_max=K_MAX, d1_min=D1_MIN)
+                                        steps=nb.pick(300, 150), k_max=K_MAX, d1_min=D1_MIN)  # lr 0.3 → 0.003
 k1, k2, lam, _ = tune.gains_from_theta(theta, box, group.graph.W)
 k1, k2 = np.asarray(k1, np.float64), np.asarray(k2, np.float64)
 ratio = [h["groups"][0]["ratio"] for h in hist]
@@ -63,7 +63,7 @@ ax0.plot(ratio, lw=1.8)
 ax0.axhline(K_MAX / D1_MIN, color="k", ls=":", label="closed-form optimum K_max / D1_min")
 ax0.set_xlabel("optimizer step")
 ax0.set_ylabel("min D2 / max D1")
-ax0.set_title("spectral design (Adam on feasible logits)")
+ax0.set_title("spectral design (Adam on feasible logits, decaying rate and temperature)")
 ax0.legend(fontsize=8)
 ax0.grid(alpha=0.3)
 ax1.plot([h["groups"][0]["k1"][0] for h in hist], label="K1")
