@@ -436,3 +436,42 @@ def test_spectral_design_on_the_papers_ring_reaches_its_closed_form_optimum():
     W = np.roll(np.eye(4), 1, axis=1) + np.roll(np.eye(4), -1, axis=1)
     _, _, hist = design_spectral(W[None], 3, np.full(3, 5.0), np.full(3, 2.0), np.full(3, 5.0), dtype=jnp.float64)
     assert 10.0 * (1 - 0.005) <= hist[-1]["groups"][0]["ratio"] <= 10.0 * (1 + 1e-9)
+
+
+def _path_optimum(p):
+    """The spectral design's optimum with designed weights on a path (no closed form): 1 + (k_max − d1) λ₂*/d1 with
+    λ₂* = max λ₂(Lap(w)) over weights of max degree ≤ 1 (scale-free: λ₂ / max degree), solved independently by
+    scipy's SLSQP (gradient (v_i − v_j)² of the Fiedler vector) from 5 starts."""
+    import scipy.optimize as so
+
+    edges = [(i, i + 1) for i in range(p - 1)]
+
+    def neg_l2(w):
+        L = np.zeros((p, p))
+        for (i, j), x in zip(edges, w):
+            L[i, i] += x
+            L[j, j] += x
+            L[i, j] -= x
+            L[j, i] -= x
+        ev, V = np.linalg.eigh(L)
+        return -ev[1], -np.array([(V[i, 1] - V[j, 1]) ** 2 for i, j in edges])
+
+    cons = [{"type": "ineq", "fun": (lambda w, k=k: 1.0 - sum(x for e, x in zip(edges, w) if k in e)),
+             "jac": (lambda w, k=k: -np.array([1.0 if k in e else 0.0 for e in edges]))} for k in range(p)]
+    best = max(-so.minimize(neg_l2, np.random.default_rng(s).uniform(0.1, 0.5, p - 1), jac=True, method="SLSQP",
+                            bounds=[(1e-6, 1.0)] * (p - 1), constraints=cons, options={"ftol": 1e-14, "maxiter": 500}).fun
+               for s in range(5))
+    return 1 + (10.0 - 1.0) * best / 1.0
+
+
+@pytest.mark.parametrize("p", [3, 5, 8] + [pytest.param(p, marks=pytest.mark.slow) for p in (4, 6, 7)])
+def test_spectral_design_with_designed_weights_on_a_path_reaches_scipys_optimum(p):
+    from jaxsync.tune.design import design_spectral
+
+    A = np.zeros((p, p))
+    for i in range(p - 1):
+        A[i, i + 1] = A[i + 1, i] = 1.0
+    _, _, hist = design_spectral(A[None], 1, np.array([5.0]), np.array([1.0]), np.array([5.0]), dtype=jnp.float64,
+                                 tune_edges=True, k_max=10.0, d1_min=1.0)
+    best = _path_optimum(p)
+    assert best * (1 - 0.005) <= hist[-1]["groups"][0]["ratio"] <= best * (1 + 1e-6)
