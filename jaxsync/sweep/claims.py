@@ -29,9 +29,11 @@ import os
 import pathlib
 import re
 import socket
+import stat
 import threading
 import time
 
+from jaxsync._console import warn
 from jaxsync.sweep import store
 
 CLAIM_DIR = "claims"
@@ -220,20 +222,32 @@ class Claims:
         return _make(self.dir, _claim_name(k, g), self.record, f"{self.owner.id}.{k}.{g}")
 
     def holder(self, k, g):
-        """The owner record of claim generation g of chunk k (None if it is gone or unreadable)."""
+        """The owner record of claim generation g of chunk k; None if it is gone; {"bad": why, "mtime": …} if it is
+        there but no claim this jaxsync writes (unreadable, not a file, not JSON, fields missing: a stray file or an
+        older record format).  Claims appear whole (link(2) of a finished file), so a bad one never becomes good."""
+        path = self.dir / _claim_name(k, g)
         try:
-            return json.loads((self.dir / _claim_name(k, g)).read_text())
-        except (OSError, ValueError):
+            st = os.lstat(path)
+        except FileNotFoundError:
             return None
+        except OSError as err:
+            return {"bad": f"unreadable ({err})", "mtime": time.time()}
+        try:
+            rec = json.loads(path.read_text()) if stat.S_ISREG(st.st_mode) else None
+        except (OSError, ValueError, UnicodeDecodeError):
+            rec = None
+        ok = isinstance(rec, dict) and all(f.name in rec for f in dataclasses.fields(Owner))
+        if not ok or not (isinstance(rec["pid"], int) and all(isinstance(rec[n], str) for n in ("host", "machine", "start"))):
+            return {"bad": "not a claim record of this jaxsync", "mtime": st.st_mtime}
+        return rec
 
     def is_lost(self, rec, now):
         """Whether the owner of claim record ``rec`` is gone (see the module docstring)."""
         if rec is None:
             return False  # a claim being removed: look again next time
-        try:
-            owner = Owner(**{f.name: rec[f.name] for f in dataclasses.fields(Owner)})
-        except (KeyError, TypeError):
-            return False
+        if "bad" in rec:  # a stray file or a record this jaxsync does not read: lost once older than the lease
+            return now - rec["mtime"] > self.lease
+        owner = Owner(**{f.name: rec[f.name] for f in dataclasses.fields(Owner)})  # holder checked the fields
         if owner == self.owner:
             return False
         if owner.machine == self.owner.machine:
@@ -279,7 +293,11 @@ class Claims:
 
     def _log(self, k, g, rec):
         """One line in log/claims.log per claim taken over (O_APPEND, as log/computed.log)."""
-        how = "process gone" if rec.get("machine") == self.owner.machine else f"no heartbeat for {self.lease:g} s"
+        if "bad" in rec:
+            how = f"{rec['bad']}, untouched for {self.lease:g} s"
+            warn(f"{self.dir / _claim_name(k, g - 1)} is {rec['bad']}: taken over after the lease ({self.lease:g} s); computing chunk {k}")
+        else:
+            how = "process gone" if rec.get("machine") == self.owner.machine else f"no heartbeat for {self.lease:g} s"
         line = json.dumps({"chunk": k, "generation": g, "from": {n: rec.get(n) for n in ("host", "pid", "member", "worker")},
                            "by": {"host": self.owner.host, "pid": self.owner.pid, "member": self.owner.member,
                                   "worker": self.owner.worker}, "why": how, "time": time.time()}) + "\n"

@@ -15,6 +15,7 @@ import io
 import json
 import os
 import pathlib
+import stat
 import threading
 import time
 import zipfile
@@ -82,6 +83,14 @@ def write_chunk(out, k, arrays):
 def _load_checked(path):
     """The arrays of a chunk file, or CorruptChunk naming it and what is wrong."""
     try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        raise
+    except OSError as err:
+        raise CorruptChunk(f"chunk file {str(path)!r} is unreadable ({type(err).__name__}: {err})") from None
+    if not stat.S_ISREG(st.st_mode):  # a folder, a FIFO (opening it would block), a link: never read
+        raise CorruptChunk(f"chunk file {str(path)!r} is {_kind(st.st_mode)}, not a file")
+    try:
         with np.load(path, allow_pickle=False) as z:
             arrays = {name: z[name] for name in z.files}
     except FileNotFoundError:
@@ -103,8 +112,8 @@ def read_chunk(out, k):
     try:
         return _load_checked(path)
     except CorruptChunk as err:
-        _discard(path)
-        raise CorruptChunk(f"{err}; it was removed: rerun the same command to recompute it") from None
+        where = _discard(path)
+        raise CorruptChunk(f"{err}; it was moved to {where}: rerun the same command to recompute it") from None
 
 
 _verified = {}  # path -> (inode, size, mtime_ns) of a chunk file that read back as written
@@ -115,13 +124,31 @@ def _stamp(st):
     return (st.st_ino, st.st_size, st.st_mtime_ns)
 
 
+def _kind(mode):
+    for test, name in ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISLNK, "a symbolic link"),
+                       (stat.S_ISSOCK, "a socket"), (stat.S_ISCHR, "a device"), (stat.S_ISBLK, "a device")):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
+REJECTED_DIR = "rejected"  # DIR/chunks/rejected/: chunk files that did not read back, moved aside (never deleted)
+
+
 def _discard(path, stamp=None):
-    """Remove a bad chunk file — only the one we checked (a writer may have just renamed a good one in)."""
+    """Move a bad chunk file aside into chunks/rejected/ — only the one we checked (a writer may have just renamed
+    a good one in); returns where it went (or why it could not be moved)."""
+    path = pathlib.Path(path)
+    dest = path.parent / REJECTED_DIR / f"{path.name}.{time.time_ns()}.{os.getpid()}"
     try:
-        if stamp is None or _stamp(os.stat(path)) == stamp:
-            os.unlink(path)
-    except OSError:
-        pass
+        if stamp is not None and _stamp(os.lstat(path)) != stamp:
+            return "(replaced meanwhile: left in place)"
+        dest.parent.mkdir(exist_ok=True)
+        os.replace(path, dest)
+        return str(dest)
+    except OSError as err:
+        raise JaxsyncError(f"chunk file {str(path)!r} is bad and could not be moved aside ({os.strerror(err.errno) if err.errno else err}); "
+                           "remove it by hand and rerun") from None
 
 
 def done_chunks(out):
@@ -144,7 +171,7 @@ def done_chunks(out):
                 continue
             try:
                 k = int(name[6:-4])
-                stamp = _stamp(entry.stat())
+                stamp = _stamp(entry.stat(follow_symlinks=False))
             except (ValueError, OSError):
                 continue
             key = entry.path
@@ -156,8 +183,8 @@ def done_chunks(out):
                 except FileNotFoundError:
                     continue
                 except CorruptChunk as err:
-                    warn(f"{err}; recomputing chunk {k}")
-                    _discard(key, stamp)
+                    where = _discard(key, stamp)
+                    warn(f"{err}; moved to {where}, recomputing chunk {k}")
                     continue
                 with _verified_lock:
                     _verified[key] = stamp
