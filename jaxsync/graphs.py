@@ -105,6 +105,12 @@ def edges_matrix(p, edges, weights=None, directed=True):
         pairs.append((i, j, w))
         if not directed and i != j:
             pairs.append((j, i, w))
+    seen = {}
+    for k, (i, j, _) in enumerate(pairs):
+        if (i, j) in seen:
+            how = "" if directed else " (directed = false adds every edge both ways)"
+            raise JaxsyncError(f"graph edge [{i}, {j}] is given twice{how}; give each edge once (its weight is the coupling gain)")
+        seen[(i, j)] = k
     indeg = np.zeros(p)
     for i, j, _ in pairs:
         indeg[i] += 1

@@ -658,3 +658,12 @@ def test_ctrl_c_at_any_moment_of_a_real_run(tiny, tmp_path, delay):
     if out.exists():  # interrupted after (or during) the commit: a complete, consistent set; never a part of one
         assert _io.verify_set(out) == []
         assert (out / "summary.json").exists() and not [x for x in os.listdir(out) if x.startswith(".jaxsync")]
+
+
+def test_duplicate_edges_and_group_names_are_refused(capsys, tmp_path):
+    """One line each (issue 26): an edge given twice (it would double its weight silently), and two groups of one
+    name (their q_<name> arrays would share one key of trajectory.npz: a group's data lost)."""
+    refused(capsys, ["run", "four-robot", "--set", "graph.kind='edges'", "--set", "graph.edges=[[0, 1], [1, 2], [2, 3], [3, 0], [1, 0]]",
+                     "--set", "graph.directed=false", "--out", str(tmp_path / "a")], "graph edge [1, 0] is given twice", where=tmp_path)
+    refused(capsys, ["run", "ten-robot-concurrent", "--set", "groups.1.name='robots 1-4'", "--out", str(tmp_path / "b")],
+            "already the name of groups.0", where=tmp_path)

@@ -220,7 +220,12 @@ def build(d, draw=True):
             key=_pfx(where, "gains"),
         )
         ext = _extensions.from_spec(spec, where, g, robots, graph, gains, groups, dt, steps * dt, dtype)
-        groups.append(Group(robots=robots, graph=graph, gains=gains, name=str(spec.get("name", f"group{g}")), ext=ext))
+        name = str(spec.get("name", f"group{g}"))
+        if any(other.name == name for other in groups):
+            first = next(i for i, other in enumerate(groups) if other.name == name)
+            raise JaxsyncError(f"scenario key '{_pfx(where, 'name')}' = {name!r} is already the name of groups.{first}; group names "
+                               "must be unique (each names its arrays in trajectory.npz and its lines in the figures)")
+        groups.append(Group(robots=robots, graph=graph, gains=gains, name=name, ext=ext))
         ispec = spec.get("initial", {})
         w = _pfx(where, "initial")
         q_follow = None
