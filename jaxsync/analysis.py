@@ -164,6 +164,7 @@ def theory_rates(network, m_bounds=None):
         k1 = np.asarray(group.gains.k1, np.float64)
         k2 = np.asarray(group.gains.k2, np.float64)
         lam = np.asarray(group.gains.lam, np.float64)
+        eig_sym = []
         for k, Wk in enumerate(W_all):
             tag = f"group '{group.name}'" + (f" (schedule graph {k})" if W_all.shape[0] > 1 else "")
             if not (np.all(np.isfinite(Wk)) and np.all(np.isfinite(k1 * k2))):
@@ -173,6 +174,7 @@ def theory_rates(network, m_bounds=None):
             a = analyze(Wk, k1, k2)
             cond = a["conditions"]
             exact = exact and a["rates_exact"]
+            eig_sym.append(np.asarray(a["eig_L_sym"]))  # (n, p)
             if not cond["tracking_sync_conv"]:
                 track_ok = False
                 notes.append(f"{tag}: L is not positive definite (min eig {min(map(min, a['eig_L_sym'])):.4g}), "
@@ -183,9 +185,9 @@ def theory_rates(network, m_bounds=None):
                 notes.append(f"{tag}: {why}, so no synchronization rate (Theorems tracking_sync, tracking_sync_unstable)")
         with np.errstate(all="ignore"):
             D1, D2 = split_spectrum_float64(W_all[0], k1, k2)
-            # The tracking error holds every mode: its rate is the slowest eigenvalue of L_sym, per joint.
-            L_min = np.stack([np.linalg.eigvalsh(k1[:, None, None] * np.eye(Wk.shape[0]) - k2[:, None, None] * 0.5 * (Wk + Wk.T)).min(axis=1)
-                              for Wk in W_all]).min(axis=0)  # (n,)
+            # The tracking error holds every mode: its rate is the slowest eigenvalue of L_sym, per joint
+            # (analyze's eig_L_sym, every graph of the schedule).
+            L_min = np.min(np.stack(eig_sym), axis=(0, 2)) if eig_sym else np.full(k1.shape, nan)  # (n,)
             if isinstance(group.robots, PointMass):
                 m = np.asarray(group.robots.m, np.float64)  # (p, n)
                 m_max = m.max(axis=0)

@@ -211,13 +211,14 @@ def split_spectrum_float64(W, k1, k2):
     """``split_spectrum`` in NumPy float64, whatever JAX's precision: the reports' and theorems' figures
     (a float32 process — a float32 scenario's `jaxsync run` — reads its spectra in float64 too)."""
     W, k1, k2 = (np.asarray(x, np.float64) for x in (W, k1, k2))
+    # Leading batch axes are allowed (W (..., p, p), k1 and k2 (..., n): a sweep's grid points at once).
     p = W.shape[-1]
-    Lk = k1[:, None, None] * np.eye(p) - k2[:, None, None] * W
+    Lk = k1[..., :, None, None] * np.eye(p) - k2[..., :, None, None] * W[..., None, :, :]
     Ls = 0.5 * (Lk + np.swapaxes(Lk, -1, -2))
     one = np.ones(p) / np.sqrt(p)
     V = _helmert(p)
-    D1 = np.einsum("i,kij,j->k", one, Ls, one)
-    D2 = np.linalg.eigvalsh(np.einsum("ia,kij,jb->kab", V, Ls, V)) if p > 1 else np.zeros((k1.shape[0], 0))
+    D1 = np.einsum("i,...ij,j->...", one, Ls, one)
+    D2 = np.linalg.eigvalsh(np.einsum("ia,...ij,jb->...ab", V, Ls, V)) if p > 1 else np.zeros(Ls.shape[:-2] + (0,))
     return D1, D2
 
 

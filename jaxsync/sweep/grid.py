@@ -39,7 +39,7 @@ import numpy as np
 from jaxsync import scenario as S
 from jaxsync._tree import replace
 from jaxsync.errors import JaxsyncError
-from jaxsync.graphs import _helmert
+from jaxsync.graphs import split_spectrum_float64
 from jaxsync.sim import _layout as sim_layout
 from jaxsync.sweep import store
 from jaxsync.sweep.spec import base_scenario
@@ -349,23 +349,11 @@ def _leaf_positions(prog):
 
 
 def split_spectra_min(W, k1, k2):
-    """Batched graphs.split_spectrum_float64, reduced: W (B, S, p, p), k1, k2 (B, n) → (min D1, min D2) (B,) each.
-
-    D1 = 1ᵀ L_s 1 / p and D2 = eig(Vᵀ L_s V) per joint and schedule graph of L = K1 ⊗ I − K2 ⊗ W
-    (L_s its symmetric part; V the orthonormal complement of [1]), in float64, min over joints and graphs.
-    """
-    W, k1, k2 = (np.asarray(x, np.float64) for x in (W, k1, k2))
-    p = W.shape[-1]
-    Lk = k1[:, None, :, None, None] * np.eye(p) - k2[:, None, :, None, None] * W[:, :, None]  # (B, S, n, p, p)
-    Ls = 0.5 * (Lk + np.swapaxes(Lk, -1, -2))
-    one = np.ones(p) / np.sqrt(p)
-    D1 = np.einsum("i,...ij,j->...", one, Ls, one).reshape(len(W), -1).min(axis=1)
-    if p > 1:
-        V = _helmert(p)
-        D2 = np.linalg.eigvalsh(np.einsum("ia,...ij,jb->...ab", V, Ls, V)).reshape(len(W), -1).min(axis=1)
-    else:
-        D2 = np.full(len(W), np.inf)
-    return D1, D2
+    """graphs.split_spectrum_float64 of a batch, reduced: W (B, S, p, p), k1, k2 (B, n) → (min D1, min D2) (B,) each,
+    the minima over joints and schedule graphs (D2 = +inf where p = 1)."""
+    D1, D2 = split_spectrum_float64(W, np.asarray(k1)[:, None], np.asarray(k2)[:, None])  # (B, S, n), (B, S, n, p − 1)
+    B = len(D1)
+    return D1.reshape(B, -1).min(axis=1), (D2.reshape(B, -1).min(axis=1) if D2.size else np.full(B, np.inf))
 
 
 def _exact_split(W, tol=1e-9):
