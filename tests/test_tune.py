@@ -328,13 +328,13 @@ def test_tune_command_spectral(tmp_path, capsys):
     printed = capsys.readouterr()
     summary = json.loads(printed.out.strip().splitlines()[-1])
     assert summary["ratio_final"][0] > summary["ratio_start"][0]
-    # The start is the scenario as written: jaxsync spectrum's min D2 / max D1 (5 on the paper's ring),
-    # and the optimizer's first iterate, just inside the box (D1 = d1-min is its boundary), is said.
+    # The start is the scenario as written: jaxsync spectrum's min D2 / max D1 (5 on the paper's ring), and
+    # the optimizer's first iterate is that scenario exactly (its D1 = d1-min lies on the projected box's boundary).
     from jaxsync.experiment import spectrum
     a = spectrum(S.load("four-robot"))[0]
     own = float(np.min(a["D2"]) / np.max(a["D1"]))
     assert summary["ratio_start"][0] == pytest.approx(own, rel=1e-12) and own == pytest.approx(5.0)
-    assert summary["ratio_first_iterate"][0] < own and "boundary" in printed.err
+    assert "ratio_first_iterate" not in summary and "boundary" not in printed.err
     d = S.load(str(out / "tuned.toml"))  # what `jaxsync run DIR/tuned.toml` loads
     assert f"5 → {summary['ratio_final'][0]:.4g}" in d["description"]
     sc = S.build(d)
@@ -343,6 +343,8 @@ def test_tune_command_spectral(tmp_path, capsys):
     np.testing.assert_allclose(k1 - 2 * k2, np.full(3, 1.0), atol=0.05)  # D1 = K1 − 2K2 pushed to d1_min on the ring
     assert d["gains"]["lam"] == 5.0  # the spectral design leaves Λ alone
     hist = json.loads((out / "history.json").read_text())
+    assert hist["start"]["groups"][0]["ratio"] == pytest.approx(own, rel=1e-12) and hist["start_moved"] is None
+    np.testing.assert_allclose(hist["start"]["groups"][0]["k1"], S.build(S.load("four-robot")).network.groups[0].gains.k1, rtol=1e-6)
     # The separation-optimal gains are too stiff for RK4 at the scenario's 5 ms: the command halves sim.dt.
     chk = hist["dt_check"]
     assert chk["checks"][-1]["ok"] and d["sim"]["dt"] == chk["dt_written"] == summary["dt"] < 0.005

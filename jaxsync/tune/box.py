@@ -2,7 +2,12 @@
 
 Per joint, 0 < K2 and K1 ≤ k_max, the tracking gain D1 = K1 − c K2 ≥ d1_min, and 0 < Λ ≤ lam_max;
 designed edge weights 0 < w ≤ w_max.  Unconstrained logits θ map onto that set by sigmoids
-(``gains_from_theta``), so every optimizer iterate is feasible.
+(``gains_from_theta``), so every optimizer iterate is feasible.  A spectral design's optimum lies on
+the set's boundary (K1 = k_max, D1 = d1_min, an edge weight 0 where a digraph does better without
+the edge), which a sigmoid reaches only as its logit tends to infinity: ``projected`` boxes map θ
+linearly instead (u = θ / SPAN, clipped to its range) and the optimizer projects every iterate back
+into the box (``project``), so the boundary is reached exactly (issue 25: the sigmoids left
+directed cycles 0.6–0.9 % and random digraphs up to 3.7 % below their optima at the default steps).
 
 Every iterate stays inside a theorem of the paper.  c is the largest absolute row sum of the
 symmetric part of W (Gershgorin: λ_max(W_sym) ≤ c), so K1 − c K2 ≥ d1_min makes every eigenvalue
@@ -42,13 +47,34 @@ class GainBox:
     w_max: jnp.ndarray
     edges: tuple = static_field(default=())
     symmetric: bool = static_field(default=True)
+    projected: bool = static_field(default=False)
+
+
+SPAN = 4.0  # a projected coordinate runs over [0, SPAN] (the logits' scale near 0: σ'(0) = 1/4)
+U_MIN = 1e-6  # K2 and Λ stay positive: their unit coordinates are at least this
+
+
+def _unit(x, box, lo=0.0):
+    """θ → its unit coordinate in [0, 1]: σ(θ), or θ / SPAN clipped to [lo, 1] on a projected box."""
+    return jnp.clip(x / SPAN, lo, 1.0) if box.projected else jax.nn.sigmoid(x)
+
+
+def project(theta, boxes):
+    """Each group's θ clipped into its projected box (a no-op for sigmoid boxes): the step after every update."""
+    out = []
+    for th, box in zip(theta, boxes):
+        if box.projected:
+            th = {k: jnp.clip(v, SPAN * (U_MIN if k in ("a", "l") else 0.0), SPAN) for k, v in th.items()}
+        out.append(th)
+    return tuple(out)
 
 
 def make_box(W, dof, k_max=10.0, d1_min=1.0, lam_max=10.0, w_max=2.0, tune_edges=False, dtype=jnp.float32, key="tune",
-             regular=False):
+             regular=False, projected=False):
     """A validated GainBox for coupling matrices W (S, p, p) and robots of ``dof`` joints.
 
     ``regular``: refuse a fixed graph that is not regular (the spectral design's D1/D2 split needs one).
+    ``projected``: linear coordinates projected into the box (the spectral design) instead of sigmoids.
     """
     vals = {}
     for name, v in (("k_max", k_max), ("lam_max", lam_max)):
@@ -86,11 +112,12 @@ def make_box(W, dof, k_max=10.0, d1_min=1.0, lam_max=10.0, w_max=2.0, tune_edges
         if np.any(W0 < 0):
             raise JaxsyncError(f"{key}: --tune-edges needs non-negative coupling weights; got min {W0.min()}")
     return GainBox(k_max=jnp.asarray(vals["k_max"], dtype), lam_max=jnp.asarray(vals["lam_max"], dtype),
-                   d1_min=jnp.asarray(d1_min, dtype), w_max=jnp.asarray(w_max, dtype), edges=edges, symmetric=symmetric)
+                   d1_min=jnp.asarray(d1_min, dtype), w_max=jnp.asarray(w_max, dtype), edges=edges, symmetric=symmetric,
+                   projected=bool(projected))
 
 
 def _weights_W(W, box, theta):
-    """W (S, p, p) with the designed edge weights w_max·sigmoid(θ_w) written in (edges only), made regular.
+    """W (S, p, p) with the designed edge weights w_max·u(θ_w) written in (edges only), made regular.
 
     Self-loops W_ii += r_max − r_i (r the row sums of W) give every row of W the sum r_max: [1] is then
     an eigenvector of L (L 1 = D1 1), which Theorem tracking_sync needs (see the module docstring);
@@ -99,7 +126,7 @@ def _weights_W(W, box, theta):
     if not box.edges:
         return W
     idx = np.asarray(box.edges, np.int32)
-    w = box.w_max * jax.nn.sigmoid(theta["w"])
+    w = box.w_max * _unit(theta["w"], box)
     W0 = jnp.zeros_like(W[0]).at[idx[:, 0], idx[:, 1]].set(w)
     if box.symmetric:
         W0 = W0.at[idx[:, 1], idx[:, 0]].set(w)
@@ -121,46 +148,57 @@ def _d1_coefficient(W):
 def gains_from_theta(theta, box, W):
     """Feasible (k1, k2, lam, W) from unconstrained logits θ = {"a", "b", "l"[, "w"]}, each (n,) ((E,) for w).
 
-    K2 = h·σ(a), h = min(k_max, (k_max − d1_min)/c);  K1 = lo + (k_max − lo)·σ(b), lo = max(d1_min + c K2, 0);
-    Λ = lam_max·σ(l).  Hence 0 < K2 < k_max, 0 < K1 < k_max and D1 = K1 − c K2 > d1_min for every θ.
+    K2 = h·u(a), h = min(k_max, (k_max − d1_min)/c);  K1 = lo + (k_max − lo)·u(b), lo = max(d1_min + c K2, 0);
+    Λ = lam_max·u(l), with u = σ (then 0 < K2 < k_max, 0 < K1 < k_max and D1 = K1 − c K2 > d1_min for
+    every θ), or on a projected box u = θ / SPAN clipped to [U_MIN, 1] for a and l, [0, 1] for b and w
+    (the same set with its boundary: D1 = d1_min, K1 = k_max, K2 = h and w = 0 or w_max reachable).
     """
     W = _weights_W(W, box, theta)
     c = _d1_coefficient(W)
     safe_c = jnp.where(c > 0, c, 1.0)
     h = jnp.where(c > 0, jnp.minimum(box.k_max, (box.k_max - box.d1_min) / safe_c), box.k_max)
-    k2 = h * jax.nn.sigmoid(theta["a"])
+    k2 = h * _unit(theta["a"], box, U_MIN)
     lo = jnp.maximum(box.d1_min + c * k2, 0.0)
-    k1 = lo + (box.k_max - lo) * jax.nn.sigmoid(theta["b"])
-    lam = box.lam_max * jax.nn.sigmoid(theta["l"])
+    k1 = lo + (box.k_max - lo) * _unit(theta["b"], box)
+    lam = box.lam_max * _unit(theta["l"], box, U_MIN)
     return k1, k2, lam, W
 
 
-def _logit(x, eps):
+def _logit(x, eps, box=None, lo=0.0):
+    """The inverse of ``_unit``: a unit coordinate x → θ (clipped into [eps, 1 − eps], [lo, 1] when projected)."""
+    if box is not None and box.projected:
+        return SPAN * np.clip(np.asarray(x, np.float64), lo, 1.0)
     x = np.clip(np.asarray(x, np.float64), eps, 1.0 - eps)
     return np.log(x) - np.log1p(-x)
+
+
+def _unit_np(x, box, lo=0.0):
+    return np.clip(x / SPAN, lo, 1.0) if box.projected else 1.0 / (1.0 + np.exp(-x))
 
 
 def theta_from_gains(k1, k2, lam, box, W, eps=1e-3):
     """Logits whose gains are (k1, k2, lam), each ratio clipped into [eps, 1 − eps] of its range.
 
-    Gains outside the box are moved to its nearest interior point (the command warns).
+    Gains outside the box are moved to its nearest interior point (the command warns).  On a
+    projected box the coordinates are exact (no eps): gains on the boundary stay where they are.
     """
     dtype = box.k_max.dtype
     theta = {}
     if box.edges:
         W0 = np.asarray(W[0], np.float64)
         w = np.array([W0[i, j] for i, j in box.edges])
-        theta["w"] = jnp.asarray(_logit(w / float(box.w_max), eps), dtype)
+        theta["w"] = jnp.asarray(_logit(w / float(box.w_max), eps, box), dtype)
         W = _weights_W(jnp.asarray(W), box, theta)
     c = float(_d1_coefficient(jnp.asarray(W)))
     kmax = np.asarray(box.k_max, np.float64)
     d1 = float(box.d1_min)
     h = np.minimum(kmax, (kmax - d1) / c) if c > 0 else kmax
-    a = _logit(np.asarray(k2, np.float64) / h, eps)
-    k2_in = h / (1.0 + np.exp(-a))
+    a = _logit(np.asarray(k2, np.float64) / h, eps, box, U_MIN)
+    k2_in = h * _unit_np(a, box, U_MIN)
     lo = np.maximum(d1 + c * k2_in, 0.0)
-    b = _logit((np.asarray(k1, np.float64) - lo) / (kmax - lo), eps)
-    l = _logit(np.asarray(lam, np.float64) / np.asarray(box.lam_max, np.float64), eps)
+    span = kmax - lo
+    b = _logit(np.divide(np.asarray(k1, np.float64) - lo, span, out=np.ones_like(span), where=span > 0), eps, box)
+    l = _logit(np.asarray(lam, np.float64) / np.asarray(box.lam_max, np.float64), eps, box, U_MIN)
     theta.update(a=jnp.asarray(a, dtype), b=jnp.asarray(b, dtype), l=jnp.asarray(l, dtype))
     return theta
 

@@ -37,6 +37,7 @@ def design_spectral(Ws, dof, k1, k2, lam, steps=300, lr=0.3, temperature=0.01, d
     """
     Ws = jnp.asarray(Ws, dtype)
     box_kw.setdefault("regular", True)  # min D2 / max D1 is the separation only on a regular graph
+    box_kw.setdefault("projected", True)  # its optimum is on the box's boundary (box.py)
     box = make_box(Ws, dof, dtype=dtype, **box_kw)
     theta0 = (theta_from_gains(k1, k2, lam, box, Ws),)
     loss = lambda th, W, tau: -spectral_objective(th, (box,), (W,), tau)
@@ -104,7 +105,8 @@ def run(spec, out, objective="spectral", source=None, steps=None, lr=None, d1_mi
         # The spectral design leaves Λ alone: size its box so the scenario's Λ maps to itself.
         lam_box = lam_max if rollout else np.maximum(np.broadcast_to(np.asarray(lam_max, np.float64), (group.dof,)), 2 * np.asarray(group.gains.lam, np.float64))
         box = make_box(group.graph.W, group.dof, k_max=k_max, d1_min=d1_min, lam_max=lam_box,
-                       w_max=w_max, tune_edges=tune_edges, dtype=dtype, key=f"tune (group '{group.name}')", regular=not rollout)
+                       w_max=w_max, tune_edges=tune_edges, dtype=dtype, key=f"tune (group '{group.name}')", regular=not rollout,
+                       projected=not rollout)
         th = theta_from_gains(group.gains.k1, group.gains.k2, group.gains.lam, box, group.graph.W)
         k1, k2, lam, _ = gains_from_theta(th, box, group.graph.W)
         for name, a, b in (("k1", group.gains.k1, k1), ("k2", group.gains.k2, k2), ("lam", group.gains.lam, lam)):

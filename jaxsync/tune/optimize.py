@@ -16,21 +16,23 @@ import numpy as np
 import optax
 
 from jaxsync.errors import JaxsyncError
-from jaxsync.tune.box import gains_from_theta
+from jaxsync.tune.box import gains_from_theta, project
 from jaxsync.tune.spectral import spectra
 
 
-def make_step(loss_fn, optimizer):
+def make_step(loss_fn, optimizer, project=None):
     """A jitted optimizer step (θ, opt_state, *data) → (θ', opt_state', loss, grad_norm).
 
     ``loss_fn(θ, *data)`` is minimized; every input is an array pytree, so a step traces once.
+    ``project``: applied to θ' after the update (projected gain boxes: box.project).
     """
 
     def step(theta, opt_state, *data):
         loss, g = jax.value_and_grad(loss_fn)(theta, *data)
         with jax.numpy_dtype_promotion("standard"):  # optax mixes its int32 step count with floats
             updates, opt_state = optimizer.update(g, opt_state, theta)
-        return optax.apply_updates(theta, updates), opt_state, loss, optax.tree.norm(g)
+        theta = optax.apply_updates(theta, updates)
+        return (theta if project is None else project(theta)), opt_state, loss, optax.tree.norm(g)
 
     return jax.jit(step)
 
@@ -84,7 +86,7 @@ def optimize(loss_fn, theta0, data, boxes, Ws, steps=200, lr=0.05, clip=1.0, pro
     (the spectral design's temperature), recorded as ``schedule`` in its history entry.
     """
     opt = make_optimizer(lr, clip, lr_end, steps)
-    step = make_step(loss_fn, opt)
+    step = make_step(loss_fn, opt, (lambda th: project(th, boxes)) if any(b.projected for b in boxes) else None)
     final_loss = jax.jit(loss_fn)
     if schedule is not None:
         values = [jnp.asarray(v) for v in np.asarray(schedule, np.float64)]
