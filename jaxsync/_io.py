@@ -13,6 +13,16 @@
   An exception (or an interrupt) before the commit removes the staging folder, the lock and a
   folder this writer created, so nothing is left behind.
 
+No output follows a link or lands on a path of the wrong type (issue 26): ``check_layout`` refuses,
+before any work, a link or a folder where an output file goes and a link or a file where an
+output folder goes; files appended to in place (logs, locks, claims) are opened with
+``O_NOFOLLOW`` (``open_nofollow``); staged files are renamed over their final names (a rename
+replaces a link, never writes through it), after checking every final name, and a commit that
+cannot place its files keeps them in a visible ``jaxsync-unsaved-*`` folder and says so.  A
+commit also removes the files of the set it replaces that the new set does not have (a rerun
+with ``--no-figures`` leaves no earlier figure behind), and the next writer removes the staging
+folder of a writer that was killed (same host, process gone).
+
 Interrupts: the command's signal handler asks ``interrupt_now()`` before raising
 KeyboardInterrupt; inside ``critical()`` (a commit: renames only, milliseconds) the interrupt
 is deferred to its end.  ``cleanup()`` removes every staged file and lock of the process, for
@@ -28,7 +38,10 @@ import hashlib
 import json
 import os
 import pathlib
+import re
 import shutil
+import socket
+import stat
 import threading
 
 from jaxsync._records import json_default
@@ -36,7 +49,11 @@ from jaxsync.errors import JaxsyncError
 
 LOCK_NAME = ".jaxsync.lock"
 STAGING_PREFIX = ".jaxsync-staging-"
+UNSAVED_PREFIX = "jaxsync-unsaved-"
 TMP_TAG = ".tmp."
+NAME_MAX = 255  # bytes in one path component (Linux, macOS)
+PATH_MAX = 4096
+HOST = re.sub(r"[^A-Za-z0-9.-]", "_", socket.gethostname())[:64] or "host"
 
 _LOCK = threading.RLock()  # held by a commit; cleanup() takes it too
 _state = {"depth": 0, "deferred": False}
@@ -83,6 +100,23 @@ def cleanup():
             _temps.discard(tmp)
 
 
+def _alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # EPERM: alive, another user's
+        return True
+    return True
+
+
+def _lmode(path):
+    try:
+        return os.lstat(path).st_mode
+    except OSError:
+        return 0
+
+
 def _unlink(path):
     try:
         os.unlink(path)
@@ -101,7 +135,14 @@ def _text(path, flag):
         raise JaxsyncError(f"{flag} is empty; give a path")
     if "\0" in str(text):
         raise JaxsyncError(f"{flag} {str(text)!r} holds a NUL character")
-    return pathlib.Path(text)
+    p = pathlib.Path(text)
+    raw = os.fsencode(p.absolute())
+    long = [c for c in p.parts if len(os.fsencode(c)) > NAME_MAX]
+    if long:
+        raise JaxsyncError(f"{flag}: the name {long[0][:40]!r}… is {len(os.fsencode(long[0]))} bytes; a file or folder name is at most {NAME_MAX}")
+    if len(raw) > PATH_MAX - 256:  # room for the outputs' own names below it
+        raise JaxsyncError(f"{flag}: the path is {len(raw)} bytes long; give one under {PATH_MAX - 256} bytes")
+    return p
 
 
 def _probe_writable(folder, flag, what):
@@ -151,6 +192,55 @@ def check_out_file(path, flag="--out"):
     anc, _ = _existing_ancestor(p.parent, flag, what, under=True)
     _probe_writable(anc, flag, what)
     return p
+
+
+def _kind(mode):
+    return ("a symbolic link" if stat.S_ISLNK(mode) else "a folder" if stat.S_ISDIR(mode)
+            else "a regular file" if stat.S_ISREG(mode) else "a FIFO" if stat.S_ISFIFO(mode)
+            else "a socket" if stat.S_ISSOCK(mode) else "a device")
+
+
+def check_layout(root, files=(), folders=(), flag="--out"):
+    """Refuse, before any work, a path under ``root`` that an output cannot take: a link, a folder or a
+    special file where an output file goes (``files``, names relative to root), a link or a file where
+    an output folder goes (``folders``).  Nothing is created."""
+    root = pathlib.Path(root)
+    for names, want in ((folders, stat.S_ISDIR), (files, stat.S_ISREG)):
+        for name in names:
+            path = root / name
+            try:
+                mode = os.lstat(path).st_mode
+            except FileNotFoundError:
+                continue
+            except NotADirectoryError:
+                raise JaxsyncError(f"{flag} {str(root)!r}: {str(path.parent)!r} is a file, not a folder; remove or rename it") from None
+            if stat.S_ISLNK(mode):
+                raise JaxsyncError(f"{flag} {str(root)!r}: {str(path)!r} is a symbolic link; jaxsync writes its outputs inside "
+                                   f"{flag} and never through a link: remove the link")
+            if not want(mode):
+                need = "a folder" if want is stat.S_ISDIR else "a file"
+                raise JaxsyncError(f"{flag} {str(root)!r}: {str(path)!r} is {_kind(mode)} where jaxsync writes {need}; "
+                                   "remove or rename it, or choose another folder")
+
+
+def open_nofollow(path, flags, mode=0o644, flag="--out"):
+    """os.open that never follows a final symbolic link and never opens a folder or a special file."""
+    try:
+        fd = os.open(path, flags | os.O_NOFOLLOW | os.O_CLOEXEC | os.O_NONBLOCK, mode)
+    except OSError as err:
+        if err.errno == errno.ELOOP:
+            raise JaxsyncError(f"{flag}: {str(path)!r} is a symbolic link; jaxsync never writes through a link: remove it") from None
+        if err.errno == errno.EISDIR:
+            raise JaxsyncError(f"{flag}: {str(path)!r} is a folder where jaxsync writes a file; remove or rename it") from None
+        if err.errno == errno.ENXIO:  # a FIFO without a reader (O_NONBLOCK: never waits for one)
+            raise JaxsyncError(f"{flag}: {str(path)!r} is a FIFO where jaxsync writes a file; remove it") from None
+        raise
+    st = os.fstat(fd)
+    if not stat.S_ISREG(st.st_mode):
+        os.close(fd)
+        raise JaxsyncError(f"{flag}: {str(path)!r} is {_kind(st.st_mode)} where jaxsync writes a file; remove it")
+    os.set_blocking(fd, True)
+    return fd
 
 
 def read_text_file(path, what, max_bytes=16 << 20):
@@ -261,9 +351,12 @@ class Output:
     skips the lock (a folder meant for several writers).
     """
 
-    def __init__(self, path, flag="--out", marker="summary.json", lock=True):
+    def __init__(self, path, flag="--out", marker="summary.json", lock=True, names=()):
         self.path = check_out_dir(path, flag)
         self.flag, self.marker, self.use_lock = flag, marker, lock
+        # Output files known in advance: checked (check_layout) before any work, with the marker and the lock.
+        self.names = tuple(names) + tuple(n for n in (marker, LOCK_NAME if lock else None) if n)
+        check_layout(self.path, files=self.names, flag=flag)
         self.staging = None
         self._lock_fd = None
         self._created = []  # folders this writer created (removed again if it leaves nothing)
@@ -285,10 +378,13 @@ class Output:
         with _LOCK:
             _open.append(self)
         try:
+            check_layout(self.path, files=self.names, flag=self.flag)
             if self.use_lock:
                 self._take_lock()
                 self._remove_stale_staging()
-            self.staging = self.path / f"{STAGING_PREFIX}{os.getpid()}-{id(self):x}"
+            else:
+                self._remove_dead_staging()
+            self.staging = self.path / f"{STAGING_PREFIX}{HOST}-{os.getpid()}-{id(self):x}"
             self.staging.mkdir()
         except BaseException:
             self.abort()
@@ -309,7 +405,7 @@ class Output:
     def _take_lock(self):
         lock = self.path / LOCK_NAME
         for _ in range(20):
-            fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+            fd = open_nofollow(lock, os.O_RDWR | os.O_CREAT, 0o644, self.flag)
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError as err:
@@ -350,6 +446,13 @@ class Output:
         for p in self.path.glob(f".*{TMP_TAG}*"):
             _unlink(p)
 
+    def _remove_dead_staging(self):
+        """Without a lock (a folder several writers share): the staging folders of processes of this host that are gone."""
+        for p in self.path.glob(f"{STAGING_PREFIX}{HOST}-*"):
+            pid = p.name[len(STAGING_PREFIX) + len(HOST) + 1:].split("-")[0]
+            if pid.isascii() and pid.isdigit() and int(pid) != os.getpid() and not _alive(int(pid)):
+                shutil.rmtree(p, ignore_errors=True) if p.is_dir() and not p.is_symlink() else _unlink(p)
+
     def _remove_created(self):
         for d in reversed(sorted(self._created, key=lambda x: len(x.parts))):
             try:
@@ -369,6 +472,30 @@ class Output:
                 self._remove_created()
             if self in _open:
                 _open.remove(self)
+
+    def _previous_set(self):
+        """Names of the files the folder's current marker lists (the set this commit replaces)."""
+        if self.marker is None:
+            return set()
+        try:
+            fd = open_nofollow(self.path / self.marker, os.O_RDONLY, flag=self.flag)
+        except (OSError, JaxsyncError):
+            return set()
+        try:
+            with os.fdopen(fd, "rb") as f:
+                files = json.loads(f.read(64 << 20)).get("files", {})
+        except (OSError, ValueError, AttributeError):
+            return set()
+        return {n for n in files if isinstance(n, str) and n and "/" not in n and not n.startswith(".") and n != self.marker} \
+            if isinstance(files, dict) else set()
+
+    def _keep_staged(self):
+        """Rename the staging folder to a visible one the next writer leaves alone; its path."""
+        kept = self.path / f"{UNSAVED_PREFIX}{HOST}-{os.getpid()}-{id(self):x}"
+        os.replace(self.staging, kept)
+        self.staging = None
+        self.abort()
+        return kept
 
     # -- staging
     def file(self, name):
@@ -416,11 +543,21 @@ class Output:
             obj["files"] = {n: file_digest(self.staging / n) for n in names}
             _write_synced(self.staging / self.marker, json_bytes(obj))
         has_marker = self.marker is not None and (self.staging / self.marker).exists()
+        every = names + ([self.marker] if has_marker else [])
+        try:
+            check_layout(self.path, files=every, flag=self.flag)
+        except JaxsyncError as err:
+            kept = self._keep_staged()
+            raise JaxsyncError(f"{err}; the outputs are kept in {str(kept)!r}") from None
+        previous = self._previous_set()
         with critical():
             if self.marker is not None:
                 _unlink(self.path / self.marker)  # from here until the new marker the folder claims no set
             for n in names:
                 os.replace(self.staging / n, self.path / n)
+            for n in previous - set(every):  # the replaced set's files that this one does not have
+                if stat.S_ISREG(_lmode(self.path / n)) or stat.S_ISLNK(_lmode(self.path / n)):
+                    _unlink(self.path / n)
             if has_marker:
                 fsync_dir(self.path)
                 os.replace(self.staging / self.marker, self.path / self.marker)

@@ -194,6 +194,11 @@ def simulate(sc, progress=False):
     return Result(traj=traj, summary=summary, scenario=sc)
 
 
+# The files a run writes (checked before any work: _io.check_layout); adaptive_estimates*.png are checked at commit.
+RUN_FILES = ("summary.json", "trajectory.npz", "errors.png", "tracking_errors.png", "trajectories.png",
+             "concurrent_tracking_errors.png", "group_errors.png")
+
+
 def save(result, out, figures=True):
     """Write summary.json, trajectory.npz and the PNG figures into directory ``out``; returns paths.
 
@@ -202,7 +207,7 @@ def save(result, out, figures=True):
     so the folder never holds a summary beside a trajectory of another run or a half-written
     file; a second writer of the same folder is refused (``_io.Output``).
     """
-    writer = out if isinstance(out, _io.Output) else _io.Output(out)
+    writer = out if isinstance(out, _io.Output) else _io.Output(out, names=RUN_FILES)
     with writer:
         return _write_files(result, writer, figures)
 
@@ -242,7 +247,7 @@ def run(spec, out, name=None, figures=True, progress=True):
     progress line unless ``progress`` is False); ``name`` labels that line when the dict has no
     ``name``.  Returns (Result, paths of the files written); the summary holds the warnings.
     """
-    writer = out if isinstance(out, _io.Output) else _io.Output(out)  # --out checked before any work
+    writer = out if isinstance(out, _io.Output) else _io.Output(out, names=RUN_FILES)  # --out checked before any work
     with _stage(progress, "building the network and sampling the seeds"):
         sc = scenario.build(spec)
         found = scenario.warnings(sc)

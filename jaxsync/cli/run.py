@@ -67,7 +67,7 @@ def _pct(rel):
 
 
 def main(args):
-    out = _io.Output(args.out)  # --out checked before any work; created and locked by experiment.run
+    out = _io.Output(args.out, names=experiment.RUN_FILES)  # --out checked before any work; created and locked by experiment.run
     spec = scenario.load(args.scenario, args.set or [])
     setup_jax(spec)
     result, paths = experiment.run(spec, out, name=args.scenario, figures=not args.no_figures, progress=not args.quiet)

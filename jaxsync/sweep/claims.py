@@ -33,6 +33,7 @@ import stat
 import threading
 import time
 
+from jaxsync import _io
 from jaxsync._console import warn
 from jaxsync.sweep import store
 
@@ -107,7 +108,7 @@ def _make(folder, name, record, tag):
     """Make file ``folder/name`` holding ``record`` if it does not exist: True for exactly one caller."""
     folder.mkdir(parents=True, exist_ok=True)
     tmp = folder / f".{tag}.{threading.get_ident()}.tmp"
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+    fd = _io.open_nofollow(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
     try:
         os.write(fd, record.encode())
     finally:
@@ -190,7 +191,7 @@ class Claims:
             os.utime(self.alive)
         except FileNotFoundError:
             self.alive_dir.mkdir(parents=True, exist_ok=True)
-            fd = os.open(self.alive, os.O_WRONLY | os.O_CREAT, 0o644)
+            fd = _io.open_nofollow(self.alive, os.O_WRONLY | os.O_CREAT, 0o644)
             os.write(fd, self.record.encode())
             os.close(fd)
         return os.stat(self.alive).st_mtime
@@ -301,7 +302,7 @@ class Claims:
         line = json.dumps({"chunk": k, "generation": g, "from": {n: rec.get(n) for n in ("host", "pid", "member", "worker")},
                            "by": {"host": self.owner.host, "pid": self.owner.pid, "member": self.owner.member,
                                   "worker": self.owner.worker}, "why": how, "time": time.time()}) + "\n"
-        fd = os.open(self.out / store.LOG_DIR / "claims.log", os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+        fd = _io.open_nofollow(self.out / store.LOG_DIR / "claims.log", os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
         try:
             os.write(fd, line.encode())
         finally:

@@ -36,12 +36,13 @@ import pathlib
 import jax
 import numpy as np
 
+from jaxsync import _io
 from jaxsync import scenario as S
 from jaxsync._tree import replace
 from jaxsync.errors import JaxsyncError
 from jaxsync.graphs import split_spectrum_float64
 from jaxsync.sim import _layout as sim_layout
-from jaxsync.sweep import store
+from jaxsync.sweep import claims, store
 from jaxsync.sweep.spec import base_scenario
 
 FORMAT = 1  # bump when the meaning of chunk files changes (old output folders are refused)
@@ -471,9 +472,20 @@ def describe(plan):
         "robot_steps": plan.robot_steps(),
         "plot": list(spec.plot),
     }
+# Every path of a sweep's folder (checked before any work: _io.check_layout).
+LAYOUT_FOLDERS = (store.CHUNK_DIR, store.LOG_DIR, f"{store.CHUNK_DIR}/{store.REJECTED_DIR}", claims.CLAIM_DIR, f"{claims.CLAIM_DIR}/{claims.ALIVE_DIR}")
+LAYOUT_FILES = ("sweep.json", "run.json", "results.npz", "results.csv", "summary.csv", "summary.json", "heatmap.png",
+                f"{store.LOG_DIR}/computed.log", f"{store.LOG_DIR}/claims.log")
+
+
 def prepare_out(plan, out):
-    """Create DIR (chunks/, log/) and sweep.json; refuse a DIR that holds a different sweep."""
+    """Create DIR (chunks/, log/) and sweep.json; refuse a DIR that holds a different sweep.
+
+    First, before any work: every path the sweep will write must be free or of its kind (no link, no
+    folder where a file goes, no file where a folder goes: _io.check_layout).
+    """
     out = pathlib.Path(out)
+    _io.check_layout(out, files=LAYOUT_FILES, folders=LAYOUT_FOLDERS)
     (out / store.CHUNK_DIR).mkdir(parents=True, exist_ok=True)
     (out / store.LOG_DIR).mkdir(parents=True, exist_ok=True)
     meta = out / "sweep.json"

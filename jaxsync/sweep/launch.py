@@ -36,6 +36,7 @@ import time
 
 import jax
 
+from jaxsync import _io
 from jaxsync._console import Progress
 from jaxsync.errors import JaxsyncError
 from jaxsync.sweep import claims, grid, report, store
@@ -307,7 +308,8 @@ def _launch(spec, p, out, procs, job, lease, schedule):
                 cmd += ["--local-devices", ",".join(map(str, mine))]
                 if n > len(ids):  # several workers share a device: no up-front memory grab
                     env["XLA_PYTHON_CLIENT_PREALLOCATE"] = "false"
-            log = open(pathlib.Path(out) / store.LOG_DIR / f"worker-{member}.{j}.log", "ab")
+            log = os.fdopen(_io.open_nofollow(pathlib.Path(out) / store.LOG_DIR / f"worker-{member}.{j}.log",
+                                              os.O_WRONLY | os.O_CREAT | os.O_APPEND), "ab")
             logs.append(log)
             workers.append(subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL))
         store.write_json(pathlib.Path(out) / store.LOG_DIR / f"workers-{member}.json",

@@ -212,7 +212,7 @@ def log_computed(out, k, process, rows, seconds, device="", program=None):
     cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None  # a pinned CPU worker: one
     line = json.dumps({"chunk": k, "process": process, "pid": os.getpid(), "cpus": cpus, "rows": rows, "device": str(device),
                        "seconds": round(seconds, 4), "program": program, "time": time.time()}) + "\n"
-    fd = os.open(pathlib.Path(out) / LOG_DIR / "computed.log", os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+    fd = _io.open_nofollow(pathlib.Path(out) / LOG_DIR / "computed.log", os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
     try:
         os.write(fd, line.encode())
     finally:

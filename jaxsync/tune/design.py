@@ -116,7 +116,7 @@ def run(spec, out, objective="spectral", source=None, steps=None, lr=None, d1_mi
         thetas.append(th)
         Ws.append(group.graph.W)
     boxes, theta0, Ws = tuple(boxes), tuple(thetas), tuple(Ws)
-    writer = _io.Output(out, marker="history.json").open()  # created and locked before the design runs
+    writer = _io.Output(out, marker="history.json", names=("tuned.toml", "tune.png")).open()  # created and locked before the design runs
     try:
         return _design(spec, writer, objective, source, rollout, steps, lr, d1_min, k_max, lam_max, tune_edges, temperature,
                        seeds, held_out, chunk, truncate, clip, w_sync, w_track, w_effort, figures, progress, sc, net, dtype,
