@@ -16,7 +16,15 @@ covered by the source hash, so such calls are traced and not stored.
 
 The cache is off unless a directory is configured (:func:`configure`); the ``jaxsync`` command
 turns it on (``JAXSYNC_CACHE_DIR``, default ``~/.cache/jaxsync``, ``programs/`` below it).  The
-library never does on import.  Entries are trusted pickles: keep the directory private.
+library never does on import.
+
+Entries are pickles, and unpickling runs code, so whoever can write an entry runs code in every
+process that loads it.  The cache therefore only trusts what nobody else could have written: it
+creates its folders 0700 and its entries 0600 (whatever the umask), and before unpickling it
+checks, on the opened files themselves, that the directory and the entry are the user's own and
+writable by no one else, and that the entry is a regular file (a symlink is never followed).  An
+entry that fails is not loaded (one warning a process) and the program is traced as for a junk
+entry; a directory that fails is neither loaded from nor stored into.
 """
 from __future__ import annotations
 
@@ -26,12 +34,15 @@ import io
 import os
 import pathlib
 import pickle
+import secrets
+import stat
 import sys
-import tempfile
 from importlib import metadata
 
 import jax
 import numpy as np
+
+from jaxsync._console import warn
 
 _FORMAT = 1
 _DIR = None  # set by configure(); None = off
@@ -41,6 +52,7 @@ _KNOWN = ("jaxsync", "jax", "jaxlib", "numpy", "mujoco", "builtins", "collection
           "dataclasses", "copyreg", "operator", "ml_dtypes")
 
 stats = {"loaded": 0, "traced": 0, "stored": 0, "not_stored": 0}
+_warned = set()  # the unsafe directories/entries already reported in this process: one line each
 
 
 def configure(directory):
@@ -129,24 +141,120 @@ def _key(fn, static_b, specs):
     return h.hexdigest()
 
 
-def _write(path, payload):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-")
+class _Unsafe(Exception):
+    """A directory or entry someone else could have written: never unpickled, never stored into."""
+
+    def __init__(self, key, msg):
+        super().__init__(msg)
+        self.key = key  # what is reported once a process
+
+
+def _warn_once(err):
+    if err.key not in _warned:
+        _warned.add(err.key)
+        warn(str(err))
+
+
+def _not_private(st):
+    """Why a file with this stat could hold someone else's code, or None.
+
+    The effective uid: it owns the files this process creates.  A folder others can write lets
+    them swap entries in; it is refused even with the sticky bit (a shared folder is no place for
+    code this process runs).
+    """
+    if st.st_uid != os.geteuid():
+        return f"owned by uid {st.st_uid}, not by you (uid {os.geteuid()})"
+    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+        return f"group/world-writable (mode {stat.S_IMODE(st.st_mode):04o})"
+    return None
+
+
+def _open_dir(d):
+    """A descriptor of the cache directory, once it is known to be private (else _Unsafe).
+
+    Entries are then opened relative to it, so the folder that was checked is the one read.
+    """
+    fd = os.open(d, os.O_RDONLY | os.O_DIRECTORY)
     try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(payload)
-        os.replace(tmp, path)  # atomic: concurrent workers storing the same key are harmless
+        why = _not_private(os.fstat(fd))
     except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
+        os.close(fd)
         raise
+    if why is not None:
+        os.close(fd)
+        raise _Unsafe(("dir", str(d)), f"program cache directory {d} is {why}: its entries could be anyone's code, so "
+                                       f"nothing is loaded or stored there; delete it (the cache makes a private one) "
+                                       f"or point JAXSYNC_CACHE_DIR at a private folder")
+    return fd
 
 
-def _load(path):
-    with open(path, "rb") as f:
-        entry = pickle.load(f)
+def _makedirs(d):
+    """Create ``d`` and its missing parents private: 0700 exactly, whatever the umask."""
+    missing = []
+    while not os.path.lexists(d):
+        missing.append(d)
+        d = d.parent
+    for p in reversed(missing):
+        try:
+            os.mkdir(p, 0o700)
+        except FileExistsError:  # a concurrent worker made it (and makes it private)
+            continue
+        os.chmod(p, 0o700)  # the umask may have narrowed it (0500: not even ours to write)
+
+
+def _write(d, name, payload):
+    _makedirs(d)
+    dfd = _open_dir(d)
+    tmp = f".tmp-{os.getpid()}-{secrets.token_hex(6)}"
+    try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o600, dir_fd=dfd)
+        try:
+            os.fchmod(fd, 0o600)  # exactly, whatever the umask
+            with os.fdopen(fd, "wb") as f:
+                f.write(payload)
+            # atomic: concurrent workers storing the same key are harmless; a symlink or a
+            # foreign file under the name is replaced, not written through
+            os.replace(tmp, name, src_dir_fd=dfd, dst_dir_fd=dfd)
+        except BaseException:
+            try:
+                os.unlink(tmp, dir_fd=dfd)
+            except OSError:
+                pass
+            raise
+    finally:
+        os.close(dfd)
+
+
+def _load(d, name):
+    """(exported, out_tree) of entry ``name`` of ``d``; None if there is none, _Unsafe if it isn't private.
+
+    The checks run on the opened descriptors (O_NOFOLLOW: a symlink is refused, not followed), so
+    the file checked is the file read, and nothing is unpickled before they pass.
+    """
+    try:
+        dfd = _open_dir(d)
+    except FileNotFoundError:
+        return None
+    try:
+        try:
+            fd = os.open(name, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK, dir_fd=dfd)  # a FIFO can't hang it
+        except FileNotFoundError:
+            return None
+        except OSError:
+            if not stat.S_ISLNK(os.lstat(name, dir_fd=dfd).st_mode):
+                raise
+            why = "a symlink"
+        else:
+            with os.fdopen(fd, "rb") as f:
+                st = os.fstat(f.fileno())
+                why = "not a regular file" if not stat.S_ISREG(st.st_mode) else _not_private(st)
+                data = f.read() if why is None else None
+    finally:
+        os.close(dfd)
+    if why is not None:
+        raise _Unsafe(("entry", str(d)), f"program cache entry {name} is {why}: not loaded, as it could be anyone's "
+                                         f"code; tracing and rewriting it (keep {d} private: 0700, entries 0600)")
+    entry = pickle.loads(data)
     if not isinstance(entry, dict) or entry.get("format") != _FORMAT:
         raise ValueError("unknown entry format")
     return jax.export.deserialize(bytearray(entry["exported"])), entry["out_tree"]
@@ -208,13 +316,18 @@ def program(fn, args, static=()):
     if static_b is None:
         return traced(why)
     path = _DIR / f"{_key(fn, static_b, specs)}.jaxprog"
-    if path.exists():
-        try:
-            exp, out_tree = _load(path)
-            stats["loaded"] += 1
-            return Program(jax.jit(exp.call), in_tree, [out_tree], "loaded")
-        except Exception as err:  # noqa: BLE001 - a stale or broken entry: trace and overwrite it
-            print(f"jaxsync: program cache entry {path.name} unreadable ({type(err).__name__}); tracing", file=sys.stderr)
+    try:
+        found = _load(_DIR, path.name)
+    except _Unsafe as err:  # someone else's entry or folder: trace (and overwrite it, if the folder is ours)
+        _warn_once(err)
+        found = None
+    except Exception as err:  # noqa: BLE001 - a stale or broken entry: trace and overwrite it
+        print(f"jaxsync: program cache entry {path.name} unreadable ({type(err).__name__}); tracing", file=sys.stderr)
+        found = None
+    if found is not None:
+        exp, out_tree = found
+        stats["loaded"] += 1
+        return Program(jax.jit(exp.call), in_tree, [out_tree], "loaded")
     try:
         exp = jax.export.export(jax.jit(flat))(*specs)
         payload = pickle.dumps({"format": _FORMAT, "out_tree": out_box[-1], "exported": bytes(exp.serialize())}, protocol=4)
@@ -222,9 +335,13 @@ def program(fn, args, static=()):
         return traced(f"not exportable ({type(err).__name__}: {str(err)[:120]})")
     stats["traced"] += 1
     try:
-        _write(path, payload)
+        _write(_DIR, path.name, payload)
         stats["stored"] += 1
         note = None
+    except _Unsafe as err:
+        _warn_once(err)
+        stats["not_stored"] += 1
+        note = "not stored (the cache directory is not private)"
     except OSError as err:
         stats["not_stored"] += 1
         note = f"not stored ({err})"

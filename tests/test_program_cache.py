@@ -6,6 +6,8 @@ compared bit for bit; and two separate ``jaxsync run`` processes writing identic
 import json
 import os
 import pathlib
+import pickle
+import stat
 import subprocess
 import sys
 
@@ -142,3 +144,134 @@ def test_second_command_loads_the_program_and_writes_the_same_trajectory(tmp_pat
     assert set(t0.files) == set(t1.files)
     for k in t0.files:
         np.testing.assert_array_equal(t0[k], t1[k])
+
+
+# Issue 26: entries are pickles, so one planted by someone else would run its code in this process.
+# Every entry below whose loading would be unsafe is a pickle with a side effect: a marker file.
+
+def _touch(path):
+    pathlib.Path(path).write_text("unpickled")
+
+
+class _Payload:
+    """Unpickling it writes ``marker``: the proof that an entry was (or was not) executed."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return _touch, (self.marker,)
+
+
+def _plant(entry, marker):
+    entry.write_bytes(pickle.dumps(_Payload(marker), protocol=4))
+    return entry.read_bytes()
+
+
+@pytest.fixture
+def fresh_warnings(monkeypatch):
+    """The cache warns once per process; each test starts as a new process would."""
+    monkeypatch.setattr(pc, "_warned", set(), raising=False)
+
+
+def _unsafe_lines(err):
+    return [line for line in err.splitlines() if "jaxsync: warning: program cache" in line]
+
+
+def test_an_entry_others_can_write_is_not_unpickled(tmp_path, capfd, fresh_warnings):
+    d, marker = tmp_path / "programs", tmp_path / "marker"
+    pc.configure(d)
+    _, args = _args()
+    pc.program(sim.rollout_fn, args)
+    (entry,) = _entries(d)
+    _plant(entry, marker)
+    entry.chmod(0o666)
+    capfd.readouterr()
+    q = pc.program(sim.rollout_fn, args)
+    assert not marker.exists(), "a group/world-writable entry was unpickled"
+    assert q.origin == "traced"
+    _assert_same(q(*args), sim.rollout(*args))
+    (line,) = _unsafe_lines(capfd.readouterr().err)
+    assert entry.name in line and "writable" in line and "not loaded" in line
+    # re-traced as for a junk entry: rewritten, private, and loaded next time
+    assert stat.S_IMODE(entry.stat().st_mode) == 0o600
+    assert pc.program(sim.rollout_fn, args).origin == "loaded"
+    _plant(entry, marker)
+    entry.chmod(0o606)
+    assert pc.program(sim.rollout_fn, args).origin == "traced" and not marker.exists()
+    assert _unsafe_lines(capfd.readouterr().err) == [], "the warning is printed once per process"
+
+
+def test_an_entry_in_a_directory_others_can_write_is_refused(tmp_path, capfd, fresh_warnings):
+    d, marker = tmp_path / "programs", tmp_path / "marker"
+    pc.configure(d)
+    _, args = _args()
+    pc.program(sim.rollout_fn, args)
+    (entry,) = _entries(d)
+    planted = _plant(entry, marker)
+    entry.chmod(0o600)  # the entry itself looks fine: the directory lets others replace it
+    d.chmod(0o777)
+    capfd.readouterr()
+    q = pc.program(sim.rollout_fn, args)
+    assert not marker.exists(), "an entry of a world-writable directory was unpickled"
+    assert q.origin == "traced" and "not stored" in q.note
+    (line,) = _unsafe_lines(capfd.readouterr().err)
+    assert str(d) in line and "writable" in line
+    assert entry.read_bytes() == planted and _entries(d) == [entry], "nothing is stored into an unsafe directory"
+    assert not [p for p in d.iterdir() if p.name.startswith(".tmp")]
+    _, other = _args(steps=48)  # a miss: still not stored there, and no second warning
+    assert pc.program(sim.rollout_fn, other).origin == "traced" and _entries(d) == [entry]
+    assert _unsafe_lines(capfd.readouterr().err) == []
+
+
+def test_a_symlinked_entry_is_refused(tmp_path, capfd, fresh_warnings):
+    d, marker = tmp_path / "programs", tmp_path / "marker"
+    pc.configure(d)
+    _, args = _args()
+    pc.program(sim.rollout_fn, args)
+    (entry,) = _entries(d)
+    target = tmp_path / "elsewhere.jaxprog"  # private and the user's own: only the link is wrong
+    planted = _plant(target, marker)
+    target.chmod(0o600)
+    entry.unlink()
+    entry.symlink_to(target)
+    capfd.readouterr()
+    q = pc.program(sim.rollout_fn, args)
+    assert not marker.exists(), "a symlinked entry was followed and unpickled"
+    assert q.origin == "traced"
+    (line,) = _unsafe_lines(capfd.readouterr().err)
+    assert entry.name in line and "symlink" in line
+    assert not entry.is_symlink() and target.read_bytes() == planted, "the link is replaced, its target left alone"
+    assert pc.program(sim.rollout_fn, args).origin == "loaded"
+
+
+@pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() != 0, reason="needs root to give a file away")
+def test_an_entry_owned_by_someone_else_is_refused(tmp_path, capfd, fresh_warnings):
+    d, marker = tmp_path / "programs", tmp_path / "marker"
+    pc.configure(d)
+    _, args = _args()
+    pc.program(sim.rollout_fn, args)
+    (entry,) = _entries(d)
+    _plant(entry, marker)
+    entry.chmod(0o600)
+    os.chown(entry, 12345, 12345)
+    capfd.readouterr()
+    assert pc.program(sim.rollout_fn, args).origin == "traced" and not marker.exists()
+    (line,) = _unsafe_lines(capfd.readouterr().err)
+    assert entry.name in line and "owned by uid 12345" in line
+
+
+def test_a_fresh_cache_is_created_private(tmp_path, fresh_warnings):
+    d = tmp_path / "root" / "jaxsync" / "programs"
+    pc.configure(d)
+    _, args = _args()
+    old = os.umask(0)  # the most permissive umask: the cache must not rely on the user's
+    try:
+        assert pc.program(sim.rollout_fn, args).note is None
+    finally:
+        os.umask(old)
+    for folder in (d, d.parent, d.parent.parent):  # every folder the cache created
+        assert stat.S_IMODE(os.stat(folder).st_mode) == 0o700, folder
+    (entry,) = _entries(d)
+    assert stat.S_IMODE(os.stat(entry).st_mode) == 0o600
+    assert pc.program(sim.rollout_fn, args).origin == "loaded"
