@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import ctypes
 import dataclasses
+import errno
 import json
 import os
 import pathlib
@@ -22,6 +23,7 @@ import jax
 from jax._src import clusters, distributed
 
 from jaxsync import _program_cache
+from jaxsync.cli import _checks
 from jaxsync.errors import JaxsyncError
 from jaxsync.sweep.launch import CORE_ENV, PARENT_ENV, Job
 
@@ -126,19 +128,12 @@ def find_job(coordinator=None, count=None, index=None, cluster="auto"):
 
     Detection is jax.distributed's own (``jax._src.clusters``: SLURM's ``SLURM_*`` variables of an
     ``srun`` task, Open MPI's ``OMPI_*`` of an ``mpirun`` rank, …); a job of one task is no job.
+    The flags (text or int) and the variables it reads are checked first (cli._checks), so that a
+    bad one is one line, not an internal error or a job that cannot form.
     """
-    given = [x is not None for x in (coordinator, count, index)]
-    if any(given) and not all(given):
-        raise JaxsyncError("--coordinator HOST:PORT, --num-processes N and --process-id I go together (one process per host); "
-                           "under srun or mpirun leave all three out")
-    if all(given):
-        if count < 1:
-            raise JaxsyncError(f"--num-processes must be a positive integer; got {count}")
-        if not 0 <= index < count:
-            raise JaxsyncError(f"--process-id must be in 0 … {count - 1}; got {index}")
-        host, _, port = coordinator.rpartition(":")
-        if not host or not port.isdigit() or not 0 < int(port) < 65536:
-            raise JaxsyncError(f"--coordinator must be HOST:PORT; got {coordinator!r}")
+    flags = _checks.job_flags(coordinator, count, index)
+    if flags is not None:
+        coordinator, count, index = flags
         return JobRequest(coordinator, count, index, "flags") if count > 1 else None
     if cluster == "none":
         return None
@@ -154,11 +149,73 @@ def find_job(coordinator=None, count=None, index=None, cluster="auto"):
                                f"got {cluster!r}")
         if not env.is_env_present():
             raise JaxsyncError(f"--cluster {cluster}: jax.distributed finds no {cluster} job around this process")
-    coord, n, i, ids = clusters.ClusterEnv.auto_detect_unset_distributed_params(
-        os.environ.get("JAX_COORDINATOR_ADDRESS"), None, None, None, env.name, JOIN_TIMEOUT_S)
+    if _checks.scheduler(env.name) == 1:  # one task: no job
+        return None
+    try:
+        coord, n, i, ids = clusters.ClusterEnv.auto_detect_unset_distributed_params(
+            os.environ.get("JAX_COORDINATOR_ADDRESS"), None, None, None, env.name, JOIN_TIMEOUT_S)
+    except Exception as err:  # noqa: BLE001 - a variable of a scheduler the checks above do not know
+        raise JaxsyncError(f"--cluster {env.name}: jax.distributed could not read the job from the environment "
+                           f"({type(err).__name__}: {' '.join(str(err).split())[:200]}); pass --cluster none to run "
+                           "on this host alone") from None
     if n is None or n <= 1:
         return None
+    _checks.detected_job(env.name, coord, n, i, ids)
     return JobRequest(coord, int(n), int(i), env.name, tuple(int(d) for d in ids) if ids else None)
+
+
+def _service_address(req):
+    """(host, port) where process 0's coordination service will listen: what join_job asks of jax.distributed."""
+    host, _, port = req.coordinator.rpartition(":")
+    if host in ("127.0.0.1", "localhost"):
+        return "127.0.0.1", int(port)  # join_job's coordinator_bind_address
+    bind = os.environ.get("JAX_COORDINATOR_BIND_ADDRESS")  # read by jax.distributed when none is passed
+    if bind:
+        return _checks.address(bind, "JAX_COORDINATOR_BIND_ADDRESS")
+    return "::", int(port)  # jax.distributed's default: every address of this host
+
+
+def check_coordinator_port(req):
+    """Process 0 of job ``req``: refuse in one line a coordinator port that another program holds.
+
+    jax.distributed's service cannot listen there, and process 0 crashed (fuzzing saw a segmentation
+    fault), so the port is tried first, bound as the service binds it.  SO_REUSEADDR on, as gRPC
+    sets it: the TIME_WAIT connections that a killed job's service leaves on the port do not count,
+    and the service starts through them, while a listener of any kind, or a TIME_WAIT of a program
+    that did not set it, stops this bind and the service's alike (measured; with SO_REUSEADDR off a
+    rerun of a killed job on its port would be refused for a minute).  SO_REUSEPORT off: a
+    listener that lets others share its port counts as well.  The other processes only connect.
+    """
+    if req is None or req.index != 0:
+        return
+    host, port = _service_address(req)
+    shown = req.coordinator.rpartition(":")[0] if host in ("::", "127.0.0.1") else host
+    what = "choose another --coordinator port" if req.method == "flags" else "set JAX_COORDINATOR_PORT to a free port"
+    if host == "::":  # both families where IPv6 works, else IPv4 alone (as the service falls back)
+        tries = [(socket.AF_INET6, ("::", port), True), (socket.AF_INET, ("0.0.0.0", port), False)]
+    else:
+        try:
+            info = socket.getaddrinfo(host.strip("[]"), port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)[0]
+        except socket.gaierror as err:
+            raise JaxsyncError(f"JAX_COORDINATOR_BIND_ADDRESS: {host} is not an address of this host "
+                               f"({err.strerror})") from None
+        tries = [(info[0], info[4], False)]
+    for k, (family, where, dual) in enumerate(tries):
+        try:
+            with socket.socket(family, socket.SOCK_STREAM) as s:
+                s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                if dual:
+                    s.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_V6ONLY, 0)
+                s.bind(where)
+            return
+        except OSError as err:
+            if err.errno == errno.EADDRINUSE:
+                raise JaxsyncError(f"port {port} on {shown} is in use by another program; {what}") from None
+            if err.errno == errno.EACCES:
+                raise JaxsyncError(f"port {port} on {shown} needs privileges this process lacks (ports below 1024 "
+                                   f"do); {what}") from None
+            if k == len(tries) - 1:
+                raise JaxsyncError(f"process 0 cannot listen on port {port} of {shown} ({err.strerror}); {what}") from None
 
 
 def join_job(req, sweep_hash, timeout=JOIN_TIMEOUT_S):

@@ -11,12 +11,14 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import re
 
 import jax
 
 from jaxsync import _io, sweep
 from jaxsync.cli import _checks
-from jaxsync.cli.setup import find_job, join_job, set_local_devices, setup_jax, setup_sweep_worker
+from jaxsync.cli.setup import (check_coordinator_port, find_job, join_job, set_local_devices, setup_jax,
+                                setup_sweep_worker)
 from jaxsync.errors import JaxsyncError
 from jaxsync.sweep.claims import LEASE_S
 from jaxsync.sweep.launch import parse_processes
@@ -45,14 +47,16 @@ def add_parser(subparsers):
     g.add_argument("--coordinator", default=None, metavar="HOST:PORT",
                    help="address of process 0's host and a free port there, the same on every host "
                         "(jax.distributed's coordination service, used while the processes join)")
-    g.add_argument("--num-processes", type=int, default=None, metavar="N", help="processes in the job (one per host)")
-    g.add_argument("--process-id", type=int, default=None, metavar="I", help="this process's index, 0 … N-1")
+    g.add_argument("--num-processes", default=None, metavar="N",
+                   help=f"processes in the job (one per host), at most {_checks.MAX_JOB_PROCESSES}")
+    g.add_argument("--process-id", default=None, metavar="I", help="this process's index, 0 … N-1")
     g.add_argument("--cluster", default="auto", metavar="METHOD",
                    help="'auto' (default): join the SLURM or Open MPI job jax.distributed detects; 'none': ignore it "
                         "and run on this host alone; or a jax.distributed cluster_detection_method (e.g. mpi4py, k8s)")
-    g.add_argument("--lease", type=float, default=LEASE_S, metavar="SECONDS",
+    g.add_argument("--lease", default=LEASE_S, metavar="SECONDS",
                    help=f"a worker on another host whose heartbeat is older than this counts as lost, and its chunk "
-                        f"is computed by another (default {LEASE_S:g}; keep it above the NFS attribute cache time)")
+                        f"is computed by another ({_checks.LEASE_MIN_S:g} … {_checks.LEASE_MAX_S:g}, default "
+                        f"{LEASE_S:g}; keep it above the NFS attribute cache time)")
     # Set by a sweep's process for the workers it starts; --schedule stripe is kept to measure against.
     p.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     p.add_argument("--local-devices", default=None, help=argparse.SUPPRESS)
@@ -62,26 +66,25 @@ def add_parser(subparsers):
 
 
 def _check_args(args):
-    """Every flag checked before any work starts (one line naming the flag and its value)."""
+    """Every flag, and the scheduler's variables the job is read from, checked before any work starts (one line
+    naming the flag or variable and its value); returns this process's JobRequest, or None (no job).
+
+    Process 0 of a job also tries its coordinator port here, before JAX starts anything.
+    """
     _io.check_out_dir(args.out)
-    if args.worker is not None:  # set by a sweep's process for the workers it starts
-        return
+    if args.worker is not None:  # set by a sweep's process for the workers it starts, with the lease it runs
+        args.lease = _checks.seconds(args.lease, "--lease", lo=0.0, hi=math.inf)  # (sweep.run's, a library's too)
+        return None
+    args.lease = _checks.seconds(args.lease, "--lease")
     if args.processes != "auto":
         n = parse_processes(args.processes)
         most = max(64, 4 * (os.cpu_count() or 1))
         if n > most:
             raise JaxsyncError(f"--processes {n}: this machine would start {n} workers; at most {most} here "
                                "(one per CPU core or accelerator is what helps)")
-    if args.process_id is not None:
-        _checks.integer(args.process_id, "--process-id", lo=0)
-    if args.num_processes is not None:
-        _checks.integer(args.num_processes, "--num-processes", lo=1)
-    if args.coordinator is not None:
-        host, _, port = args.coordinator.rpartition(":")
-        if not host or not port.isdigit() or not 1 <= int(port) <= 65535:
-            raise JaxsyncError(f"--coordinator must be HOST:PORT (port 1 … 65535); got {args.coordinator!r}")
-    if not (math.isfinite(args.lease) and args.lease > 0):
-        raise JaxsyncError(f"--lease must be a positive number of seconds; got {args.lease!r}")
+    req = find_job(args.coordinator, args.num_processes, args.process_id, args.cluster)
+    check_coordinator_port(req)
+    return req
 
 
 def _metrics_on_device():
@@ -92,11 +95,10 @@ def _metrics_on_device():
 
 
 def main(args):
-    _check_args(args)
+    req = _check_args(args)
     spec = sweep.load(args.sweep_file, args.set or ())
     if args.worker is not None:
         return _worker(args, spec)
-    req = find_job(args.coordinator, args.num_processes, args.process_id, args.cluster)
     processes = sweep.resolve_processes(args.processes, req.local_device_ids if req else None)
     # A process that starts workers only plans: on the CPU, leaving every accelerator to them.
     setup_jax(sweep.base_scenario(spec), platform="cpu" if processes.n > 1 else None)
@@ -110,9 +112,10 @@ def main(args):
 def _worker(args, spec):
     """One worker a sweep's process started (on its host)."""
     setup_sweep_worker()
-    member, _, worker = args.worker.partition(".")
-    if not (member.isdigit() and worker.isdigit()):
+    ids = re.fullmatch(r"([0-9]{1,9})\.([0-9]{1,9})", args.worker, re.ASCII)
+    if ids is None:
         raise JaxsyncError(f"--worker must be PROCESS.WORKER; got {args.worker!r}")
+    member, worker = ids.groups()
     setup_jax(sweep.base_scenario(spec))
     _metrics_on_device()
     if args.local_devices:

@@ -28,8 +28,10 @@ import contextlib
 import dataclasses
 import importlib.metadata
 import importlib.util
+import math
 import os
 import pathlib
+import re
 import subprocess
 import sys
 import time
@@ -54,13 +56,12 @@ DELAY_ENV = "JAXSYNC_SWEEP_TEST_DELAY"
 
 
 def parse_processes(text):
-    try:
-        n = int(text)
-    except (TypeError, ValueError):
-        raise JaxsyncError(f"--processes must be a positive integer or 'auto'; got {text!r}") from None
-    if n < 1:
+    """A count of worker processes from ``text``: digits 0-9 only (int() also reads '２' and ' 2_0 ')."""
+    if isinstance(text, int) and not isinstance(text, bool):
+        text = str(text)
+    if not (isinstance(text, str) and re.fullmatch(r"[0-9]{1,9}", text, re.ASCII)) or int(text) < 1:
         raise JaxsyncError(f"--processes must be a positive integer or 'auto'; got {text!r}")
-    return n
+    return int(text)
 
 
 def probe_devices(timeout=300):
@@ -171,9 +172,12 @@ def _schedule(text):
 def _delay():
     text = os.environ.get(DELAY_ENV, "")
     try:
-        return float(text) if text else 0.0
+        delay = float(text) if text else 0.0
     except ValueError:
-        raise JaxsyncError(f"{DELAY_ENV}={text!r}: expected seconds per chunk") from None
+        delay = math.nan
+    if not (math.isfinite(delay) and delay >= 0):
+        raise JaxsyncError(f"{DELAY_ENV}={text!r}: expected seconds per chunk (a number ≥ 0)")
+    return delay
 
 
 def run(sweep, out, processes=1, figures=True, overrides=(), job=None, lease=claims.LEASE_S, schedule="claims"):
