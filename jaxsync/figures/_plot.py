@@ -1,4 +1,5 @@
-"""The figure helpers every PNG of jaxsync goes through: pyplot on the Agg backend, one save."""
+"""The figure helpers every PNG of jaxsync goes through: pyplot on the Agg backend, one save, and
+``literal`` for every user-given text (names, keys, descriptions) a figure shows."""
 from __future__ import annotations
 
 import io
@@ -13,6 +14,22 @@ def pyplot():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def literal(text):
+    """``text`` as matplotlib draws it verbatim: every ``$`` escaped as ``\\$``, and a leading ``_``
+    behind a zero-width space.
+
+    matplotlib parses a text with an even number of unescaped ``$`` as mathtext, so a group, scenario
+    or sweep name, an axis key or a joint label such as ``$\\foo{$`` would crash the figure (or draw
+    as something else).  Outside mathtext the only escape matplotlib reads is ``\\$`` (shown as
+    ``$``), so a backslash the text already has stays as it is: escaping each ``$`` is the whole
+    rule, and pieces escaped apart may be joined.  ``legend()`` drops labels that start with ``_``,
+    hence the invisible first character.  Escape user text once, where it enters a label.  (Under
+    ``text.usetex`` TeX would read every text; jaxsync's own labels need it off anyway.)
+    """
+    text = str(text).replace("$", "\\$")
+    return "\u200b" + text if text.startswith("_") else text
 
 
 def save(fig, path, dpi=120, tight=True):

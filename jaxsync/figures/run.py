@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsync.figures._plot import pyplot, save
+from jaxsync.figures._plot import literal, pyplot, save
 from jaxsync.robots import CartDoublePendulum, TwoLinkArm
 
 BAND = (0.1, 0.9)  # the shaded band of the error plots: these quantiles over the seeds
@@ -41,7 +41,7 @@ def joint_names(sc):
 
 
 def _label(name, what):
-    sym, unit = name
+    sym, unit = literal(name[0]), literal(name[1])
     text = {"q": sym, "error": f"{sym} − {sym}_d"}[what]
     return f"{text} [{unit}]" if unit else text
 
@@ -88,7 +88,7 @@ def _robot_curves(ax, t, ys, names):
     for g, (gname, y) in enumerate(zip(names, ys)):
         for i in range(y.shape[1]):
             if len(names) > 1:
-                ax.plot(t, y[:, i], lw=1.0, color=colors[g % len(colors)], label=f"{gname} ({y.shape[1]} robots)" if i == 0 else None)
+                ax.plot(t, y[:, i], lw=1.0, color=colors[g % len(colors)], label=f"{literal(gname)} ({y.shape[1]} robots)" if i == 0 else None)
             else:
                 ax.plot(t, y[:, i], lw=1.1, label=f"robot {i + 1}" if y.shape[1] <= 8 else None)
 
@@ -239,6 +239,11 @@ def run_figures(sc, traj, summary, out):
 # ----------------------------------------------------------------------------- extension scenarios
 
 
+def _scenario_name(sc):
+    """The scenario's name, as a title shows it (user text: ``literal``)."""
+    return literal(sc.spec.get("name", "scenario"))
+
+
 def _seed0_ok(traj):
     div = np.asarray(traj.diverged_at)
     ok = np.nonzero(div < 0)[0]
@@ -261,22 +266,22 @@ def concurrent_errors(sc, traj, path, seed=0):
             err = np.linalg.norm(q - q_des[:, None, :], axis=-1)
             for i in range(group.p):
                 ax.plot(t, err[:, i], lw=1.1, label=f"robot {first + i + 1}")
-            ax.set_ylabel(f"‖q − q_d‖\n{group.name}", fontsize=8)
+            ax.set_ylabel(f"‖q − q_d‖\n{literal(group.name)}", fontsize=8)
             ax.legend(fontsize=7, ncol=min(group.p, 4), loc="upper right")
         else:
-            ax.text(0.5, 0.5, f"{group.name}: dof {q.shape[-1]} ≠ leader's {q_des.shape[-1]}", ha="center", transform=ax.transAxes)
+            ax.text(0.5, 0.5, f"{literal(group.name)}: dof {q.shape[-1]} ≠ leader's {q_des.shape[-1]}", ha="center", transform=ax.transAxes)
         ax.grid(alpha=0.3)
         if sync is not None:
             floor = resolution([np.asarray(traj.q[g])[seed:seed + 1]], sc.dtype)
             axes[g, 1].semilogy(t, _above(sync[:, g], floor), color="k", lw=1.2)
-            axes[g, 1].set_ylabel(f"sync error\n{group.name}", fontsize=8)
+            axes[g, 1].set_ylabel(f"sync error\n{literal(group.name)}", fontsize=8)
             axes[g, 1].grid(alpha=0.3, which="both")
         first += group.p
     axes[-1, 0].set_xlabel("t [s]")
     axes[-1, 1].set_xlabel("t [s]")
     axes[0, 0].set_title("‖q_i − q_d‖ against the leader's reference", fontsize=9)
     axes[0, 1].set_title(f"sync error of the group (below the {jnp.dtype(sc.dtype).name} resolution: not drawn)", fontsize=9)
-    fig.suptitle(f"{sc.spec.get('name', 'scenario')}: concurrent synchronization (seed {seed})", fontsize=10)
+    fig.suptitle(f"{_scenario_name(sc)}: concurrent synchronization (seed {seed})", fontsize=10)
     return save(fig, path, dpi=110)
 
 
@@ -312,7 +317,7 @@ def adaptive_estimates(sc, traj, g, path, seed=0):
     ax.set_xlabel("t [s]")
     ax.legend(fontsize=6, ncol=n_a, loc="lower right")
     ax.grid(alpha=0.3)
-    fig.suptitle(f"{sc.spec.get('name', 'scenario')}: adaptive synchronization (seed {seed})", fontsize=10)
+    fig.suptitle(f"{_scenario_name(sc)}: adaptive synchronization (seed {seed})", fontsize=10)
     return save(fig, path, dpi=110)
 
 
@@ -330,13 +335,13 @@ def group_errors(sc, traj, path):
         med = np.median(e, axis=0)
         for g, group in enumerate(sc.network.groups):
             floor = resolution([np.asarray(traj.q[g])[sel]], sc.dtype) if has_states else 0.0
-            ax.semilogy(t, _above(med[:, g], floor), lw=1.2, label=group.name)
+            ax.semilogy(t, _above(med[:, g], floor), lw=1.2, label=literal(group.name))
         mark_switches(ax, switches)
         ax.set_title(f"{title} of each group (median over seeds)", fontsize=9)
         ax.set_xlabel("t [s]")
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=7)
-    fig.suptitle(f"{sc.spec.get('name', 'scenario')}: errors below the {jnp.dtype(sc.dtype).name} resolution ε‖q‖ are not drawn",
+    fig.suptitle(f"{_scenario_name(sc)}: errors below the {jnp.dtype(sc.dtype).name} resolution ε‖q‖ are not drawn",
                  fontsize=9)
     return save(fig, path, dpi=110)
 

@@ -7,7 +7,7 @@ import numpy as np
 
 from jaxsync.analysis import row_quantiles as quantiles
 from jaxsync.errors import JaxsyncError
-from jaxsync.figures._plot import pyplot, save
+from jaxsync.figures._plot import literal, pyplot, save
 
 
 def _edges(v):
@@ -27,13 +27,14 @@ _NAMES = {"gains.k1": "K1", "gains.k2": "K2", "gains.lam": "Λ", "gains.mask": "
 
 
 def axis_label(key):
-    """'K1 (gains.k1)', 'K2 of group 1 (groups.1.gains.k2)', or the key itself."""
+    """'K1 (gains.k1)', 'K2 of group 1 (groups.1.gains.k2)', or the key itself, as matplotlib text
+    (the key is the sweep file's: ``literal``)."""
     parts = key.split(".")
     if len(parts) > 2 and parts[0] == "groups" and parts[1].isdigit():
         inner = ".".join(parts[2:])
         if inner in _NAMES:
-            return f"{_NAMES[inner]} of group {parts[1]} ({key})"
-    return f"{_NAMES[key]} ({key})" if key in _NAMES else key
+            return f"{_NAMES[inner]} of group {parts[1]} ({literal(key)})"
+    return f"{_NAMES[key]} ({literal(key)})" if key in _NAMES else literal(key)
 
 
 def sweep_heatmap(plan, table):
@@ -118,6 +119,6 @@ def sweep_heatmap(plan, table):
         ax.set_xlabel(axis_label(xk))
         ax.set_ylabel(axis_label(yk))
         ax.set_title(title + ("" if not others else f"\npooled over {', '.join(axis_label(k) for k in others)}"), fontsize=10)
-    fig.suptitle(f"sweep {plan.spec.name}: {plan.spec.scenario}, {S} seeds per point "
+    fig.suptitle(f"sweep {literal(plan.spec.name)}: {literal(plan.spec.scenario)}, {S} seeds per point "
                  "(grey: no exponential decay fitted, or every seed diverged)", fontsize=10)
     return save(fig, None, dpi=110, tight=False)

@@ -1,14 +1,20 @@
 """MJCF files: finding them, compiling them with MuJoCo, and checking they fit the robot contract.
 
 Both MJCF backends (robots.tree, the default, and robots.mjx) read a file through this module:
-``load_mjmodel`` compiles it (every error names the file's path), ``check_mjmodel`` refuses what
+``load_mjmodel`` compiles it (every error names the file's path) once ``check_files`` has seen that
+the file and everything it makes MuJoCo open are regular files, ``check_mjmodel`` refuses what
 M q̈ + C q̇ + g = τ cannot hold (missing or non-motor actuators, tendons, contacts, constraints,
-velocity forces), and ``FromFile`` gives each backend the one ``from_file``.
+velocity forces, numbers that are not finite, a mass matrix singular at qpos0), and ``FromFile``
+gives each backend the one ``from_file``.
 """
 from __future__ import annotations
 
 import importlib.resources
+import os
 import pathlib
+import re
+import stat
+import xml.etree.ElementTree as ET
 
 import jax.numpy as jnp
 import mujoco
@@ -44,6 +50,9 @@ def _resolve(file, key):
     path = pathlib.Path(file).expanduser()
     if path.is_file():
         return str(path.resolve())
+    if path.exists():
+        raise JaxsyncError(f"scenario key '{key}' = {file!r}: {path.resolve()} is {_kind(path)}, not a regular file; "
+                           "point it to an MJCF file")
     name = file if file.endswith(".xml") else f"{file}.xml"
     res = importlib.resources.files("jaxsync") / "assets" / name
     if "/" not in file and res.is_file():
@@ -73,26 +82,127 @@ def _ignored_actuation(m):
     return out
 
 
+def _kind(path):
+    """What a path that exists is, as an error line says it ("a FIFO (named pipe)", "a folder")."""
+    mode = os.stat(path).st_mode
+    if stat.S_ISREG(mode):
+        return "a regular file"
+    if stat.S_ISFIFO(mode):
+        return "a FIFO (named pipe)"
+    if stat.S_ISDIR(mode):
+        return "a folder"
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "a device"
+    return "a socket" if stat.S_ISSOCK(mode) else "not a regular file"
+
+
+# Elements whose file attributes (file, and a cube texture's fileright, ..., fileback) MuJoCo opens
+# as assets; <include> files are found by their own rule (check_files).
+_ASSET_TAGS = ("mesh", "skin", "hfield", "texture", "model")
+_FILE_ATTR = re.compile(r"""\b(file[a-z]*)\s*=\s*(["'])(.*?)\2""", re.S)
+
+
+def _elements(path):
+    """([(tag, {file attribute: value}) of every element that names a file], {compiler dir: value}) of
+    the XML file ``path``.  A file expat cannot parse is scanned for file attributes instead (tag
+    None): MuJoCo's own parser may still read it, and must not be handed a FIFO either."""
+    try:
+        root = ET.parse(path).getroot()
+    except (ET.ParseError, UnicodeError, ValueError):
+        text = pathlib.Path(path).read_bytes().decode("utf-8", errors="replace")
+        return [(None, {m.group(1): m.group(3)}) for m in _FILE_ATTR.finditer(text)], {}
+    out, dirs = [], {}
+    for el in root.iter():
+        if el.tag == "compiler":
+            dirs.update({k: v for k, v in el.attrib.items() if k in ("meshdir", "texturedir", "assetdir")})
+        files = {k: v for k, v in el.attrib.items() if k.startswith("file") and v}
+        if files and (el.tag == "include" or el.tag in _ASSET_TAGS):
+            out.append((el.tag, files))
+    return out, dirs
+
+
+def check_files(path, label):
+    """Refuse, in one line, an MJCF file that makes MuJoCo open anything but regular files.
+
+    MuJoCo opens what ``<include file>`` and the asset files (meshes, textures, height fields,
+    skins, sub-models) name without looking: a FIFO blocks it forever, a folder or a device is read
+    as an empty or endless file.  Includes are looked up as MuJoCo does: relative to the top-level
+    file's folder first, then to the including file's; the first path that exists is the one
+    opened, and its own includes are checked in turn.  Asset files are looked up under the
+    compiler's meshdir / texturedir / assetdir (relative to the top-level file's folder, or
+    absolute); every candidate that exists must be a regular file.  (A check before MuJoCo opens
+    them, not a lock: a file replaced in between is not seen.)
+    """
+    _check_files(path, label, {os.path.realpath(path)})
+
+
+def _check_files(path, label, seen):
+    """check_files of the MJCF file ``path`` (a top-level file or a sub-model); ``seen``: real paths done."""
+    top = os.path.dirname(path)
+    assets, dirs = [], {}
+    pending = [path]
+    while pending:
+        here = pending.pop()
+        found, compiler = _elements(here)
+        dirs.update(compiler)
+        for tag, files in found:
+            if tag in (None, "include"):
+                for value in files.values():
+                    where = [os.path.normpath(os.path.join(d, value)) for d in dict.fromkeys((top, os.path.dirname(here)))]
+                    hit = next((c for c in where if os.path.exists(c)), None)
+                    if hit is None:
+                        continue  # MuJoCo's own error names it
+                    if not os.path.isfile(hit):
+                        raise JaxsyncError(f'{label}: <include file="{value}"> in {here} is {hit}, {_kind(hit)}, not a regular '
+                                           "file (MuJoCo would wait on it or read nothing); point it to an MJCF file")
+                    if os.path.realpath(hit) not in seen:
+                        seen.add(os.path.realpath(hit))
+                        pending.append(hit)
+            if tag != "include":
+                assets.append((tag, files, os.path.dirname(here)))
+    subdirs = [dirs[k] for k in ("meshdir", "texturedir", "assetdir") if k in dirs] + [""]
+    for tag, files, here in assets:
+        for attr, value in files.items():
+            for base in dict.fromkeys((top, here)):
+                for sub in subdirs:
+                    c = os.path.normpath(os.path.join(base, sub, value))
+                    if os.path.exists(c) and not os.path.isfile(c):
+                        raise JaxsyncError(f'{label}: <{tag or "element"} {attr}="{value}"> may be read from {c}, which is '
+                                           f"{_kind(c)}, not a regular file (MuJoCo would wait on it or read nothing); "
+                                           "point it to the asset's file")
+            if tag == "model":  # a sub-model: an MJCF file with includes and assets of its own
+                hit = next((os.path.join(top, sub, value) for sub in subdirs if os.path.isfile(os.path.join(top, sub, value))), None)
+                if hit is not None and os.path.realpath(hit) not in seen:
+                    seen.add(os.path.realpath(hit))
+                    _check_files(hit, label, seen)
+
+
 def file_label(file, key="robot.file"):
     """How error lines name an MJCF file: the scenario key and the resolved path."""
     return f"{key} = {_resolve(file, key)}"
 
 
-def load_mjmodel(file, key="robot.file"):
+def load_mjmodel(file, key="robot.file", dtype=None):
     """Compile an MJCF file (path or shipped asset name) into a mujoco.MjModel.
 
-    Every error names the file's path.  The law's torque enters as the joint force τ
-    (``qfrc_applied``), past the actuators: a motor's gear, ctrlrange and forcerange (and a
+    Every error names the file's path.  The file and what it includes are checked to be regular
+    files first (``check_files``), and the model's numbers to be finite and, given the scenario's
+    float ``dtype``, within its range (``check_numbers``).  The law's torque enters as the joint
+    force τ (``qfrc_applied``), past the actuators: a motor's gear, ctrlrange and forcerange (and a
     joint's actuatorfrcrange) are not applied, and a warning names each one found.
     """
     path = _resolve(file, key)
     label = file_label(file, key)
+    check_files(path, label)
     try:
         m = mujoco.MjModel.from_xml_path(path)
     except Exception as err:  # mujoco raises ValueError with the compiler's message
         msg = " ".join(str(err).split())
         raise JaxsyncError(f"{label}: MuJoCo cannot compile it ({msg})") from None
-    check_mjmodel(m, label, drop_damping=True)  # damping is checked where robot.params.drop_damping is known
+    # Damping is checked where robot.params.drop_damping is known, M where robot.params.armature is.
+    check_mjmodel(m, label, drop_damping=True, mass_matrix=False)
+    if dtype is not None:
+        check_numbers(m, label, dtype)
     ignored = _ignored_actuation(m)
     if ignored and path not in _WARNED:
         _WARNED.add(path)
@@ -128,8 +238,95 @@ def _contact_pairs(m):
     return out
 
 
-def check_mjmodel(m, key="robot.file", drop_damping=False):
-    """Raise JaxsyncError unless ``m`` is a fully actuated, constraint-free hinge/slide robot."""
+# Row names of the model's per-object arrays: the prefix of the field, its object type, its count.
+_OBJECTS = {"body": (mujoco.mjtObj.mjOBJ_BODY, "nbody"), "jnt": (mujoco.mjtObj.mjOBJ_JOINT, "njnt"),
+            "geom": (mujoco.mjtObj.mjOBJ_GEOM, "ngeom"), "site": (mujoco.mjtObj.mjOBJ_SITE, "nsite"),
+            "actuator": (mujoco.mjtObj.mjOBJ_ACTUATOR, "nu"), "dof": (mujoco.mjtObj.mjOBJ_JOINT, "nv")}
+_MODEL_FIELDS = tuple(a for a in dir(mujoco.MjModel) if not a.startswith("_"))
+_OPT_FIELDS = tuple(a for a in dir(mujoco.MjOption) if not a.startswith("_"))
+
+
+def _float_fields(m):
+    """(name, array) of every floating-point field of the model and of its options (opt.gravity, ...)."""
+    for owner, prefix, names in ((m, "", _MODEL_FIELDS), (m.opt, "opt.", _OPT_FIELDS)):
+        for a in names:
+            try:
+                v = getattr(owner, a)
+            except Exception:  # noqa: BLE001 - a property that does not apply to this model
+                continue
+            if isinstance(v, float):
+                v = np.array([v])
+            if isinstance(v, np.ndarray) and v.dtype.kind == "f" and v.size:
+                yield prefix + a, v
+
+
+def _row(m, field, i):
+    """" of body 'link2'" for row i of a per-object field, else " (entry i)"."""
+    prefix = field.split("_", 1)[0]
+    if prefix in _OBJECTS and getattr(m, field).shape[0] == getattr(m, _OBJECTS[prefix][1]):
+        obj = int(m.dof_jntid[i]) if prefix == "dof" else i
+        what = "joint" if prefix in ("jnt", "dof") else prefix
+        return f" of {what} '{_name(m, _OBJECTS[prefix][0], obj)}'"
+    return f" (entry {i})"
+
+
+def check_numbers(m, key="robot.file", dtype=np.float64):
+    """Raise JaxsyncError unless every floating-point number of the model is finite and fits ``dtype``.
+
+    MuJoCo compiles ``gravity="nan 0 -9.81"`` or ``mass="1e39"`` without complaint; a NaN gives NaN
+    dynamics at the first step, and 1e39 becomes inf once the model is cast to float32.
+    """
+    dtype = np.dtype(dtype)
+    big = float(np.finfo(dtype).max)
+    for field, v in _float_fields(m):
+        v = np.asarray(v, np.float64)  # some fields are float32 (mesh data): compare in float64
+        bad = ~np.isfinite(v) | (np.abs(np.where(np.isfinite(v), v, 0.0)) > big)
+        if not bad.any():
+            continue
+        i = int(np.argwhere(bad)[0][0])
+        row = v.reshape(v.shape[0], -1)[i] if v.ndim else v
+        shown = f"{row[0]:g}" if row.size == 1 else "[" + " ".join(f"{x:g}" for x in row) + "]"
+        where = "" if field.startswith("opt.") else _row(m, field, i)
+        if not np.all(np.isfinite(row)):
+            raise JaxsyncError(f"{key}: {field}{where} = {shown} is not finite; give the file a finite value")
+        raise JaxsyncError(f"{key}: {field}{where} = {shown} is more than {dtype.name} holds ({big:.3g}); "
+                           "rescale the model or use sim.dtype = 'float64'")
+
+
+# M(qpos0) with a larger condition number is refused: a float64 solve with it keeps fewer than 6 digits
+# (float32: none), and a real robot's M is far better conditioned (the shipped arms: < 1e3).
+MASS_CONDITION_MAX = 1e10
+
+
+def check_mass_matrix(m, key="robot.file"):
+    """Raise JaxsyncError when the mass matrix at the reference configuration qpos0 is near-singular.
+
+    A link with mass on its joint axis and ~0 inertia about it makes M(q) (nearly) singular: q̈ =
+    M⁻¹(τ − …) is then round-off, and the theory's bounds on M meaningless.  Refused when
+    λmin(M) ≤ λmax(M) / MASS_CONDITION_MAX, naming the joint that the softest mode moves most.
+    """
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    M = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, d, M)
+    if not np.all(np.isfinite(M)):
+        raise JaxsyncError(f"{key}: the mass matrix M(q) at qpos0 is not finite; check the file's masses and inertias")
+    w, V = np.linalg.eigh(0.5 * (M + M.T))
+    lo, hi = float(w[0]), float(w[-1])
+    if hi > 0 and lo > hi / MASS_CONDITION_MAX:
+        return
+    joint = _name(m, mujoco.mjtObj.mjOBJ_JOINT, int(m.dof_jntid[int(np.argmax(np.abs(V[:, 0])))]))
+    cond = f"{hi / lo:.3g}" if lo > 0 else "infinite"
+    raise JaxsyncError(f"{key}: the mass matrix M(q) at qpos0 is near-singular (condition number {cond} > "
+                       f"{MASS_CONDITION_MAX:.0e}: smallest eigenvalue {lo:.3g}, largest {hi:.3g}; the softest mode moves "
+                       f"joint '{joint}' most), so its dynamics are meaningless: a link with ~0 inertia about its joint "
+                       "axis? Give it inertia (<inertial>) or armature (<joint armature=...> or robot.params.armature)")
+
+
+def check_mjmodel(m, key="robot.file", drop_damping=False, mass_matrix=True):
+    """Raise JaxsyncError unless ``m`` is a fully actuated, constraint-free hinge/slide robot with
+    finite numbers and (``mass_matrix``) a mass matrix that is not near-singular at qpos0."""
+    check_numbers(m, key)
     if m.nv == 0:
         raise JaxsyncError(f"{key}: the model has no joints; jaxsync needs a robot with hinge or slide joints")
     for j in range(m.njnt):
@@ -179,6 +376,8 @@ def check_mjmodel(m, key="robot.file", drop_damping=False):
         raise JaxsyncError(f"{key}: nonlinear joint stiffness (stiffnesspoly) is not supported; use linear stiffness")
     if m.opt.density != 0 or m.opt.viscosity != 0:
         raise JaxsyncError(f"{key}: the model has fluid forces (option density/viscosity), velocity forces outside the robot contract; set them to 0")
+    if mass_matrix:
+        check_mass_matrix(m, key)
 
 
 class FromFile:
@@ -188,4 +387,4 @@ class FromFile:
     def from_file(cls, file, dtype=jnp.float32, key="robot.file", **kwargs):
         """Robot from an MJCF path or a shipped asset name (``"panda.xml"``); errors name the file."""
         kwargs.setdefault("name", pathlib.Path(str(file)).stem)
-        return cls.from_mjmodel(load_mjmodel(file, key), dtype, file_label(file, key), **kwargs)
+        return cls.from_mjmodel(load_mjmodel(file, key, dtype), dtype, file_label(file, key), **kwargs)

@@ -45,7 +45,7 @@ from jaxsync.errors import JaxsyncError
 from jaxsync.robots import tree
 from jaxsync.robots.base import AbstractRobot
 from jaxsync.robots.mjcf import (  # noqa: F401 - the MJCF helpers, also imported from here
-    _DSBL, FromFile, asset_names, asset_path, check_mjmodel, file_label, load_mjmodel)
+    _DSBL, FromFile, asset_names, asset_path, check_mjmodel, check_numbers, file_label, load_mjmodel)
 
 
 
@@ -147,6 +147,7 @@ class MJXRobot(FromFile, AbstractRobot):
             m.dof_damping[:] = 0.0
             m.dof_dampingpoly[:] = 0.0
         check_mjmodel(m, key, drop_damping=drop_damping)
+        check_numbers(m, key, dtype)  # what float32 cannot hold would be inf once cast
         # No constraint rows at all: MJX's forward then skips its solver (reverse-mode safe).
         m.opt.disableflags |= int(_DSBL.mjDSBL_CONSTRAINT) | int(_DSBL.mjDSBL_CONTACT)
         try:
@@ -294,22 +295,25 @@ def build_robot(spec, dtype, where):
     if unknown:
         raise JaxsyncError(f"unknown mjcf parameter(s) {unknown} in '{where}.params'; expected some of {', '.join(_PARAMS)}")
     kwargs = {}
+    big = float(jnp.finfo(dtype).max)  # what the model's arrays are cast to
     if "armature" in params:
         a = np.asarray(params["armature"], np.float64) if not isinstance(params["armature"], (str, bool)) else None
-        if a is None or a.ndim > 1 or not np.all(np.isfinite(a)) or np.any(a < 0):
-            raise JaxsyncError(f"scenario key '{where}.params.armature' must be a number >= 0 or one per joint; got {params['armature']!r}")
+        if a is None or a.ndim > 1 or not np.all(np.isfinite(a)) or np.any(a < 0) or np.any(a > big):
+            raise JaxsyncError(f"scenario key '{where}.params.armature' must be a number >= 0 or one per joint, finite "
+                               f"in {jnp.dtype(dtype).name}; got {params['armature']!r}")
         kwargs["armature"] = a
     if "gravity" in params:
         g = params["gravity"]
         ok = isinstance(g, list) and len(g) == 3 and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in g)
-        if not ok:
-            raise JaxsyncError(f"scenario key '{where}.params.gravity' must be a list of 3 numbers [gx, gy, gz]; got {g!r}")
+        if not ok or not all(np.isfinite(float(x)) and abs(float(x)) <= big for x in g):
+            raise JaxsyncError(f"scenario key '{where}.params.gravity' must be a list of 3 finite numbers [gx, gy, gz] "
+                               f"that {jnp.dtype(dtype).name} holds; got {g!r}")
         kwargs["gravity"] = [float(x) for x in g]
     if "drop_damping" in params:
         if not isinstance(params["drop_damping"], bool):
             raise JaxsyncError(f"scenario key '{where}.params.drop_damping' must be true or false; got {params['drop_damping']!r}")
         kwargs["drop_damping"] = params["drop_damping"]
-    m = load_mjmodel(spec["file"], key)
+    m = load_mjmodel(spec["file"], key, dtype)
     if "armature" in kwargs and kwargs["armature"].ndim == 1 and kwargs["armature"].shape != (m.nv,):
         raise JaxsyncError(f"scenario key '{where}.params.armature' must be a number or {m.nv} per-joint values; got {params['armature']!r}")
     name = pathlib.Path(spec["file"]).stem

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import copy
 import math
+import unicodedata
 
 import numpy as np
 import tomli_w
@@ -28,10 +29,31 @@ def _plain(v, where):
     raise JaxsyncError(f"cannot write scenario key '{where}' = {v!r} as TOML")
 
 
+def _comment_text(line):
+    """One line of a ``#`` comment with every control or format character shown as an escape.
+
+    TOML forbids control characters in a comment (the file would not parse), and format characters
+    (bidi overrides, zero-width) would make the comment read other than it is.  Tab stays.
+    """
+    def shown(c):
+        if c == "\t" or unicodedata.category(c) not in ("Cc", "Cf", "Cs", "Zl", "Zp"):
+            return c
+        o = ord(c)
+        return f"\\x{o:02x}" if o < 0x100 else f"\\u{o:04x}" if o < 0x10000 else f"\\U{o:08x}"
+
+    return "".join(shown(c) for c in line)
+
+
+def _comment_lines(text):
+    """``text`` as TOML comment lines: each of its lines (any line break) gets its own ``# ``, so no
+    user text (a scenario's description) can end the comment and write keys or tables."""
+    return [f"# {_comment_text(x)}".rstrip() for x in str(text).splitlines()]
+
+
 def to_toml(d, header=""):
     """A scenario dict as TOML text (UTF-8 as written: Λ stays Λ); ``header`` becomes leading # comments."""
     text = tomli_w.dumps(_plain(d, ""))
-    lines = [f"# {x}".rstrip() for x in header.splitlines()] if header else []
+    lines = _comment_lines(header) if header else []
     return ("\n".join(lines) + "\n\n" if lines else "") + text
 
 
