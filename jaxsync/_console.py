@@ -32,6 +32,11 @@ def warn(msg):
     print(f"jaxsync: warning: {msg}", file=sys.stderr, flush=True)
 
 
+def note(msg):
+    """One informational line on stderr (an estimate before a long stage): not a message, not a warning."""
+    print(f"jaxsync estimate: {msg}", file=sys.stderr, flush=True)
+
+
 def format_seconds(s):
     """12s, 3:07, 1:02:03."""
     s = int(round(s))

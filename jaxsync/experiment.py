@@ -231,8 +231,6 @@ def _write_files(result, o, figures):
     paths = {"summary": o.path / "summary.json", "trajectory": o.path / "trajectory.npz"}
     np.savez_compressed(o.file("trajectory.npz"), **arrays)
     if figures:
-        if not (traj.diverged_at < 0).any():
-            warn("every seed diverged: errors.png shows no error curves")
         for key, path in figs.run_figures(sc, traj, summary, o.staging).items():
             paths[key] = o.final(path)
     o.write_json("summary.json", json_safe(summary))
@@ -259,6 +257,14 @@ def run(spec, out, name=None, figures=True, progress=True):
         print(f"jaxsync run {spec.get('name', name)}: {sc.seeds} seeds × {n_robots} robots × {sc.cfg.steps} steps "
               f"({sc.cfg.integrator}, dt = {float(sc.cfg.dt):g} s, {spec.get('sim', {}).get('dtype', 'float32')})", file=sys.stderr)
         result = simulate(sc, progress=progress)
+        at = np.asarray(result.traj.diverged_at)
+        if at.size and (at >= 0).all():  # every seed: the numbers leave what the dynamics can hold
+            first = int(at.min())
+            msg = (f"every one of the {at.size} seeds diverged (|q| or |q̇| beyond the divergence bound), the first at step "
+                   f"{first} of {sc.cfg.steps}" + (": at the start, so the scenario's own numbers (robot parameters, gains, "
+                   "initial state) are outside what the dynamics can hold" if first <= 1 else "") + "; no rate is fitted")
+            warn(msg)
+            found = found + [msg]
         result.summary["warnings"] = found
         with _stage(progress, "writing summary.json, trajectory.npz" + (" and the figures" if figures else "")):
             paths = save(result, writer, figures=figures)

@@ -217,8 +217,9 @@ def split_spectrum_float64(W, k1, k2):
     Ls = 0.5 * (Lk + np.swapaxes(Lk, -1, -2))
     one = np.ones(p) / np.sqrt(p)
     V = _helmert(p)
-    D1 = np.einsum("i,...ij,j->...", one, Ls, one)
-    D2 = np.linalg.eigvalsh(np.einsum("ia,...ij,jb->...ab", V, Ls, V)) if p > 1 else np.zeros(Ls.shape[:-2] + (0,))
+    D1 = Ls.sum(axis=(-2, -1)) / p  # [1]ᵀ L_sym [1] / p
+    # Vᵀ L_sym V as two matrix products: O(p³) (a three-operand einsum is a naive O(p⁴) loop: 40 s at p = 400).
+    D2 = np.linalg.eigvalsh(V.T @ Ls @ V) if p > 1 else np.zeros(Ls.shape[:-2] + (0,))
     return D1, D2
 
 

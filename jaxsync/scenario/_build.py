@@ -186,6 +186,7 @@ def build(d, draw=True):
     # machine has are refused here, before any array is allocated.
     dt, duration, steps, log_every = budget.time_grid(d)
     budget.check_memory(d, seeds if draw else 1)
+    budget.check_work(d)
 
     ref_q = _get(d.get("reference", {}), "q", None, "reference")
     if not isinstance(ref_q, list) or not ref_q:

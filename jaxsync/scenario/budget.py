@@ -8,6 +8,12 @@
   trajectory.npz; the integrator's stages; the robots × robots coupling matrices and their
   spectra) against a limit, half the memory available (``JAXSYNC_MEMORY_LIMIT=SIZE``, e.g.
   ``8G``, sets it), refused in one line naming the key that asks for the most.
+* ``check_work(d)``: an estimate of the seconds of the stages whose cost grows with the input
+  before the rollout (the spectra, O(p³) per joint and graph of a schedule; tracing and compiling a
+  program whose width grows with the number of groups) against a limit (``JAXSYNC_WORK_LIMIT``,
+  seconds, default 900), refused in one line naming the key and the knob; a stage estimated at
+  more than a few seconds is announced with its estimate before it starts.  ``spectra_seconds``
+  and ``check_seconds`` serve the other commands' stages (tune's spectral design, a sweep's plan).
 * ``check_reference(reference, dt, steps, dtype)``: q_d, q̇_d, q̈_d finite (and below the
   divergence bound) at every time the integrator evaluates them, t = k·dt/2, before simulating.
 """
@@ -22,6 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxsync._console import format_seconds, note
 from jaxsync.errors import JaxsyncError
 from jaxsync.reference import Reference
 from jaxsync.scenario.schema import show
@@ -159,6 +166,73 @@ def check_memory(d, seeds, log_states=True, what="run"):
     raise JaxsyncError(f"{subject}: the {what} needs about {human(total)} ({seeds} rollouts × {robots} robots × "
                        f"{logs} log points (sim.duration / (sim.dt · sim.log_every)) × {itemsize} bytes, in states and logs), "
                        f"{tail}; lower {lower}, raise sim.log_every or shorten sim.duration")
+
+
+# ----------------------------------------------------------------------------- work
+
+# Rates measured on the 2-core CI machine (issue 26), halved: graphs.analyze of one joint of a
+# p-robot coupling costs ~1.1e-9 p³ s (three symmetric eigenproblems and a few products); the
+# rollout's trace and compile ~1 s a group (point-mass groups: 8 s for 1 group, 46 s for 40).
+SPECTRA_RATE = 5e8  # p³ a second
+COMPILE_PER_GROUP = 1.0  # seconds
+ANNOUNCE_S = 5.0  # stages estimated longer than this are announced with their estimate
+_WORK_ENV = "JAXSYNC_WORK_LIMIT"
+
+
+def work_limit():
+    """(seconds, how it was chosen) of the longest stage jaxsync starts without being asked to."""
+    env = os.environ.get(_WORK_ENV)
+    if env:
+        try:
+            v = float(env)
+        except ValueError:
+            v = float("nan")
+        if not (math.isfinite(v) and v > 0):
+            raise JaxsyncError(f"{_WORK_ENV}={env!r}: expected a positive number of seconds")
+        return v, _WORK_ENV
+    return 900.0, f"{_WORK_ENV}=SECONDS raises it"
+
+
+def spectra_seconds(p, joints, graphs=1, repeats=1):
+    """Seconds of ``repeats`` spectral analyses of ``graphs`` p×p couplings of ``joints`` joints each."""
+    return repeats * graphs * joints * float(p) ** 3 / SPECTRA_RATE
+
+
+def check_seconds(seconds, what, key, knob):
+    """Refuse a stage estimated beyond work_limit() (one line naming ``key`` and ``knob``); announce a long one."""
+    limit, how = work_limit()
+    if seconds > limit:
+        raise JaxsyncError(f"{key}: {what} would take about {format_seconds(seconds)} on this machine, more than the work limit "
+                           f"{format_seconds(limit)} ({how}); {knob}")
+    if seconds > ANNOUNCE_S:
+        note(f"{what}: about {format_seconds(seconds)}")
+    return seconds
+
+
+def estimate_work(d, n_ref=None):
+    """{stage: seconds} of a validated scenario dict's stages before the rollout (see the module docstring)."""
+    n_ref = n_ref if n_ref is not None else len(d.get("reference", {}).get("q", [None]))
+    spectra, biggest = 0.0, (0, "robot.count")
+    for spec, pre in _groups(d):
+        p = int(spec.get("robot", {}).get("count", 1))
+        sched = spec.get("graph", {}).get("schedule")
+        S = len(sched) if isinstance(sched, list) else 1
+        spectra += spectra_seconds(p, _dof(spec, n_ref), S)
+        biggest = max(biggest, (p, f"{pre}robot.count"))
+    return {"spectra": spectra, "compile": COMPILE_PER_GROUP * len(_groups(d)), "biggest": biggest}
+
+
+def check_work(d):
+    """Refuse (one line, naming the key) a scenario whose spectra or whose program would take beyond work_limit()."""
+    w = estimate_work(d)
+    p, key = w["biggest"]
+    check_seconds(w["spectra"], f"the spectra of the {p}×{p} coupling (O(p³) per joint)", f"scenario key '{key}' = {p}",
+                  "use fewer robots")
+    G = len(_groups(d))
+    if G > 1:
+        check_seconds(w["compile"], f"tracing and compiling the step of {G} groups", f"scenario key 'groups' ({G} groups)",
+                      "use fewer groups (robots of one kind and one graph belong in one group)")
+    return w
 
 
 # ----------------------------------------------------------------------------- the reference on the time grid

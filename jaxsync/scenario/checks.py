@@ -38,6 +38,7 @@ def spectral_warnings(network):
     """Where the spectra break a theorem's assumption (a graph that is not regular, L or D2 not positive)."""
     out = []
     for group in network.groups:
+        out += coupling_warnings(group)
         specs = analysis.group_spectra(group)
         for k, a in enumerate(specs):
             tag = f"group '{group.name}'" + (f" (schedule graph {k})" if len(specs) > 1 else "")
@@ -47,6 +48,53 @@ def spectral_warnings(network):
                 out.append(f"{tag}: L is not positive definite (min eig {min(map(min, a['eig_L_sym'])):.4g}); exponential tracking is not guaranteed (Theorem tracking_sync_conv)")
             if min(map(min, a["D2"])) <= 0 if a["D2"] and a["D2"][0] else False:
                 out.append(f"{tag}: D2 is not positive (min {min(map(min, a['D2'])):.4g}); synchronization is not guaranteed (Theorem tracking_sync)")
+    return out
+
+
+def _components(A):
+    """Connected components (lists of robots) of the undirected graph with adjacency A != 0."""
+    p, seen, comps = A.shape[0], set(), []
+    for s in range(p):
+        if s in seen:
+            continue
+        stack, comp = [s], []
+        seen.add(s)
+        while stack:
+            i = stack.pop()
+            comp.append(i)
+            for j in np.flatnonzero(A[i]):
+                if int(j) not in seen:
+                    seen.add(int(j))
+                    stack.append(int(j))
+        comps.append(sorted(comp))
+    return comps
+
+
+def coupling_warnings(group):
+    """Where the coupling itself leaves the robots outside a synchronization result: no coupling at all
+    (no edges, self-loops only, gains.mask all 0), a graph in several components, negative weights."""
+    out, name = [], f"group '{group.name}'"
+    mask = np.asarray(group.gains.mask, np.float64)
+    ext = getattr(group, "ext", None)
+    inhibited = ext is not None and getattr(ext, "inhibition", None) is not None
+    if group.p > 1 and not np.any(mask):
+        return [f"{name}: gains.mask is 0 on every joint: the robots are not coupled; each tracks q_d alone and they "
+                "synchronize only through tracking (no synchronization theorem applies)"]
+    for k, W in enumerate(np.asarray(group.graph.W, np.float64)):
+        tag = name + (f" (schedule graph {k})" if group.graph.W.shape[0] > 1 else "")
+        off = W - np.diag(np.diag(W))
+        if group.p > 1 and not np.any(off):
+            out.append(f"{tag}: the graph has no edges between robots ({'self-loops only' if np.any(np.diag(W)) else 'no edges'}): "
+                       "the robots are not coupled; each tracks q_d alone and they synchronize only through tracking")
+            continue
+        comps = _components((off + off.T) != 0)
+        if len(comps) > 1:
+            shown = "; ".join(", ".join(map(str, c)) for c in comps[:4]) + ("; …" if len(comps) > 4 else "")
+            out.append(f"{tag}: the graph is not connected ({len(comps)} components: robots {shown}): robots of different "
+                       "components are coupled only through tracking q_d")
+        if np.any(W < 0) and not inhibited:
+            out.append(f"{tag}: negative coupling weights (min {W.min():.4g}): the synchronization results need L > 0 and "
+                       "D2 > 0, checked on the spectra below")
     return out
 
 
@@ -72,11 +120,6 @@ def _setup_warnings(scenario):
                            "driven to zero (Theorem tracking_sync_unstable)")
         if np.any(D1 < -1e-9 * scale):
             out.append(f"{name}: D1 < 0 on some joint: tracking is unstable (Theorem tracking_sync_conv needs L > 0)")
-        for k, w in enumerate(np.asarray(group.graph.W)):
-            if not graphs.is_regular(w):
-                out.append(f"{name}: graph {k} is not regular: the spectral split into D1 and D2 is not exact "
-                           "(the theorems assume a regular graph; Remark on balanced graphs)")
-                break
         if law in ("pd", "velocity"):
             ref = net.reference
             t = jnp.linspace(0.0, float(scenario.cfg.dt) * scenario.cfg.steps, 7).astype(scenario.cfg.dt.dtype)

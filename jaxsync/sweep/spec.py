@@ -325,4 +325,14 @@ def base_scenario(spec):
                 budget.check_memory(d, min(spec.chunk, rows), log_states=False, what="chunk")
             except JaxsyncError as err:
                 raise JaxsyncError(f"{where}: axis '{key}' = {v}: {err}") from None
+    # The plan's D1/D2 columns: one spectral split a grid point (graphs.split_spectrum_float64), at the largest network.
+    counts = [(int(json.loads(v)), key) for key, vals in spec.axes if key.endswith("robot.count") for v in map(_toml_value, vals)
+              if isinstance(json.loads(v), int) and not isinstance(json.loads(v), bool)]
+    w = budget.estimate_work(base)
+    p, key = max([(w["biggest"][0], "")] + counts)
+    dof = max((budget._dof(g, len(base.get("reference", {}).get("q", [None]))) for g, _ in budget._groups(base)), default=1)
+    points = rows // seeds
+    budget.check_seconds(budget.spectra_seconds(p, dof, repeats=points) / 3, f"the plan's spectra of {points} grid points of {p} robots",
+                         f"{where}: axis '{key}' = {p}" if key else f"{where}: {points} grid points",
+                         "use fewer robots" if key else "use fewer grid points")
     return base

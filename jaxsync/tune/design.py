@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsync import _io, scenario, sim
+from jaxsync.scenario import budget
 from jaxsync._console import Progress, warn
 from jaxsync._tree import replace
 from jaxsync.errors import JaxsyncError
@@ -100,6 +101,11 @@ def run(spec, out, objective="spectral", source=None, steps=None, lr=None, d1_mi
         spec_run = spec
     sc = scenario.build(spec_run)
     net, dtype = sc.network, sc.dtype
+    if not rollout:  # every step: an eigendecomposition with vectors (for the gradient) and the iterate's record
+        g = max(net.groups, key=lambda g: g.p)
+        work = sum(budget.spectra_seconds(gr.p, gr.dof, gr.graph.W.shape[0], repeats=4 * (steps + 1)) for gr in net.groups)
+        budget.check_seconds(work, f"the spectral design ({steps} steps of {g.p}×{g.p} eigenproblems)",
+                             f"--steps {steps} on {g.p} robots", "lower --steps or use fewer robots")
     boxes, thetas, Ws = [], [], []
     for group in net.groups:
         # The spectral design leaves Λ alone: size its box so the scenario's Λ maps to itself.
