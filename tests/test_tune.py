@@ -4,6 +4,7 @@ the TOML writer, the command, and (slow) the rollout design on the four-robot sc
 """
 import json
 import math
+import pathlib
 import time
 import tomllib
 
@@ -477,3 +478,58 @@ def test_spectral_design_with_designed_weights_on_a_path_reaches_scipys_optimum(
                                  tune_edges=True, k_max=10.0, d1_min=1.0)
     best = _path_optimum(p)
     assert best * (1 - 0.005) <= hist[-1]["groups"][0]["ratio"] <= best * (1 + 1e-6)
+
+
+# ----------------------------------------------------------------------------- digraphs (issue 25)
+
+_DIGRAPHS = json.loads((pathlib.Path(__file__).parent / "data" / "digraph_optima.json").read_text())
+
+
+def _design_digraph(A, **kw):
+    from jaxsync.tune.box import gains_from_theta
+    from jaxsync.tune.design import design_spectral
+
+    theta, box, hist = design_spectral(A[None], 1, np.array([5.0]), np.array([1.0]), np.array([5.0]), dtype=jnp.float64,
+                                       tune_edges=True, k_max=10.0, d1_min=1.0, **kw)
+    k1, k2, _, W = gains_from_theta(theta, box, jnp.asarray(A[None]))
+    return hist[-1]["groups"][0]["ratio"], np.asarray(k1), np.asarray(k2), np.asarray(W[0])
+
+
+def _check_feasible_and_ratio(A, ratio, k1, k2, W):
+    """Recompute the design's ratio from its arrays in NumPy and check it lies in the feasible set of its box."""
+    p = A.shape[0]
+    assert np.all(W[(A == 0) & ~np.eye(p, dtype=bool)] == 0), "a weight on a pair that is not an edge"
+    assert np.all(W >= 0) and np.ptp(W.sum(axis=1)) <= 1e-9, "W not regular with non-negative weights"
+    Ws = 0.5 * (W + W.T)
+    c = np.abs(Ws).sum(axis=1).max()
+    assert k1[0] <= 10.0 + 1e-9 and k2[0] > 0 and k1[0] - c * k2[0] >= 1.0 - 1e-9
+    Q = np.linalg.qr(np.column_stack([np.ones(p), np.eye(p)[:, : p - 1]]))[0][:, 1:]
+    Ls = k1[0] * np.eye(p) - k2[0] * Ws
+    D2 = np.linalg.eigvalsh(Q.T @ Ls @ Q).min()
+    D1 = Ls.sum() / p
+    assert ratio == pytest.approx(D2 / D1, rel=1e-9)
+
+
+@pytest.mark.parametrize("p", [3, 5, 8] + [pytest.param(p, marks=pytest.mark.slow) for p in (4, 6, 7)])
+def test_spectral_design_on_a_directed_cycle_reaches_its_closed_form(p):
+    """Directed cycle i → i+1 with designed weights: equal weights, D1 = d1-min, K1 = k-max give
+    min D2 / max D1 = 1 + (k_max − d1)(1 − cos 2π/p) / d1 (= 10 − 9 cos 2π/p here), which a global search
+    over the weights confirms (tests/data/make_digraph_optima.py's method, p = 3, 5, 8)."""
+    A = np.roll(np.eye(p), 1, axis=1)
+    ratio, k1, k2, W = _design_digraph(A)
+    best = 10.0 - 9.0 * np.cos(2 * np.pi / p)
+    assert best * (1 - 0.005) <= ratio <= best * (1 + 1e-9), (p, ratio, best)
+    _check_feasible_and_ratio(A, ratio, k1, k2, W)
+
+
+@pytest.mark.parametrize("rec", [pytest.param(r, id=f"p{r['p']}-{r['seed']}", marks=[] if r["p"] in (3, 5, 8) else [pytest.mark.slow])
+                                 for r in _DIGRAPHS])
+def test_spectral_design_on_random_digraphs_reaches_a_global_searchs_optimum(rec):
+    """--tune-edges at its default settings on random strongly connected digraphs (p = 3 … 8) within 0.5 % of the
+    best a global search (differential evolution + Nelder-Mead, no jaxsync code: tests/data/make_digraph_optima.py)
+    finds over the same feasible set, or above it (the search is a lower bound on the optimum: on p = 7, 8 the
+    design finds better weights); the reported ratio recomputed from the design's arrays, which lie in the set."""
+    A = np.array(rec["adjacency"], np.float64)
+    ratio, k1, k2, W = _design_digraph(A)
+    assert ratio >= rec["optimum"] * (1 - 0.005), (rec["p"], rec["seed"], ratio, rec["optimum"])
+    _check_feasible_and_ratio(A, ratio, k1, k2, W)

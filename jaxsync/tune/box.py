@@ -116,7 +116,16 @@ def make_box(W, dof, k_max=10.0, d1_min=1.0, lam_max=10.0, w_max=2.0, tune_edges
                    projected=bool(projected))
 
 
-def _weights_W(W, box, theta):
+SMOOTH_MAX = 5.0  # the smooth maxima's temperature, in units of the soft minimum's temperature × w_max
+
+
+def _max(x, tau):
+    """max x (tau None) or its smooth upper bound τ log Σ exp(x/τ) ≥ max x: a gradient for every entry, not only the
+    argmax (the design's maxima — the self-loops' target row sum, Gershgorin's c — otherwise pin every weight but one)."""
+    return jnp.max(x, axis=-1) if tau is None else tau * jax.nn.logsumexp(x / tau, axis=-1)
+
+
+def _weights_W(W, box, theta, tau=None):
     """W (S, p, p) with the designed edge weights w_max·u(θ_w) written in (edges only), made regular.
 
     Self-loops W_ii += r_max − r_i (r the row sums of W) give every row of W the sum r_max: [1] is then
@@ -131,30 +140,37 @@ def _weights_W(W, box, theta):
     if box.symmetric:
         W0 = W0.at[idx[:, 1], idx[:, 0]].set(w)
     r = jnp.sum(W0, axis=1)  # W's own row sums: L 1 = D1 1 needs them equal (a symmetric design: W_sym's too)
-    W0 = W0 + jnp.diag(jnp.max(r) - r)
+    W0 = W0 + jnp.diag(_max(r, tau) - r)  # a smooth maximum ≥ max r: every self-loop ≥ 0, every row sum equal
     return W0[None]
 
 
-def _d1_coefficient(W):
+def _d1_coefficient(W, tau=None):
     """c with λ_min(K1 − K2 W_sym) ≥ K1 − c K2 for every graph of the schedule (Gershgorin, worst case).
 
     c = max over graphs and rows of Σ_j |W_sym|_ij; for a regular graph with W ≥ 0 this is
     Σ W / p, and K1 − c K2 is the tracking eigenvalue D1 itself.
     """
     Ws = 0.5 * (W + jnp.swapaxes(W, -1, -2))
-    return jnp.max(jnp.sum(jnp.abs(Ws), axis=-1))
+    return _max(jnp.ravel(jnp.sum(jnp.abs(Ws), axis=-1)), tau)  # smooth: ≥ the max, so D1 ≥ d1_min still holds
 
 
-def gains_from_theta(theta, box, W):
+def gains_from_theta(theta, box, W, tau=None):
     """Feasible (k1, k2, lam, W) from unconstrained logits θ = {"a", "b", "l"[, "w"]}, each (n,) ((E,) for w).
 
     K2 = h·u(a), h = min(k_max, (k_max − d1_min)/c);  K1 = lo + (k_max − lo)·u(b), lo = max(d1_min + c K2, 0);
     Λ = lam_max·u(l), with u = σ (then 0 < K2 < k_max, 0 < K1 < k_max and D1 = K1 − c K2 > d1_min for
     every θ), or on a projected box u = θ / SPAN clipped to [U_MIN, 1] for a and l, [0, 1] for b and w
     (the same set with its boundary: D1 = d1_min, K1 = k_max, K2 = h and w = 0 or w_max reachable).
+
+    ``tau`` (designed edges only): the maxima over rows (the self-loops' target, c) are smooth upper
+    bounds at temperature SMOOTH_MAX · tau · w_max, so every iterate stays feasible and regular while
+    the gradient reaches every row (issue 25: with hard maxima a design on a random digraph stopped up
+    to 14 % below the optimum a global search finds; directed cycles now reach their closed form).
+    The spectral design anneals tau with its temperature; its result is read with tau = None.
     """
-    W = _weights_W(W, box, theta)
-    c = _d1_coefficient(W)
+    t = None if tau is None or not box.edges else SMOOTH_MAX * tau * box.w_max
+    W = _weights_W(W, box, theta, t)
+    c = _d1_coefficient(W, t)
     safe_c = jnp.where(c > 0, c, 1.0)
     h = jnp.where(c > 0, jnp.minimum(box.k_max, (box.k_max - box.d1_min) / safe_c), box.k_max)
     k2 = h * _unit(theta["a"], box, U_MIN)

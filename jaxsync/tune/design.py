@@ -31,12 +31,13 @@ from jaxsync.tune.toml import to_toml, tuned_spec
 OBJECTIVES = ("spectral", "rollout")
 
 
-def design_spectral(Ws, dof, k1, k2, lam, steps=300, lr=0.3, temperature=0.01, dtype=jnp.float32, progress=None, **box_kw):
+def design_spectral(Ws, dof, k1, k2, lam, steps=None, lr=0.3, temperature=0.01, dtype=jnp.float32, progress=None, **box_kw):
     """Spectral design for one group: maximize softmin(D2)/softmax(D1) from starting gains (k1, k2, lam).
 
     Ws (S, p, p); gains (n,).  Returns (theta, box, history); gains_from_theta(theta, box, Ws) are the result.
     """
     Ws = jnp.asarray(Ws, dtype)
+    steps = steps if steps is not None else default_steps("spectral", box_kw.get("tune_edges", False))
     box_kw.setdefault("regular", True)  # min D2 / max D1 is the separation only on a regular graph
     box_kw.setdefault("projected", True)  # its optimum is on the box's boundary (box.py)
     box = make_box(Ws, dof, dtype=dtype, **box_kw)
@@ -45,6 +46,13 @@ def design_spectral(Ws, dof, k1, k2, lam, steps=300, lr=0.3, temperature=0.01, d
     theta, hist = optimize(loss, theta0, (Ws,), (box,), (Ws,), steps, lr, 0.0, progress, sign=-1.0, lr_end=lr * LR_DECAY,
                            schedule=temperature_schedule(temperature, steps))
     return theta[0], box, hist
+
+
+def default_steps(objective, tune_edges=False):
+    """Optimizer steps by default: rollout 60; spectral 300, or 1000 with designed edge weights (the weights'
+    landscape is the slow part: at 300 steps two random digraphs of 6 robots stopped 1.5 % and 4.8 % below
+    the optimum a global search finds, at 1000 all 12 of p = 3 … 8 are within 0.1 % of it or above; issue 25)."""
+    return 60 if objective == "rollout" else (1000 if tune_edges else 300)
 
 
 def scenario_groups(network):
@@ -87,7 +95,7 @@ def run(spec, out, objective="spectral", source=None, steps=None, lr=None, d1_mi
     if objective not in OBJECTIVES:
         raise JaxsyncError(f"--objective {objective!r}: expected one of {', '.join(OBJECTIVES)}")
     rollout = objective == "rollout"
-    steps = steps if steps is not None else (60 if rollout else 300)
+    steps = steps if steps is not None else default_steps(objective, tune_edges)
     lr = lr if lr is not None else (0.1 if rollout else 0.3)
 
     if rollout:

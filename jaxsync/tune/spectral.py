@@ -36,7 +36,7 @@ def spectral_objective(theta, boxes, Ws, temperature=0.01):
     """Σ over groups of softmin(D2) / softmax(D1) (to be maximized); θ, boxes, Ws are per-group tuples."""
     total = 0.0
     for th, box, W in zip(theta, boxes, Ws):
-        k1, k2, _, Wt = gains_from_theta(th, box, W)
+        k1, k2, _, Wt = gains_from_theta(th, box, W, temperature)
         D1, D2 = spectra(Wt, k1, k2)
         num = softmin(D2, temperature * jnp.max(box.k_max))
         den = -softmin(-D1, temperature * box.d1_min)
