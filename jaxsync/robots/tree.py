@@ -59,7 +59,7 @@ from jaxsync._math import sincos
 from jaxsync._tree import pytree_dataclass, replace, static_field
 from jaxsync.errors import JaxsyncError
 from jaxsync.robots.base import JointMajorRobot
-from jaxsync.robots.mjcf import FromFile, check_mjmodel
+from jaxsync.robots.mjcf import FromFile, check_mjmodel, check_numbers
 
 MAX_DOF = 8  # the entry-wise solve (jaxsync._linalg.spd_solve_entries) unrolls at most this many joints
 
@@ -403,6 +403,7 @@ class TreeRobot(FromFile, JointMajorRobot):
             m.dof_damping[:] = 0.0
             m.dof_dampingpoly[:] = 0.0
         check_mjmodel(m, key, drop_damping=drop_damping)
+        check_numbers(m, key, np.dtype(dtype))  # the model's numbers must also fit the rollout's dtype
         why = unsupported_reason(m)
         if why is not None:
             raise JaxsyncError(f"{key}: the tree backend cannot simulate this model: {why}; set robot.backend = 'mjx'")
