@@ -49,7 +49,7 @@ def rollout_segmented(network, cfg, x0, dist, progress=False, info=None):
     program cache or "traced".
     """
     n_chunks = cfg.steps // cfg.log_every
-    n_seg = _segments(n_chunks) if progress else 1
+    n_seg = _segments(n_chunks)  # whatever ``progress`` says: the segment length is static in the program (its cache key)
     seg_cfg = dataclasses.replace(cfg, steps=cfg.steps // n_seg)
     bar = _Progress(n_seg, progress, unit=" segments")
     bar.phase("tracing and compiling the rollout")

@@ -174,17 +174,23 @@ def fresh_warnings(monkeypatch):
     monkeypatch.setattr(pc, "_warned", set(), raising=False)
 
 
-def _unsafe_lines(err):
-    return [line for line in err.splitlines() if "jaxsync: warning: program cache" in line]
-
-
-def test_an_entry_others_can_write_is_not_unpickled(tmp_path, capfd, fresh_warnings):
+def _planted(tmp_path):
+    """A cache in tmp_path/programs holding one stored program whose entry is replaced by _plant's pickle."""
     d, marker = tmp_path / "programs", tmp_path / "marker"
     pc.configure(d)
     _, args = _args()
     pc.program(sim.rollout_fn, args)
     (entry,) = _entries(d)
     _plant(entry, marker)
+    return d, marker, args, entry
+
+
+def _unsafe_lines(err):
+    return [line for line in err.splitlines() if "jaxsync: warning: program cache" in line]
+
+
+def test_an_entry_others_can_write_is_not_unpickled(tmp_path, capfd, fresh_warnings):
+    d, marker, args, entry = _planted(tmp_path)
     entry.chmod(0o666)
     capfd.readouterr()
     q = pc.program(sim.rollout_fn, args)
@@ -247,12 +253,7 @@ def test_a_symlinked_entry_is_refused(tmp_path, capfd, fresh_warnings):
 
 @pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() != 0, reason="needs root to give a file away")
 def test_an_entry_owned_by_someone_else_is_refused(tmp_path, capfd, fresh_warnings):
-    d, marker = tmp_path / "programs", tmp_path / "marker"
-    pc.configure(d)
-    _, args = _args()
-    pc.program(sim.rollout_fn, args)
-    (entry,) = _entries(d)
-    _plant(entry, marker)
+    d, marker, args, entry = _planted(tmp_path)
     entry.chmod(0o600)
     os.chown(entry, 12345, 12345)
     capfd.readouterr()

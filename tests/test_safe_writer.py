@@ -14,17 +14,10 @@ import pytest
 from benchmarks import workloads as W
 from jaxsync import _io, cli
 from jaxsync.errors import JaxsyncError
-from test_validation import TINY, refused
+from test_validation import TINY, refused, tiny  # noqa: F401 (tiny: the fixture)
 
 SWEEP_FILES = ["sweep.json", "log/computed.log", "log/claims.log", "results.npz", "run.json", "summary.json"]
 SWEEP_FOLDERS = ["chunks", "log", "claims"]
-
-
-@pytest.fixture
-def tiny(tmp_path):
-    path = tmp_path / "tiny.toml"
-    path.write_text(TINY)
-    return path
 
 
 def _outside(tmp_path):

@@ -9,14 +9,7 @@ import pytest
 
 from jaxsync.graphs import analyze, ring_matrix
 from jaxsync.scenario import budget
-from test_validation import TINY, refused
-
-
-@pytest.fixture
-def tiny(tmp_path):
-    path = tmp_path / "tiny.toml"
-    path.write_text(TINY)
-    return path
+from test_validation import TINY, refused, tiny  # noqa: F401 (tiny: the fixture)
 
 
 def _quick(capsys, argv, *needles, where=None):

@@ -1,7 +1,8 @@
 """Checks of command-line flags shared by the verbs: each refuses a bad value in one line naming the flag.
 
 argparse already refuses a flag that does not parse as its type (``--p 1.5``); these check what
-it cannot: ranges, finite numbers, JSON lists, section names.  Output paths are checked by
+it cannot: ranges, finite numbers, JSON lists, section names.  Standard library only: the flags
+are checked before JAX and the library are imported (``_flags``).  Output paths are checked by
 jaxsync._io (``check_out_dir``, ``check_out_file``) before any work starts.  The last section
 checks a sweep's job: its flags and the scheduler's variables that jax.distributed would read.
 """
@@ -68,6 +69,14 @@ def int_list(text, flag, lo=1, hi=INT_MAX):
     for x in vals:
         integer(x, f"{flag} (each entry)", lo, hi)
     return vals
+
+
+def processes(text):
+    """--processes N: a count of worker processes in the digits 0-9, as sweep.launch.parse_processes reads it
+    (its twin here, so that the flag is checked before the library is imported)."""
+    if not (isinstance(text, str) and re.fullmatch(r"[0-9]{1,9}", text, re.ASCII)) or int(text) < 1:
+        raise JaxsyncError(f"--processes must be a positive integer or 'auto'; got {text!r}")
+    return int(text)
 
 
 def sections(text, flag, known):

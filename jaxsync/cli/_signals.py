@@ -11,6 +11,9 @@ thread has not finished GRACE_S seconds later, or at a second signal: it waits f
 progress, removes the staged files (``_io.cleanup``) and calls ``os._exit`` — as safe as a
 kill -9 for the files (they are written atomically) and without the interpreter teardown that
 crashed with a compile still running.
+
+``_io`` is looked up, not imported: the command enters ``Interrupts`` before the verb's library
+(``_io`` included) is loaded, and until ``_io`` is loaded nothing is staged and no commit runs.
 """
 from __future__ import annotations
 
@@ -19,10 +22,20 @@ import signal
 import sys
 import threading
 
-from jaxsync import _io
-
 GRACE_S = 5.0
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+def _io():
+    """jaxsync._io if some module has imported it, else None (then it holds no staged file, no lock, no commit)."""
+    return sys.modules.get("jaxsync._io")
+
+
+def cleanup():
+    """``_io.cleanup()``: remove every staged file and lock of the process (none before ``_io`` is loaded)."""
+    io = _io()
+    if io is not None:
+        io.cleanup()
 
 
 def message(signum):
@@ -32,7 +45,7 @@ def message(signum):
 def hard_exit(signum):
     """Remove staged files and locks, say so on stderr, end the process now with 128 + signum."""
     try:
-        _io.cleanup()
+        cleanup()
     finally:
         try:
             sys.stdout.flush()
@@ -60,7 +73,8 @@ class Interrupts:
 
     def _handler(self, signum, frame):
         self.signum = signum
-        if _io.interrupt_now():
+        io = _io()
+        if io is None or io.interrupt_now():
             raise KeyboardInterrupt
 
     def _watch(self):

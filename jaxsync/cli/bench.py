@@ -3,10 +3,13 @@
 ``jaxsync bench [--quick] [--out DIR] [--only SECTIONS]`` forwards its arguments to
 ``python -m benchmarks`` (benchmarks/suite.py), which writes a JSON record, a Markdown table
 and a throughput plot.  The suite lives beside the package in the repository, not inside
-the installed wheel; from an installed copy without it the verb says so and exits 2.
+the installed wheel; from an installed copy without it the verb says so and exits 2.  The flags
+are parsed in _flags; ``--quiet`` drops the suite's progress lines on stderr (the command's
+``quiet``), ``--no-figures`` its plot.
 """
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import pathlib
 import re
@@ -27,20 +30,6 @@ def _suite():
     from benchmarks import suite  # a folder of the checkout, found at run time
 
     return suite
-
-
-def add_parser(subparsers):
-    p = subparsers.add_parser("bench", help="benchmark suite: speed vs NumPy/SciPy/MuJoCo, machine limit, scaling",
-                              description=__doc__.splitlines()[0])
-    p.add_argument("--quick", action="store_true", help="CI-sized run (under a minute on 2 cores)")
-    p.add_argument("--out", default=None, help="folder for bench-<device>-<mode>.json/.md/.png (default benchmarks/results)")
-    p.add_argument("--only", default=None, help="comma-separated sections (env,throughput,paths,processes,baselines,mjx,limit,scaling,memory,gradient,helpers)")
-    p.add_argument("--skip", default=None, help="comma-separated sections to leave out")
-    p.add_argument("--batches", default=None, help="comma-separated seed counts for the throughput sweep")
-    p.add_argument("--repeats", type=int, default=None, help="timed runs per figure (median reported)")
-    p.add_argument("--tag", default=None, help="file-name tag (default: cpu or gpu)")
-    p.set_defaults(func=main)
-    return p
 
 
 def _check_args(args, suite):
@@ -77,6 +66,20 @@ def check_extras(sections):
                            f"pip install -e \".[bench]\" (or leave them out: --skip {','.join(which)})")
 
 
+@contextlib.contextmanager
+def _no_plot(suite, skip):
+    """--no-figures: the suite's throughput plot (its ``plot``, the one figure it draws) not drawn."""
+    if not skip:
+        yield
+        return
+    plot = suite.plot
+    suite.plot = lambda res, path: None
+    try:
+        yield
+    finally:
+        suite.plot = plot
+
+
 def main(args):
     suite = _suite()
     _check_args(args, suite)
@@ -87,7 +90,8 @@ def main(args):
             argv += [f"--{flag}", str(v)]
     try:
         check_extras(suite.configure(suite.parse(argv)).sections)
-        return suite.main(argv)
+        with _no_plot(suite, args.no_figures):
+            return suite.main(argv)
     except SystemExit as err:  # argparse inside the suite: one line, exit 2
         if err.code not in (0, None):
             raise JaxsyncError(str(err)) from None

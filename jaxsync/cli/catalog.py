@@ -1,19 +1,9 @@
-"""``jaxsync list [scenarios|sweeps|assets] [--markdown]``: what ships with jaxsync, one line each."""
+"""``jaxsync list [scenarios|sweeps|assets] [--markdown]``: what ships with jaxsync, one line each (flags: _flags)."""
 from __future__ import annotations
 
 from jaxsync import _catalog
 
 WHAT = ("scenarios", "sweeps", "assets")
-
-
-def add_parser(sub):
-    p = sub.add_parser("list", help="the shipped scenarios, sweep files and MJCF assets, one line each",
-                       description="List what ships with jaxsync: scenarios (jaxsync run NAME), sweep files "
-                                   "(jaxsync sweep NAME) and MJCF assets (robot.file = \"NAME\").")
-    p.add_argument("what", nargs="?", choices=WHAT, help="only this kind (default: all three)")
-    p.add_argument("--markdown", action="store_true", help="the README's table of scenarios (with 'scenarios')")
-    p.set_defaults(func=main)
-    return p
 
 
 def _block(title, rows, hint):

@@ -1,4 +1,4 @@
-"""``jaxsync run SCENARIO_OR_FILE [--set KEY=VALUE]... --out DIR``: experiment.run, then its results."""
+"""``jaxsync run SCENARIO_OR_FILE [--set KEY=VALUE]... --out DIR``: experiment.run, then its results (flags: _flags)."""
 from __future__ import annotations
 
 import math
@@ -10,16 +10,6 @@ from jaxsync.cli.setup import setup_jax
 # fit averages a log-slope over the whole decay, whose start (the transient of M(q), the sampled
 # initial state) and end (the float's resolution) bend it by a fraction of a percent.
 NEAR = 0.01
-
-
-def add_parser(sub):
-    p = sub.add_parser("run", help="simulate a scenario for all its seeds; write summary.json, trajectory.npz, figures")
-    p.add_argument("scenario", help="a shipped scenario name (jaxsync list) or a .toml path")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a dotted scenario key with a TOML value (repeatable)")
-    p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=main)
 
 
 def _finite(x):
@@ -70,6 +60,7 @@ def main(args):
     out = _io.Output(args.out, names=experiment.RUN_FILES)  # --out checked before any work; created and locked by experiment.run
     spec = scenario.load(args.scenario, args.set or [])
     setup_jax(spec)
+    # --quiet changes no program: experiment.rollout_segmented splits the rollout into the same segments either way.
     result, paths = experiment.run(spec, out, name=args.scenario, figures=not args.no_figures, progress=not args.quiet)
     s = result.summary
     how = " (program from the cache)" if s.get("program") == "loaded" else ""
