@@ -92,6 +92,8 @@ def test_the_copies_of_library_constants_match_them():
     assert _flags.LEASE_S == claims.LEASE_S
     assert _flags.BENCH_SECTIONS == tuple(suite.SECTIONS)
     assert _flags.LIST_WHAT == catalog.WHAT
+    from jaxsync.graphs import GRAPH_KINDS
+    assert _flags.GRAPH_KINDS == GRAPH_KINDS
     for text in ("1", "16", "0", "-1", "zero", "２", " 2", "2_0", "1.5", "", "9" * 10):
         try:
             want = launch.parse_processes(text)

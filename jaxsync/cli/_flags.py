@@ -26,6 +26,7 @@ from jaxsync.errors import JaxsyncError
 
 # Copies of library constants, so that --help and the checks need no library import;
 # tests/test_flags.py keeps each equal to its original.
+GRAPH_KINDS = ("ring", "chain", "inline", "directed-ring", "complete", "edges")  # graphs.GRAPH_KINDS (tests/test_flags.py)
 OBJECTIVES = ("spectral", "rollout")  # jaxsync.tune.OBJECTIVES
 LEASE_S = 120.0  # jaxsync.sweep.claims.LEASE_S
 BENCH_SECTIONS = ("env", "throughput", "processes", "baselines", "mjx", "limit", "scaling", "memory", "gradient",
@@ -38,7 +39,7 @@ EPILOG = """first steps:
   jaxsync run four-robot --out runs/four-robot    the paper's four-robot experiment, with figures
   jaxsync spectrum four-robot                     D1, D2 and which of the paper's conditions hold
   jaxsync VERB --help                             the flags of one verb
-The README documents every scenario key and output file."""
+docs/scenarios.md documents every scenario key, docs/running.md every output file."""
 
 
 class Parser(argparse.ArgumentParser):
@@ -193,7 +194,7 @@ def _spectrum(sub):
               "scenario's network, or of a graph given by --graph, --p, --k1 and --k2.", check=_check_spectrum)
     p.add_argument("scenario", nargs="?", help="a shipped scenario name or a .toml path")
     _set(p, "a dotted key of the SCENARIO with a TOML value")
-    p.add_argument("--graph", help="graph kind (ring, chain, directed-ring, complete, edges) instead of a scenario; "
+    p.add_argument("--graph", help=f"graph kind ({', '.join(GRAPH_KINDS)}) instead of a scenario; "
                                    "computed in float64")
     p.add_argument("--p", type=int, help="number of robots")
     p.add_argument("--k1", help="K1: a number or a JSON list per joint")

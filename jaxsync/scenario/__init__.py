@@ -1,4 +1,4 @@
-"""Scenario files: one TOML file describes a simulation completely (the README documents each key).
+"""Scenario files: one TOML file describes a simulation completely (docs/scenarios.md documents each key).
 
 ``load`` reads a shipped name or a path and applies ``--set`` overrides (``_load.py``);
 ``schema.validate`` checks every key and the type of every value (``schema.py``); ``build``

@@ -166,7 +166,7 @@ def _pfx(where, key):
 
 
 def build(d, draw=True):
-    """Validate a scenario dict and build its arrays (see the README for every key).
+    """Validate a scenario dict and build its arrays (docs/scenarios.md documents every key).
 
     ``draw=False`` skips sampling the seeds (x0 and dist are None; ``sampling`` still holds
     what scenario.sample needs): a sweep validates many grid points and draws seeds itself.

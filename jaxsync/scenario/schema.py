@@ -5,7 +5,7 @@ and its value: an unknown key, a string or a boolean where a number belongs, a r
 list, a table where a value belongs (and the reverse), a NaN or an infinity, a number the
 scenario's dtype cannot hold (1e308 in float32 is inf; 1e-50 is 0), a fractional robot index.
 What needs the built model (the number of joints, a robot index below the robot count) is
-checked by ``build`` with the same one-line messages.  The README documents every key.
+checked by ``build`` with the same one-line messages.  docs/scenarios.md documents every key (tests/test_docs.py checks it against this schema).
 """
 from __future__ import annotations
 
