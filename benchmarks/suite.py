@@ -101,6 +101,16 @@ def bench_rollout(name, B, T, dtype, integrator, repeats, p=4, graph="ring", com
 # ----------------------------------------------------------------------------- sections
 
 
+def _distribution_version(mod):
+    """The installed distribution's version of a module without ``__version__`` (mujoco.mjx: mujoco-mjx)."""
+    from importlib import metadata
+
+    try:
+        return metadata.version({"mujoco.mjx": "mujoco-mjx"}.get(mod, mod))
+    except metadata.PackageNotFoundError:
+        return "?"
+
+
 def section_env(a):
     jax = _jax()
     import jaxlib
@@ -110,7 +120,7 @@ def section_env(a):
     for mod in ("numpy", "scipy", "mujoco", "mujoco.mjx"):
         try:
             m = __import__(mod, fromlist=["_"])
-            info[mod] = getattr(m, "__version__", "?")
+            info[mod] = getattr(m, "__version__", None) or _distribution_version(mod)
         except Exception as err:  # noqa: BLE001 - recorded, not fatal
             info[mod] = f"unavailable ({type(err).__name__})"
     info["cpu"] = cpu_info()

@@ -123,14 +123,22 @@ def summarize(sc, traj, compile_s, run_s):
     if not ok.any():
         theory = {k: (float("nan") if isinstance(v, float) else v) for k, v in theory.items()}
         theory["theory_note"] = "; ".join(x for x in (f"every one of the {sc.seeds} seeds diverged", theory.get("theory_note")) if x)
-    laws = {getattr(getattr(g, "ext", None), "law", "sync") for g in sc.network.groups}
-    special = [g.name for g in sc.network.groups if getattr(g, "ext", None) is not None and (
-        getattr(g.ext, "law", "sync") != "sync" or getattr(g.ext, "delay", None) is not None or getattr(g.ext, "inhibition", None) is not None)]
+    special = []  # "group 'a' (delayed coupling)" for each group whose law has no exponential-rate theory
+    for g in sc.network.groups:
+        ext = getattr(g, "ext", None)
+        law = getattr(ext, "law", "sync")
+        why = [f"the {law} law" if law != "sync" else None,
+               "delayed coupling" if getattr(ext, "delay", None) is not None else None,
+               "inhibition links" if getattr(ext, "inhibition", None) is not None else None]
+        why = [w for w in why if w]
+        if why:
+            special.append(f"group '{g.name}' ({' and '.join(why)})")
     if special:
         # The rates D/λ(M) hold for the exact-model law of eq. (tracking_controllerCH5_general);
         # PD/velocity/adaptive laws, delays and inhibition links have other (or only asymptotic) rates.
         theory = {k: (float("nan") if isinstance(v, float) else v) for k, v in theory.items()}
-        theory["theory_note"] = f"no exponential-rate theory for groups {special} (laws {sorted(laws)}, delay or inhibition)"
+        theory["theory_note"] = "no exponential-rate theory for " + (special[0] if len(special) == 1 else
+                                                                      ", ".join(special[:-1]) + " and " + special[-1])
     e_sync = traj.sync_error[ok]
     e_track = traj.tracking_error[ok]
     robust = {}

@@ -388,7 +388,7 @@ def test_extra_figures_and_warnings_for_adaptive_pair(tmp_path):
 
     sc, tr = run("adaptive-pair", ["sim.duration=0.5"])
     paths = extra_figures(sc, tr, tmp_path)
-    assert sorted(p.name for p in paths) == ["adaptive_estimates.png", "group_errors.png"]
+    assert sorted(p.name for p in paths) == ["adaptive_estimates.png"]  # one group: no group_errors.png (it would repeat errors.png)
     assert all(p.stat().st_size > 10_000 for p in paths)
     assert any("estimates" in w for w in warnings(sc))
     sc2 = S.build(S.load("adaptive-pair-indifferent", ["sim.seeds=1"]))

@@ -75,8 +75,12 @@ def main(args):
     else:
         print(f"sync rate: {rate_text(s.get('sync_rate_fit'), s.get('sync_rate_theory'), exact)};  "
               f"tracking rate: {rate_text(s.get('tracking_rate_fit'), s.get('tracking_rate_theory'), exact)}")
-        if s.get("theory_note"):
-            print(f"rate theory: none here ({s['theory_note']})")
+        if s.get("theory_note"):  # once: for every rate the line above gave no theory for
+            none = [w for w in ("sync", "tracking") if not _finite(s.get(f"{w}_rate_theory"))]
+            if len(none) == 2:
+                print(f"rate theory: none here ({s['theory_note']})")
+            elif none:
+                print(f"{none[0]} rate theory: none ({s['theory_note']})")
     print(f"final errors (median over seeds): sync {_fmt(s['sync_error_final'])}, tracking {_fmt(s['tracking_error_final'])}; "
           f"diverged seeds: {s['diverged_seeds']} of {s['seeds']}")
     print(f"wrote {', '.join(str(p) for p in paths.values())}")

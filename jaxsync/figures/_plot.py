@@ -32,6 +32,11 @@ def literal(text):
     return "\u200b" + text if text.startswith("_") else text
 
 
+def legend_outside(ax, *args, **kwargs):
+    """``ax.legend`` to the right of the axes, clear of the data (tight or constrained layout makes room)."""
+    return ax.legend(*args, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, **kwargs)
+
+
 def save(fig, path, dpi=120, tight=True):
     """Lay out (tight_layout unless ``tight`` is False), write ``fig`` as PNG to ``path`` and close it.
 

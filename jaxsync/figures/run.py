@@ -9,7 +9,8 @@ on a log scale with the theory's slopes beside the fitted ones.  Extension scena
   group, and each group's sync error (like the paper's Fig. "ten_robot_sim"(b));
 - adaptive groups: the parameter estimates â_i(t) of every robot beside the true values, and the
   joint angles against q_d (like Fig. "adaptive_sim");
-- delayed / inhibited / other-law groups: the per-group sync and tracking errors on a log scale.
+- delayed / inhibited / other-law groups, where there are several groups: the per-group sync and
+  tracking errors on a log scale (one group's are errors.png's).
 
 Errors on a log scale are drawn only where they are finite and above the float's resolution
 (ε of the run's dtype times the size of the states they are differences of): below it they are
@@ -24,20 +25,25 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsync.figures._plot import literal, pyplot, save
-from jaxsync.robots import CartDoublePendulum, TwoLinkArm
+from jaxsync.figures._plot import legend_outside, literal, pyplot, save
 
 BAND = (0.1, 0.9)  # the shaded band of the error plots: these quantiles over the seeds
 
 
+def robot_joints(robot):
+    """(name, unit) of each joint of ``robot``, from its ``joint_names`` / ``joint_units`` (closed-form
+    models define them; MJCF models read them from the file); q1, q2, … and no unit where it has none."""
+    n = int(robot.dof)
+    names = tuple(getattr(robot, "joint_names", ()) or ())
+    units = tuple(getattr(robot, "joint_units", ()) or ())
+    names = names if len(names) == n else tuple(f"q{k + 1}" for k in range(n))
+    units = units if len(units) == n else ("",) * n
+    return list(zip(names, units))
+
+
 def joint_names(sc):
-    """(symbol, unit) of each joint of the first group's robots, for axis labels."""
-    r = sc.network.groups[0].robots
-    if isinstance(r, CartDoublePendulum):
-        return [("x", "m"), ("θ1", "rad"), ("θ2", "rad")]
-    if isinstance(r, TwoLinkArm):
-        return [("q1", "rad"), ("q2", "rad")]
-    return [(f"q{k + 1}", "") for k in range(sc.network.groups[0].dof)]
+    """(name, unit) of each joint of the first group's robots, for axis labels."""
+    return robot_joints(sc.network.groups[0].robots)
 
 
 def _label(name, what):
@@ -78,7 +84,7 @@ def _above(x, floor):
 
 def _joint_panels(n):
     """A figure with one full-width panel per joint (n rows, shared time axis)."""
-    return pyplot().subplots(n, 1, figsize=(7, 1.9 * n + 0.6), sharex=True, squeeze=False)
+    return pyplot().subplots(n, 1, figsize=(8.6, 1.9 * n + 0.6), sharex=True, squeeze=False)
 
 
 def _robot_curves(ax, t, ys, names):
@@ -109,7 +115,7 @@ def tracking_errors(t, q, q_des, names, path, seed=0, joint_labels=None, switche
         ax.set_ylabel(_label(joint_labels[k], "error") if joint_labels else f"q{k + 1} − q{k + 1}_d")
         ax.grid(alpha=0.3)
     if axes[0, 0].get_legend_handles_labels()[0]:
-        axes[0, 0].legend(fontsize=7, ncol=4, loc="best")
+        legend_outside(axes[0, 0], fontsize=7)
     axes[-1, 0].set_xlabel("time [s]")
     fig.suptitle(f"Tracking error q_i − q_d of each robot (seed {seed})")
     return save(fig, path, dpi=120)
@@ -144,7 +150,7 @@ def error_decay(t, e_sync, e_track, summary, path, floor=None, switches=()):
     plt = pyplot()
     t = np.asarray(t, np.float64)
     floor = np.zeros_like(t) if floor is None else np.broadcast_to(np.asarray(floor, np.float64), t.shape)
-    fig, ax = plt.subplots(figsize=(7.4, 4.6))
+    fig, ax = plt.subplots(figsize=(10.4, 4.6))
     drawn = []
     exact = bool(summary.get("theory_exact"))
     for e, color, label, kfit, kth in (
@@ -185,7 +191,7 @@ def error_decay(t, e_sync, e_track, summary, path, floor=None, switches=()):
     handles, labels = ax.get_legend_handles_labels()
     handles.append(Patch(color="0.5", alpha=0.3, lw=0))
     labels.append(f"shaded: {100 * BAND[0]:.0f}–{100 * BAND[1]:.0f} % of seeds")
-    ax.legend(handles, labels, fontsize=7, loc="lower left")
+    legend_outside(ax, handles, labels, fontsize=7)
     if np.any(floor > 0):
         dtype = summary.get("dtype", "float")
         fig.text(0.01, 0.005, f"Not drawn: errors below the {dtype} resolution ε‖q‖ ≈ {float(np.median(floor)):.1g} "
@@ -207,7 +213,7 @@ def trajectories(t, q, q_des, names, path, seed=0, joint_labels=None, switches=(
         mark_switches(ax, switches, label=k == 0)
         ax.set_ylabel(_label(joint_labels[k], "q") if joint_labels else f"q{k + 1}")
         ax.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=7, ncol=5 if len(names) == 1 else 2, loc="best")
+    legend_outside(axes[0, 0], fontsize=7)
     axes[-1, 0].set_xlabel("time [s]")
     fig.suptitle(f"Joint trajectories q_i of every robot and the desired q_d (dashed; seed {seed})")
     return save(fig, path, dpi=120)
@@ -256,7 +262,7 @@ def concurrent_errors(sc, traj, path, seed=0):
     t = np.asarray(traj.t)
     groups = sc.network.groups
     q_des = np.asarray(jax.vmap(sc.network.reference.position)(jnp.asarray(t, sc.dtype)))
-    fig, axes = plt.subplots(len(groups), 2, figsize=(10, 2.4 * len(groups) + 0.6), sharex=True, squeeze=False)
+    fig, axes = plt.subplots(len(groups), 2, figsize=(11.5, 2.4 * len(groups) + 0.6), sharex=True, squeeze=False)
     first = 0
     sync = np.asarray(traj.extras["sync_error_groups"])[seed] if "sync_error_groups" in traj.extras else None
     for g, group in enumerate(groups):
@@ -267,7 +273,8 @@ def concurrent_errors(sc, traj, path, seed=0):
             for i in range(group.p):
                 ax.plot(t, err[:, i], lw=1.1, label=f"robot {first + i + 1}")
             ax.set_ylabel(f"‖q − q_d‖\n{literal(group.name)}", fontsize=8)
-            ax.legend(fontsize=7, ncol=min(group.p, 4), loc="upper right")
+            # beside the group's right panel: the left one's right side is the sync panel
+            legend_outside(axes[g, 1], *ax.get_legend_handles_labels(), fontsize=7)
         else:
             ax.text(0.5, 0.5, f"{literal(group.name)}: dof {q.shape[-1]} ≠ leader's {q_des.shape[-1]}", ha="center", transform=ax.transAxes)
         ax.grid(alpha=0.3)
@@ -296,14 +303,15 @@ def adaptive_estimates(sc, traj, g, path, seed=0):
     q_des = np.asarray(jax.vmap(sc.network.reference.position)(jnp.asarray(t, sc.dtype)))
     n = q.shape[-1]
     n_a = a_hat.shape[-1]
-    fig, axes = plt.subplots(n + 1, 1, figsize=(7, 2.0 * (n + 1) + 0.6), sharex=True)
+    joints = robot_joints(group.robots)
+    fig, axes = plt.subplots(n + 1, 1, figsize=(8.6, 2.0 * (n + 1) + 0.6), sharex=True)
     for k in range(n):
         ax = axes[k]
         ax.plot(t, q_des[:, k], "k--", lw=1.0, label="q_d")
         for i in range(group.p):
             ax.plot(t, q[:, i, k], lw=1.1, label=f"robot {i + 1}")
-        ax.set_ylabel(f"joint {k + 1} [rad]", fontsize=8)
-        ax.legend(fontsize=7, loc="upper right")
+        ax.set_ylabel(_label(joints[k], "q"), fontsize=8)
+        legend_outside(ax, fontsize=7)
         ax.grid(alpha=0.3)
     ax = axes[n]
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
@@ -315,7 +323,7 @@ def adaptive_estimates(sc, traj, g, path, seed=0):
         ax.axhline(a_true[0, j], color=c, ls="--", lw=0.7)
     ax.set_ylabel("estimates â\n(dashed: true a)", fontsize=8)
     ax.set_xlabel("t [s]")
-    ax.legend(fontsize=6, ncol=n_a, loc="lower right")
+    legend_outside(ax, fontsize=6, ncol=1 if group.p * n_a <= 8 else 2)
     ax.grid(alpha=0.3)
     fig.suptitle(f"{_scenario_name(sc)}: adaptive synchronization (seed {seed})", fontsize=10)
     return save(fig, path, dpi=110)
@@ -326,7 +334,7 @@ def group_errors(sc, traj, path):
     plt = pyplot()
     t = np.asarray(traj.t)
     ok = np.asarray(traj.diverged_at) < 0
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    fig, axes = plt.subplots(1, 2, figsize=(11.5, 3.6))
     sel = ok if ok.any() else np.ones_like(ok)
     has_states = len(traj.q) == len(sc.network.groups)
     switches = [x for x in switch_times(sc) if x < float(t[-1])]
@@ -340,7 +348,7 @@ def group_errors(sc, traj, path):
         ax.set_title(f"{title} of each group (median over seeds)", fontsize=9)
         ax.set_xlabel("t [s]")
         ax.grid(alpha=0.3, which="both")
-        ax.legend(fontsize=7)
+    legend_outside(axes[1], fontsize=7)  # the same groups in both panels: one legend, beside them
     fig.suptitle(f"{_scenario_name(sc)}: errors below the {jnp.dtype(sc.dtype).name} resolution ε‖q‖ are not drawn",
                  fontsize=9)
     return save(fig, path, dpi=110)
@@ -366,6 +374,6 @@ def extra_figures(scenario, traj, outdir):
         if has_states and f"a_hat_{g}" in extras:
             suffix = "" if len(groups) == 1 else f"_{g}"
             paths.append(adaptive_estimates(scenario, traj, g, out / f"adaptive_estimates{suffix}.png", seed))
-    if "sync_error_groups" in extras:
+    if "sync_error_groups" in extras and len(groups) > 1:  # one group: errors.png already shows its errors
         paths.append(group_errors(scenario, traj, out / "group_errors.png"))
     return paths

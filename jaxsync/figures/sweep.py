@@ -115,10 +115,11 @@ def sweep_heatmap(plan, table):
                 cs.set(path_effects=outline)
             handles.append(Line2D([], [], color=color, ls="--", lw=2, path_effects=outline,
                                   label=label + ("" if crosses else " (not in grid)")))
-        ax.legend(handles=handles, loc="upper left", fontsize=8, framealpha=0.85, facecolor="0.92")
         ax.set_xlabel(axis_label(xk))
         ax.set_ylabel(axis_label(yk))
         ax.set_title(title + ("" if not others else f"\npooled over {', '.join(axis_label(k) for k in others)}"), fontsize=10)
+    # The boundary curves are the same in every panel: one legend below the panels, not over the cells.
+    fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), fontsize=8, facecolor="0.92")
     fig.suptitle(f"sweep {literal(plan.spec.name)}: {literal(plan.spec.scenario)}, {S} seeds per point "
                  "(grey: no exponential decay fitted, or every seed diverged)", fontsize=10)
     return save(fig, None, dpi=110, tight=False)

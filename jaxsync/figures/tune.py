@@ -3,16 +3,40 @@ from __future__ import annotations
 
 import numpy as np
 
-from jaxsync.figures._plot import pyplot, save
+from jaxsync.figures._plot import legend_outside, pyplot, save
+
+
+def _joint_text(ks):
+    """'joint 2', 'joints 1–3' or 'joints 1, 3' for 0-based joint indices ks."""
+    ks = [k + 1 for k in ks]
+    if len(ks) == 1:
+        return f"joint {ks[0]}"
+    if ks == list(range(ks[0], ks[-1] + 1)):
+        return f"joints {ks[0]}–{ks[-1]}"
+    return "joints " + ", ".join(map(str, ks))
+
+
+def coinciding(*curves):
+    """Joint indices grouped where every curve (each (T, n)) agrees to rounding: [[0, 1, 2], [3]], …"""
+    groups = []
+    for k in range(curves[0].shape[1]):
+        for grp in groups:
+            if all(np.allclose(c[:, k], c[:, grp[0]], rtol=1e-6, atol=1e-9, equal_nan=True) for c in curves):
+                grp.append(k)
+                break
+        else:
+            groups.append([k])
+    return groups
 
 
 def tune_history(hist, path, objective):
     """PNG: left, the reported quantity over iterations (spectral: the plain min D2 / max D1 of each
-    group, the number the command prints; rollout: the Monte-Carlo cost); right, min D2 and D1 per joint."""
+    group, the number the command prints; rollout: the Monte-Carlo cost); right, min D2 and D1 per joint
+    (joints whose curves coincide drawn once, labelled together); legends beside the panels."""
     plt = pyplot()
     it = [h["step"] for h in hist]
     n_groups = len(hist[0]["groups"])
-    fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
+    fig, ax = plt.subplots(1, 2, figsize=(15, 4.2))
     if objective == "spectral":
         for g in range(n_groups):
             ratio = [h["groups"][g]["ratio"] for h in hist]
@@ -30,17 +54,18 @@ def tune_history(hist, path, objective):
         ax[0].set_title("rollout design")
     ax[0].set_xlabel("optimizer step")
     ax[0].grid(alpha=0.3, which="both")
-    ax[0].legend(fontsize=8)
+    legend_outside(ax[0], fontsize=7)
     for g in range(n_groups):
         D1 = np.array([np.max(np.asarray(h["groups"][g]["D1"]), axis=0) for h in hist])  # (T, n): max over the schedule
         D2 = np.array([np.min(np.asarray(h["groups"][g]["D2"]), axis=(0, 2)) for h in hist])  # (T, n): min over schedule, modes
-        for k in range(D1.shape[1]):
-            where = f"joint {k + 1}" if n_groups == 1 else f"group {g} joint {k + 1}"
+        for ks in coinciding(D1, D2):  # joints whose spectra coincide: one curve, one legend entry
+            where = _joint_text(ks) if n_groups == 1 else f"group {g} {_joint_text(ks)}"
+            k = ks[0]
             line, = ax[1].plot(it, D2[:, k], lw=1.4, label=f"min D2, {where}")
             ax[1].plot(it, D1[:, k], "--", lw=1.2, color=line.get_color(), label=f"D1, {where}")
     ax[1].set_xlabel("optimizer step")
     ax[1].set_ylabel("eigenvalue of the modified Laplacian")
     ax[1].set_title("spectra: min D2 (solid, sync), D1 (dashed, tracking)")
     ax[1].grid(alpha=0.3)
-    ax[1].legend(fontsize=7, ncol=2 if D1.shape[1] > 2 else 1)
+    legend_outside(ax[1], fontsize=7)
     return save(fig, path, dpi=100)

@@ -36,6 +36,8 @@ class CartDoublePendulum(JointMajorRobot):
     grav: jnp.ndarray
 
     dof = 3
+    joint_names = ("x", "θ1", "θ2")  # cart position, pendulum angles
+    joint_units = ("m", "rad", "rad")
 
     @classmethod
     def create(cls, dtype=jnp.float32, **overrides):

@@ -380,6 +380,18 @@ def check_mjmodel(m, key="robot.file", drop_damping=False, mass_matrix=True):
         check_mass_matrix(m, key)
 
 
+def joint_data(m):
+    """{"joint_names": (...), "joint_units": (...)} per degree of freedom of MjModel ``m``: the joint's
+    name in the file (q1, q2, … where it has none) and "rad" for a hinge, "m" for a slide ("" else)."""
+    units = {int(mujoco.mjtJoint.mjJNT_HINGE): "rad", int(mujoco.mjtJoint.mjJNT_SLIDE): "m"}
+    names, kinds = [], []
+    for i in range(m.nv):
+        j = int(m.dof_jntid[i])
+        names.append(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) or f"q{i + 1}")
+        kinds.append(units.get(int(m.jnt_type[j]), ""))
+    return {"joint_names": tuple(names), "joint_units": tuple(kinds)}
+
+
 class FromFile:
     """``from_file`` of an MJCF backend (a class with ``from_mjmodel(m, dtype, key, **kwargs)``)."""
 

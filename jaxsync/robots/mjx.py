@@ -45,7 +45,7 @@ from jaxsync.errors import JaxsyncError
 from jaxsync.robots import tree
 from jaxsync.robots.base import AbstractRobot
 from jaxsync.robots.mjcf import (  # noqa: F401 - the MJCF helpers, also imported from here
-    _DSBL, FromFile, asset_names, asset_path, check_mjmodel, check_numbers, file_label, load_mjmodel)
+    _DSBL, FromFile, asset_names, asset_path, check_mjmodel, check_numbers, file_label, joint_data, load_mjmodel)
 
 
 
@@ -129,6 +129,8 @@ class MJXRobot(FromFile, AbstractRobot):
     shared: _Shared = static_field()
     dof: int = static_field(default=1)
     name: str = static_field(default="mjcf")
+    joint_names: tuple = static_field(default=())  # per dof, from the file (mjcf.joint_data)
+    joint_units: tuple = static_field(default=())
 
     # sim.accelerations advances groups of this class through their own (MJX) dynamics,
     # law_accel, not through the closed-loop shortcut that uses mass()/coriolis() only.
@@ -155,7 +157,8 @@ class MJXRobot(FromFile, AbstractRobot):
         except NotImplementedError as err:
             raise JaxsyncError(f"{key}: MJX cannot simulate this model ({err})") from None
         mx = _cast(mx, dtype)
-        return cls(**{k: getattr(mx, k) for k in _PER_ROBOT}, shared=_Shared(mx), dof=int(m.nv), name=name)
+        return cls(**{k: getattr(mx, k) for k in _PER_ROBOT}, shared=_Shared(mx), dof=int(m.nv), name=name,
+                   **joint_data(m))
 
     @property
     def model(self):

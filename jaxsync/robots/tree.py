@@ -59,7 +59,7 @@ from jaxsync._math import sincos
 from jaxsync._tree import pytree_dataclass, replace, static_field
 from jaxsync.errors import JaxsyncError
 from jaxsync.robots.base import JointMajorRobot
-from jaxsync.robots.mjcf import FromFile, check_mjmodel, check_numbers
+from jaxsync.robots.mjcf import FromFile, check_mjmodel, check_numbers, joint_data
 
 MAX_DOF = 8  # the entry-wise solve (jaxsync._linalg.spd_solve_entries) unrolls at most this many joints
 
@@ -385,6 +385,8 @@ class TreeRobot(FromFile, JointMajorRobot):
     pattern: tuple = static_field(default=())
     dof: int = static_field(default=1)
     name: str = static_field(default="mjcf")
+    joint_names: tuple = static_field(default=())  # per dof, from the file (mjcf.joint_data)
+    joint_units: tuple = static_field(default=())
 
     # RK4's four stages as one lax.scan (robots/_batched.scan_stages): the tree's evaluation then
     # appears once in the program; measured to compile 2-5x faster at the same run time.
@@ -411,7 +413,8 @@ class TreeRobot(FromFile, JointMajorRobot):
         scan = _scan_chain(static["parent"]) if scan is None else bool(scan)
         if scan and tuple(static["parent"]) != tuple(range(-1, int(m.nv) - 1)):
             raise ValueError("scan=True needs a serial chain (every link's parent the link before)")
-        return cls(**{k: jnp.asarray(v, dtype) for k, v in arrays.items()}, **static, scan=scan, dof=int(m.nv), name=name)
+        return cls(**{k: jnp.asarray(v, dtype) for k, v in arrays.items()}, **static, scan=scan, dof=int(m.nv), name=name,
+                   **joint_data(m))
 
     @property
     def dtype(self):

@@ -34,6 +34,8 @@ class TwoLinkArm(JointMajorRobot):
     lce: jnp.ndarray
 
     dof = 2
+    joint_names = ("q1", "q2")  # shoulder and elbow angles
+    joint_units = ("rad", "rad")
 
     @classmethod
     def create(cls, dtype=jnp.float32, **overrides):

@@ -159,12 +159,18 @@ def check_memory(d, seeds, log_states=True, what="run"):
         key, p = max(counts, key=lambda kv: kv[1])
         raise JaxsyncError(f"scenario key '{key}' = {p}: the {p}×{p} coupling matrices and their spectra need about "
                            f"{human(parts['coupling'])}, {tail}; use fewer robots")
-    robots = sum(int(spec.get("robot", {}).get("count", 1)) for spec, _ in _groups(d))
     logs = steps // log_every + 1
+    # The shown factors multiply to each part, and the parts add up to the total (as estimate computes them).
+    n_ref = len(d.get("reference", {}).get("q", [None]))
+    pn = sum(int(spec.get("robot", {}).get("count", 1)) * _dof(spec, n_ref) for spec, _ in _groups(d))
+    per_log = (2 * pn if log_states else 0) + 2
+    what_logged = f"q, q̇ of {pn} robot joints and 2 error norms" if log_states else "2 error norms"
     subject = f"scenario key 'sim.seeds' = {seeds}" if what == "run" else f"'{what}' = {seeds}"
     lower = "sim.seeds" if what == "run" else what
-    raise JaxsyncError(f"{subject}: the {what} needs about {human(total)} ({seeds} rollouts × {robots} robots × "
-                       f"{logs} log points (sim.duration / (sim.dt · sim.log_every)) × {itemsize} bytes, in states and logs), "
+    raise JaxsyncError(f"{subject}: the {what} needs about {human(total)} = logs {human(parts['logs'])} ({LOG_COPIES} copies × "
+                       f"{seeds} rollouts × {logs} log points (sim.duration / (sim.dt · sim.log_every)) × {per_log} values "
+                       f"({what_logged}) × {itemsize} B) + states {human(parts['state'])} ({STATE_COPIES} copies × {seeds} "
+                       f"rollouts × {pn} robot joints × {itemsize} B) + coupling {human(parts['coupling'])}, "
                        f"{tail}; lower {lower}, raise sim.log_every or shorten sim.duration")
 
 
