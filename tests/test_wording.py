@@ -185,3 +185,36 @@ def test_bench_records_the_mjx_distribution_version():
 
     info = suite.section_env(None)
     assert info["mujoco.mjx"] != "?" and info["mujoco.mjx"] == md.version("mujoco-mjx"), info["mujoco.mjx"]
+
+
+def test_heatmap_colour_limits_follow_what_each_panel_shows(tmp_path, monkeypatch):
+    """A fraction keeps 0–1; a rate panel takes its own values' range; an empty one gets no invented −0.1…0.1 scale."""
+    import matplotlib.collections as mc
+
+    from benchmarks import workloads as W
+    from jaxsync import sweep as sw
+    from jaxsync.figures import sweep as fsw
+
+    limits = []
+    real = fsw.save
+
+    def save(fig, path, dpi=120, tight=True):
+        for ax in fig.axes[:3]:
+            meshes = [c for c in ax.collections if isinstance(c, mc.QuadMesh)]
+            limits.append((ax.get_title().split("\n")[0], meshes[0].get_clim(), np.asarray(meshes[0].get_array())))
+        return real(fig, path, dpi=dpi, tight=tight)
+
+    monkeypatch.setattr(fsw, "save", save)
+    f = W.write_pm_sweep(tmp_path, '"gains.k1" = [4.0, 6.0]\n"gains.k2" = [0.5, 1.0]\n', 2, 4, 0.5, "")
+    sw.run(f, tmp_path / "out", processes=1, figures=True)
+    assert limits
+    for title, (lo, hi), values in limits:
+        assert (lo, hi) != (-0.1, 0.1), title
+        if title == "diverged fraction":
+            assert (lo, hi) == (0.0, 1.0)
+        elif np.isfinite(np.ma.filled(values.astype(float), np.nan)).any():
+            v = np.ma.compressed(np.ma.masked_invalid(values))
+            assert lo <= v.min() and v.max() <= hi
+    assert fsw._limits("median fitted sync rate [1/s]", np.full((2, 2), np.nan)) == {"vmin": 0.0, "vmax": 1.0}
+    flat = fsw._limits("median fitted sync rate [1/s]", np.full((2, 2), 1.3))
+    assert flat["vmin"] < 1.3 < flat["vmax"]

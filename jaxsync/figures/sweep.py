@@ -10,6 +10,21 @@ from jaxsync.errors import JaxsyncError
 from jaxsync.figures._plot import literal, pyplot, save
 
 
+def _limits(title, F):
+    """Colour limits by what a panel shows: a fraction 0–1 (even when nothing diverged); a rate from its own
+    finite values (a single value: a band around it), never matplotlib's −0.1…0.1 default of an empty or flat panel."""
+    if title == "diverged fraction":
+        return dict(vmin=0.0, vmax=1.0)
+    v = F[np.isfinite(F)]
+    if not v.size:
+        return dict(vmin=0.0, vmax=1.0)
+    lo, hi = float(v.min()), float(v.max())
+    if hi - lo <= 1e-12 * max(1.0, abs(hi)):
+        pad = 0.05 * max(abs(hi), 1e-3)
+        return dict(vmin=lo - pad, vmax=hi + pad)
+    return dict(vmin=lo, vmax=hi)
+
+
 def _edges(v):
     """Cell edges around sorted centres v (midpoints; geometric for positive log-spaced axes)."""
     v = np.asarray(v, np.float64)
@@ -102,9 +117,11 @@ def sweep_heatmap(plan, table):
     for ax, (title, F, cmap) in zip(axes, panels):
         Fs = F[np.ix_(order_y, order_x)]
         cm = matplotlib.colormaps[cmap].with_extremes(bad="0.8")
-        lim = dict(vmin=0.0, vmax=1.0) if title == "diverged fraction" else {}  # a fraction: 0–1 even when nothing diverged
-        mesh = ax.pcolormesh(ex, ey, np.ma.masked_invalid(Fs), cmap=cm, shading="flat", **lim)
-        fig.colorbar(mesh, ax=ax)
+        mesh = ax.pcolormesh(ex, ey, np.ma.masked_invalid(Fs), cmap=cm, shading="flat", **_limits(title, Fs))
+        bar = fig.colorbar(mesh, ax=ax)
+        if not np.isfinite(Fs).any():  # an empty panel: a colour bar of no values would invent a scale
+            bar.remove()
+            ax.text(0.5, 0.5, "no grid point has a value", transform=ax.transAxes, ha="center", va="center", fontsize=9)
         handles = []
         split = "" if np.all(plan.split_exact) else ", a projection where the graph is not regular"
         for Z, color, label in ((D1, "red", f"D1 = 0 (tracking{split})"), (D2, "white", f"D2 = 0 (sync{split})")):
