@@ -247,3 +247,28 @@ def test_the_finished_check_uses_the_plans_hash(tiny_sweep):
         plan = jaxsync_sweep.plan(spec)
         light = sweep_verb._Finished(spec)
         assert (light.hash, light.seeds, light.n_points, light.n_rows) == (plan.hash, plan.seeds, plan.n_points, plan.n_rows)
+
+
+def test_an_interrupt_swallowed_by_a_gc_callback_ends_the_command_without_a_traceback(tmp_path):
+    """Ctrl-C landing inside a garbage-collector callback (JAX registers one) is 'ignored' by Python, which prints
+    "Exception ignored … Traceback"; the command's unraisable hook ends the process at once instead (exit 130)."""
+    script = tmp_path / "gc_interrupt.py"
+    script.write_text(
+        "import gc, os, signal, time\n"
+        "from jaxsync.cli._signals import Interrupts\n"
+        "def cb(phase, info):\n"
+        "    if phase == 'start':\n"
+        "        os.kill(os.getpid(), signal.SIGINT)\n"
+        "        time.sleep(0.01)\n"
+        "with Interrupts():\n"
+        "    gc.callbacks.append(cb)\n"
+        "    gc.collect()\n"
+        "    gc.callbacks.remove(cb)\n"
+        "    time.sleep(30)\n"
+        "print('not reached')\n")
+    t0 = time.perf_counter()
+    p = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 130, p.stderr
+    assert "Traceback" not in p.stderr and "Exception ignored" not in p.stderr, p.stderr
+    assert p.stderr.strip().splitlines()[-1] == "jaxsync: interrupted"
+    assert time.perf_counter() - t0 < 4.5  # not the watchdog's 5 s grace: ended from the hook

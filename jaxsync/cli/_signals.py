@@ -5,7 +5,9 @@ the end of a commit (``_io.critical``: the renames of an output set) — so the 
 through the writers' clean-ups (staged files and locks removed, a folder it created removed
 again) and exits with 128 + the signal (130 for Ctrl-C).  The main thread only sees the signal
 between Python bytecodes: inside a long compile or XLA call it may not for a while, and an
-interrupt raised inside a garbage-collector callback is swallowed by Python.  A watchdog thread
+interrupt raised inside a garbage-collector callback is swallowed by Python (which would print it
+as "Exception ignored … Traceback"): the command's ``sys.unraisablehook`` ends the process then, as
+below, instead of printing it.  A watchdog thread
 woken by the signal (``signal.set_wakeup_fd``) therefore ends the process itself when the main
 thread has not finished GRACE_S seconds later, or at a second signal: it waits for a commit in
 progress, removes the staged files (``_io.cleanup``) and calls ``os._exit`` — as safe as a
@@ -70,12 +72,19 @@ class Interrupts:
         self._old_fd = None
         self._pipe = None
         self._thread = None
+        self._old_hook = None
 
     def _handler(self, signum, frame):
         self.signum = signum
         io = _io()
         if io is None or io.interrupt_now():
             raise KeyboardInterrupt
+
+    def _unraisable(self, info):
+        """Our KeyboardInterrupt raised where Python cannot propagate it (a gc callback): end the process now."""
+        if issubclass(info.exc_type, KeyboardInterrupt) and self.signum is not None:
+            hard_exit(self.signum)
+        self._old_hook(info)
 
     def _watch(self):
         r = self._pipe[0]
@@ -108,6 +117,8 @@ class Interrupts:
         for sig in SIGNALS:
             self._old[sig] = signal.signal(sig, self._handler)
         self._old_fd = signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+        self._old_hook = sys.unraisablehook
+        sys.unraisablehook = self._unraisable
         self._thread = threading.Thread(target=self._watch, name="jaxsync-interrupts", daemon=True)
         self._thread.start()
         return self
@@ -117,6 +128,7 @@ class Interrupts:
         if self._pipe is None:
             return False
         signal.set_wakeup_fd(self._old_fd if self._old_fd is not None else -1)
+        sys.unraisablehook = self._old_hook
         for sig, old in self._old.items():
             signal.signal(sig, old if old is not None else signal.SIG_DFL)
         try:
