@@ -269,3 +269,21 @@ def test_the_checks_catch_what_the_old_readme_lacked(tmp_path):
                     "```\n[in a block](skipped.md)\n```\n[web](https://example.org)\n")
     assert broken_links(page, page.read_text()) == ["docs/nothing.md", "page.md#nowhere"]
     assert too_long("line\n" * 582) == 582 and too_long("line\n" * MAX_README_LINES) is None  # the old README: 582 lines
+
+
+def test_the_layout_table_names_every_module_and_only_existing_ones():
+    """docs/layout.md's table is checked against the tree: every module of jaxsync/ is named there (as its path, its
+    file name or its name in a folder's row), and every `jaxsync/...` path it names exists."""
+    import re
+
+    table = (ROOT / "docs" / "layout.md").read_text().split("## Design choices")[0]
+    missing = []
+    for f in sorted((ROOT / "jaxsync").rglob("*.py")):
+        if f.name in ("__init__.py", "__main__.py"):
+            continue
+        rel = f.relative_to(ROOT / "jaxsync")
+        if not any(x in table for x in (f"`jaxsync/{rel.as_posix()}`", f"`{f.name}`", f"`{f.stem}`")):
+            missing.append(rel.as_posix())
+    assert not missing, f"modules not in docs/layout.md: {missing}"
+    for path in re.findall(r"`(jaxsync/[^`]*)`", table):
+        assert (ROOT / path.rstrip("/")).exists(), path
