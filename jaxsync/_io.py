@@ -450,8 +450,12 @@ class Output:
         """Without a lock (a folder several writers share): the staging folders of processes of this host that are gone."""
         for p in self.path.glob(f"{STAGING_PREFIX}{HOST}-*"):
             pid = p.name[len(STAGING_PREFIX) + len(HOST) + 1:].split("-")[0]
-            if pid.isascii() and pid.isdigit() and int(pid) != os.getpid() and not _alive(int(pid)):
-                shutil.rmtree(p, ignore_errors=True) if p.is_dir() and not p.is_symlink() else _unlink(p)
+            if not (pid.isascii() and pid.isdigit()) or int(pid) == os.getpid() or _alive(int(pid)):
+                continue
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p, ignore_errors=True)
+            else:
+                _unlink(p)
 
     def _remove_created(self):
         for d in reversed(sorted(self._created, key=lambda x: len(x.parts))):

@@ -174,13 +174,19 @@ def fresh_warnings(monkeypatch):
     monkeypatch.setattr(pc, "_warned", set(), raising=False)
 
 
-def _planted(tmp_path):
-    """A cache in tmp_path/programs holding one stored program whose entry is replaced by _plant's pickle."""
+def _stored(tmp_path):
+    """A cache in tmp_path/programs holding one stored program: (folder, marker path, its args, its entry)."""
     d, marker = tmp_path / "programs", tmp_path / "marker"
     pc.configure(d)
     _, args = _args()
     pc.program(sim.rollout_fn, args)
     (entry,) = _entries(d)
+    return d, marker, args, entry
+
+
+def _planted(tmp_path):
+    """``_stored``, its entry replaced by _plant's pickle."""
+    d, marker, args, entry = _stored(tmp_path)
     _plant(entry, marker)
     return d, marker, args, entry
 
@@ -209,11 +215,7 @@ def test_an_entry_others_can_write_is_not_unpickled(tmp_path, capfd, fresh_warni
 
 
 def test_an_entry_in_a_directory_others_can_write_is_refused(tmp_path, capfd, fresh_warnings):
-    d, marker = tmp_path / "programs", tmp_path / "marker"
-    pc.configure(d)
-    _, args = _args()
-    pc.program(sim.rollout_fn, args)
-    (entry,) = _entries(d)
+    d, marker, args, entry = _stored(tmp_path)
     planted = _plant(entry, marker)
     entry.chmod(0o600)  # the entry itself looks fine: the directory lets others replace it
     d.chmod(0o777)
@@ -231,11 +233,7 @@ def test_an_entry_in_a_directory_others_can_write_is_refused(tmp_path, capfd, fr
 
 
 def test_a_symlinked_entry_is_refused(tmp_path, capfd, fresh_warnings):
-    d, marker = tmp_path / "programs", tmp_path / "marker"
-    pc.configure(d)
-    _, args = _args()
-    pc.program(sim.rollout_fn, args)
-    (entry,) = _entries(d)
+    d, marker, args, entry = _stored(tmp_path)
     target = tmp_path / "elsewhere.jaxprog"  # private and the user's own: only the link is wrong
     planted = _plant(target, marker)
     target.chmod(0o600)

@@ -53,13 +53,16 @@ def test_a_bad_work_limit_is_one_line(tmp_path, tiny, capsys, monkeypatch):
     refused(capsys, ["run", str(tiny), "--out", str(tmp_path / "o")], "JAXSYNC_WORK_LIMIT", "soon")
 
 
-def test_the_spectra_estimate_is_not_below_the_measured_time():
-    """The rate is a conservative one: analyze of a 400-robot ring (2 joints) takes less than estimated."""
+def test_the_spectra_take_no_longer_than_twenty_times_their_estimate():
+    """analyze of a 400-robot ring (2 joints) against its estimate (0.26 s; measured 0.14 s on the idle 2-core CI
+    machine): fails on an O(p⁴) step in the spectra (the three-operand einsum took 35 s here) or a rate far too
+    optimistic.  No lower bound: a faster machine is not a defect."""
     W = np.asarray(ring_matrix(400), np.float64).reshape(400, 400)
     t0 = time.perf_counter()
     analyze(W, np.full(2, 5.0), np.ones(2))
     took = time.perf_counter() - t0
-    assert budget.spectra_seconds(400, 2) > 0 and took < 20 * budget.spectra_seconds(400, 2)  # loaded CI machines: a wide margin
+    est = budget.spectra_seconds(400, 2)
+    assert took < 20 * est, (took, est)
 
 
 # ----------------------------------------------------------------------------- coupling and divergence warnings (issue 26, item 5)

@@ -239,8 +239,8 @@ def _tune(sub):
                    help="spectral (maximize min D2 / max D1) or rollout (minimize the Monte-Carlo cost)")
     _set(p, "a dotted scenario key first")
     p.add_argument("--out", required=True, help="output directory: tuned.toml, history.json, tune.png")
-    p.add_argument("--steps", type=int, default=None, help="optimizer steps (default 300 spectral, 60 rollout)")
-    p.add_argument("--lr", type=float, default=None, help="Adam learning rate on the logits (default 0.3 spectral, decaying geometrically to 1 %% of it over the steps; 0.1 rollout)")
+    p.add_argument("--steps", type=int, default=None, help="optimizer steps (default: spectral 300, 1000 with --tune-edges; rollout 60)")
+    p.add_argument("--lr", type=float, default=None, help="Adam learning rate (default 0.3 spectral, on the box's projected coordinates, decaying geometrically to 1 %% of it over the steps; 0.1 rollout, on the logits)")
     p.add_argument("--d1-min", type=float, default=1.0, help="required minimum tracking gain D1 = K1 − c K2 (default 1)")
     p.add_argument("--k-max", default="10", help="upper bound on K1 and K2: a number or a JSON list per joint (default 10)")
     p.add_argument("--lam-max", default="10", help="upper bound on Λ (rollout design): a number or a JSON list per joint (default 10)")
@@ -287,7 +287,7 @@ def _sweep(sub):
               "Run a sweep file: a grid over scenario keys × Monte-Carlo seeds. Results go to DIR in chunks written "
               "atomically; rerunning the same command resumes. Workers claim chunks from DIR, so several hosts sharing "
               "DIR on a network file system run one sweep together.", check=_check_sweep)
-    p.add_argument("sweep_file", help="a sweep TOML file or a shipped sweep's name (jaxsync list sweeps); the keys: README: 'Sweep files'")
+    p.add_argument("sweep_file", help="a sweep TOML file or a shipped sweep's name (jaxsync list sweeps); the keys: docs/sweeps.md")
     p.add_argument("--out", required=True, help="output folder (chunks, results.npz/.csv, summary, heat maps)")
     p.add_argument("--processes", default="auto",
                    help="worker processes of this command: 'auto' (default) = one per CPU core, or one per accelerator; "

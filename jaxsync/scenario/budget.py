@@ -199,9 +199,10 @@ def work_limit():
     return 900.0, f"{_WORK_ENV}=SECONDS raises it"
 
 
-def spectra_seconds(p, joints, graphs=1, repeats=1):
-    """Seconds of ``repeats`` spectral analyses of ``graphs`` p×p couplings of ``joints`` joints each."""
-    return repeats * graphs * joints * float(p) ** 3 / SPECTRA_RATE
+def spectra_seconds(p, joints, graphs=1, repeats=1, eigenproblems=3):
+    """Seconds of ``repeats`` spectral analyses of ``graphs`` p×p couplings of ``joints`` joints each
+    (SPECTRA_RATE is graphs.analyze's: 3 symmetric eigenproblems; the D1/D2 split alone has 1)."""
+    return repeats * graphs * joints * float(p) ** 3 / SPECTRA_RATE * eigenproblems / 3
 
 
 def check_seconds(seconds, what, key, knob):
@@ -218,14 +219,14 @@ def check_seconds(seconds, what, key, knob):
 def estimate_work(d, n_ref=None):
     """{stage: seconds} of a validated scenario dict's stages before the rollout (see the module docstring)."""
     n_ref = n_ref if n_ref is not None else len(d.get("reference", {}).get("q", [None]))
-    spectra, biggest = 0.0, (0, "robot.count")
+    spectra, biggest, dof = 0.0, (0, "robot.count"), 1
     for spec, pre in _groups(d):
         p = int(spec.get("robot", {}).get("count", 1))
         sched = spec.get("graph", {}).get("schedule")
         S = len(sched) if isinstance(sched, list) else 1
         spectra += spectra_seconds(p, _dof(spec, n_ref), S)
-        biggest = max(biggest, (p, f"{pre}robot.count"))
-    return {"spectra": spectra, "compile": COMPILE_PER_GROUP * len(_groups(d)), "biggest": biggest}
+        biggest, dof = max(biggest, (p, f"{pre}robot.count")), max(dof, _dof(spec, n_ref))
+    return {"spectra": spectra, "compile": COMPILE_PER_GROUP * len(_groups(d)), "biggest": biggest, "dof": dof}
 
 
 def check_work(d):

@@ -330,9 +330,8 @@ def base_scenario(spec):
               if isinstance(json.loads(v), int) and not isinstance(json.loads(v), bool)]
     w = budget.estimate_work(base)
     p, key = max([(w["biggest"][0], "")] + counts)
-    dof = max((budget._dof(g, len(base.get("reference", {}).get("q", [None]))) for g, _ in budget._groups(base)), default=1)
     points = rows // seeds
-    budget.check_seconds(budget.spectra_seconds(p, dof, repeats=points) / 3, f"the plan's spectra of {points} grid points of {p} robots",
+    budget.check_seconds(budget.spectra_seconds(p, w["dof"], repeats=points, eigenproblems=1), f"the plan's spectra of {points} grid points of {p} robots",
                          f"{where}: axis '{key}' = {p}" if key else f"{where}: {points} grid points",
                          "use fewer robots" if key else "use fewer grid points")
     return base
