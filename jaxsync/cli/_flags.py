@@ -287,7 +287,7 @@ def _sweep(sub):
               "Run a sweep file: a grid over scenario keys × Monte-Carlo seeds. Results go to DIR in chunks written "
               "atomically; rerunning the same command resumes. Workers claim chunks from DIR, so several hosts sharing "
               "DIR on a network file system run one sweep together.", check=_check_sweep)
-    p.add_argument("sweep_file", help="a sweep TOML file or a shipped sweep's name (jaxsync list sweeps); the keys: docs/sweeps.md")
+    p.add_argument("sweep_file", help="a sweep TOML file or a shipped sweep's name (jaxsync list sweeps); the keys: README: 'Sweep files'")
     p.add_argument("--out", required=True, help="output folder (chunks, results.npz/.csv, summary, heat maps)")
     p.add_argument("--processes", default="auto",
                    help="worker processes of this command: 'auto' (default) = one per CPU core, or one per accelerator; "
