@@ -1,7 +1,9 @@
 """jaxsync's benchmark suite: speed against the alternatives, against the machine, and scaling.
 
-    PYTHONPATH=. python -m benchmarks [--quick] [--out benchmarks/results] [--only SECTION,...]
-    jaxsync bench [--quick] ...                      (the same, from a source checkout)
+    .venv/bin/python -m benchmarks [--quick] [--out benchmarks/results] [--only SECTION,...]
+
+from the repository's folder (elsewhere: PYTHONPATH=REPO python -m benchmarks).  The suite is part
+of a source checkout, not of the installed package: it is not a ``jaxsync`` verb.
 
 Writes ``bench-<device>-<mode>.json`` (every figure), ``.md`` (the tables) and ``.png``
 (throughput against batch size) under ``--out``.  Every jaxsync figure: compile time (lower +
@@ -14,6 +16,7 @@ memory, gradient, helpers.  See benchmarks/README.md for what each measures and 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import math
 import os
@@ -28,6 +31,8 @@ import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 SECTIONS = ("env", "throughput", "processes", "baselines", "mjx", "limit", "scaling", "memory", "gradient", "helpers")
+# The sections that compare against other engines, and what they import (the "bench" extra).
+NEEDS = {"baselines": ("scipy", "mujoco"), "mjx": ("mujoco", "mujoco.mjx")}
 TARGETS = {
     "closed_form_2proc_rsps": 1e8,  # p = 4 two-link ring, B = 16384, float32, both cores
     "ratio_vs_numpy": 1000.0,
@@ -771,11 +776,32 @@ def configure(a):
     return a
 
 
+def _missing(module):
+    try:
+        return importlib.util.find_spec(module) is None
+    except (ImportError, ValueError):  # a parent package is missing
+        return True
+
+
+def missing_extras(sections):
+    """One line refusing the sections whose optional dependencies are not installed, or None."""
+    missing = sorted({m for sec in sections for m in NEEDS.get(sec, ()) if _missing(m)})
+    if not missing:
+        return None
+    which = sorted(sec for sec in sections if set(NEEDS.get(sec, ())) & set(missing))
+    return (f"sections {', '.join(which)} need {', '.join(missing)}, not installed: pip install -e \".[bench]\" "
+            f"(or leave them out: --skip {','.join(which)})")
+
+
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv and argv[0] == "--worker":
         return run_worker(argv)
     a = configure(parse(argv))
+    refused = missing_extras(a.sections)
+    if refused:  # before anything runs: one line, exit 2
+        print(f"python -m benchmarks: error: {refused}", file=sys.stderr)
+        return 2
     jax = _jax()
     mode = "quick" if a.quick else "full"
     tag = a.tag or ("gpu" if jax.default_backend() == "gpu" else "cpu")

@@ -8,12 +8,19 @@ number of joints, never over robots or time.
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import jax.numpy as jnp
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+    import jax
 
 _UNROLL_MAX = 8
 
 
-def spd_solve(M, b):
+def spd_solve(M: jax.Array, b: jax.Array) -> jax.Array:
     """Solve ``M x = b`` for one symmetric positive-definite ``M`` (n, n), ``b`` (n,)."""
     n = M.shape[-1]
     if n > _UNROLL_MAX:
@@ -21,8 +28,8 @@ def spd_solve(M, b):
     return jnp.stack(spd_solve_entries([[M[i, j] for j in range(n)] for i in range(n)], [b[i] for i in range(n)]))
 
 
-def spd_solve_entries(M, b):
-    """``M x = b`` entry-wise: M a nested list [[M_ij]] and b a list [b_i] of same-shape arrays.
+def spd_solve_entries(M: Sequence[Sequence[jax.Array]], b: Sequence[jax.Array]) -> list[jax.Array]:
+    """``M x = b`` entry-wise: M a nested list [[M_ij]] (n × n) and b a list [b_i] (n) of same-shape arrays.
 
     Every entry may carry any batch shape (one robot's scalars, or a joint-major (p, B) slab);
     returns the list [x_i].  n = 1, 2 in closed form, up to _UNROLL_MAX by unrolled Cholesky.
@@ -37,7 +44,7 @@ def spd_solve_entries(M, b):
         inv_det = 1.0 / (a * d - c * c)
         return [(d * b[0] - c * b[1]) * inv_det, (a * b[1] - c * b[0]) * inv_det]
     # Unrolled Cholesky M = L L^T (lower), then two triangular solves.
-    Lm = [[None] * n for _ in range(n)]
+    Lm: list[list[Any]] = [[None] * n for _ in range(n)]
     for j in range(n):
         acc = M[j][j]
         for k in range(j):
@@ -50,13 +57,13 @@ def spd_solve_entries(M, b):
             for k in range(j):
                 acc = acc - Lm[i][k] * Lm[j][k]
             Lm[i][j] = acc * inv
-    y = [None] * n
+    y: list[Any] = [None] * n
     for i in range(n):
         acc = b[i]
         for k in range(i):
             acc = acc - Lm[i][k] * y[k]
         y[i] = acc / Lm[i][i]
-    x = [None] * n
+    x: list[Any] = [None] * n
     for i in reversed(range(n)):
         acc = y[i]
         for k in range(i + 1, n):

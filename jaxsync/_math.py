@@ -15,24 +15,30 @@ pair is one primitive whose tangent reuses the primal outputs, d(cos x, sin x) =
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import jax
 import jax.numpy as jnp
 
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
 
 @jax.custom_jvp
-def sincos(x):
-    """(cos x, sin x), differentiated without re-evaluating either."""
+def sincos(x: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(cos x, sin x), each shaped like x, differentiated without re-evaluating either."""
     return jnp.cos(x), jnp.sin(x)
 
 
 @sincos.defjvp
-def _sincos_jvp(primals, tangents):
+def _sincos_jvp(primals: tuple[jax.Array], tangents: tuple[jax.Array]
+                ) -> tuple[tuple[jax.Array, jax.Array], tuple[jax.Array, jax.Array]]:
     (x,), (dx,) = primals, tangents
     c, s = sincos(x)
     return (c, s), (-s * dx, c * dx)
 
 
-def stored(values, anchor):
+def stored(values: Sequence[jax.Array], anchor: jax.Array) -> tuple[jax.Array, ...]:
     """``values`` (slabs shaped like ``anchor``, a state slab) each divided by a runtime 1.0:
     computed once and read by every consumer, not recomputed in each (see the module docstring).
 

@@ -1,6 +1,8 @@
 """Errors, fitted exponential rates, and the rates the theory predicts."""
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -9,13 +11,21 @@ from jaxsync import _program_cache
 from jaxsync.graphs import analyze, split_spectrum_float64
 from jaxsync.robots.point_mass import PointMass
 
+if TYPE_CHECKING:
+    from collections.abc import Iterable, Sequence
 
-def fit_floor(dtype):
+    from jax.typing import ArrayLike, DTypeLike
+
+    from jaxsync.sim import Group, Network, Trajectory
+
+
+def fit_floor(dtype: DTypeLike) -> float:
     """fit_rate's default round-off floor, relative to the peak: 1e-5 for float32 errors, 1e-11 otherwise."""
     return 1e-5 if np.dtype(dtype) == np.float32 else 1e-11
 
 
-def fit_rate(t, e, hi=0.3, lo=1e-7, floor=None, min_points=5, tail=0.5):
+def fit_rate(t: ArrayLike, e: ArrayLike, hi: float = 0.3, lo: float = 1e-7, floor: float | None = None, min_points: int = 5,
+             tail: float = 0.5) -> np.ndarray:
     """Exponential rate λ (1/s) of e(t) ≈ c e^{−λ t}, by least squares on log e.
 
     The fit uses the samples after e has fallen below ``hi`` × its peak and before it
@@ -37,11 +47,13 @@ def _first(xp, cond):
     return xp.argmax(cond, axis=-1), xp.any(cond, axis=-1)
 
 
-def fit_rates(t, e, floor, hi=0.3, lo=1e-7, min_points=5, tail=0.5, xp=np):
+def fit_rates(t: Any, e: Any, floor: float, hi: float = 0.3, lo: float = 1e-7, min_points: int = 5, tail: float = 0.5,
+              xp: Any = np) -> Any:
     """``fit_rate``'s fit of every row of e (B, T) at once, without a loop: masked least squares.
 
     ``xp`` is numpy or jax.numpy (the same rules inside a compiled program; float64 needs 64-bit
-    JAX there).  t (T,) and e in the precision to fit in (float64 for fit_rate's figures).
+    JAX there), and t (T,), e and the result (B,) are its arrays, in the precision to fit in
+    (float64 for fit_rate's figures).
     Window per row: from the first sample at or after the peak that is ≤ hi·peak, to the first
     after it ≤ max(lo, floor)·peak (exclusive; or the end), then its part whose log lies in the
     last ``tail`` of the decades spanned if that keeps ``min_points``; the slope of log e on t
@@ -74,7 +86,7 @@ def fit_rates(t, e, floor, hi=0.3, lo=1e-7, min_points=5, tail=0.5, xp=np):
     return xp.where(ok, -slope, xp.nan)
 
 
-def row_quantiles(v, qs):
+def row_quantiles(v: ArrayLike, qs: Iterable[float]) -> dict[float, np.ndarray]:
     """np.quantile (linear) of every row of v (G, S) over its finite entries: {q: (G,)}, NaN where none.
 
     One sort of the matrix (NaN last) and numpy's own interpolation rule (``_lerp``), so each
@@ -98,13 +110,13 @@ def row_quantiles(v, qs):
     return out
 
 
-def group_spectra(group):
+def group_spectra(group: Group) -> list[dict[str, Any]]:
     """graphs.analyze (D1, D2, the paper's conditions) of each graph of a group's schedule: a list of dicts."""
     W = np.asarray(group.graph.W, np.float64)
     return [analyze(W[k], np.asarray(group.gains.k1), np.asarray(group.gains.k2)) for k in range(W.shape[0])]
 
 
-def spectra(network):
+def spectra(network: Network) -> list[dict[str, Any]]:
     """``group_spectra`` of every group, one dict per (group, schedule graph) with ``group``, ``graph``
     (its name) and ``schedule_index`` beside the keys of graphs.analyze."""
     return [{"group": group.name, "graph": group.graph.name, "schedule_index": k, **a}
@@ -116,7 +128,7 @@ def _masses(robots, qf):
     return jax.vmap(lambda r, qs: jax.vmap(r.mass)(qs))(robots, qf)
 
 
-def inertia_bounds(network, traj, max_seeds=16, stride=None):
+def inertia_bounds(network: Network, traj: Trajectory, max_seeds: int = 16, stride: int | None = None) -> tuple[float, float]:
     """(λ_min, λ_max) of M(q) over the states visited by up to ``max_seeds`` seeds (every group)."""
     lo, hi = np.inf, 0.0
     for g, group in enumerate(network.groups):
@@ -137,7 +149,7 @@ def inertia_bounds(network, traj, max_seeds=16, stride=None):
     return float(lo), float(hi)
 
 
-def theory_rates(network, m_bounds=None):
+def theory_rates(network: Network, m_bounds: tuple[float, float] | None = None) -> dict[str, Any]:
     """Rates the theory gives for the tracking and sync errors of q (1/s), as a dict.
 
     s obeys [M]ṡ + [C]s + L s = 0 and q̃̇ + Λ q̃ = s, so with λ_min(M) ≤ M ≤ λ_max(M) the
@@ -227,7 +239,8 @@ def theory_rates(network, m_bounds=None):
 STEADY_FRACTION = 0.2  # the last fifth of a run: where the errors of a disturbed network are read
 
 
-def robust_bounds(network, amplitudes, m_bounds=None):
+def robust_bounds(network: Network, amplitudes: Sequence[ArrayLike | None], m_bounds: tuple[float, float] | None = None
+                  ) -> dict[str, float]:
     """Ultimate bounds of the tracking and sync errors under bounded disturbances (Remark "Robust Synchronization").
 
     With τ = (the law) + d(t), ‖d(t)‖ ≤ δ = ‖a‖ (every robot and joint at its amplitude at once), the
@@ -274,7 +287,7 @@ def robust_bounds(network, amplitudes, m_bounds=None):
             "disturbance_bound": float(np.sqrt(delta2))}
 
 
-def steady_errors(e, fraction=STEADY_FRACTION):
+def steady_errors(e: ArrayLike, fraction: float = STEADY_FRACTION) -> float:
     """The largest error of any seed over the last ``fraction`` of the run (NaN where none is finite)."""
     e = np.asarray(e, np.float64)
     if e.size == 0:

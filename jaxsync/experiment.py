@@ -11,6 +11,7 @@ import dataclasses
 import functools
 import sys
 import time
+from typing import TYPE_CHECKING, Any
 
 import jax
 import jax.numpy as jnp
@@ -21,12 +22,15 @@ from jaxsync import figures as figs
 from jaxsync._console import Progress, format_seconds, warn
 from jaxsync._records import json_safe, versions
 
+if TYPE_CHECKING:
+    from jaxsync.scenario import Scenario
+
 
 @dataclasses.dataclass
 class Result:
     traj: sim.Trajectory  # NumPy leaves, seed axis first
-    summary: dict
-    scenario: object
+    summary: dict[str, Any]
+    scenario: Scenario
 
 
 def _segments(n_chunks, target=20):

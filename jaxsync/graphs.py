@@ -11,12 +11,19 @@ A time-varying topology N_i(t) is a schedule: W of shape (S, p, p) and switch ti
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING, Any
 
 import jax.numpy as jnp
 import numpy as np
 
 from jaxsync._tree import pytree_dataclass, static_field
 from jaxsync.errors import JaxsyncError
+
+if TYPE_CHECKING:
+    from collections.abc import Iterable, Sequence
+
+    import jax
+    from jax.typing import ArrayLike, DTypeLike
 
 
 @pytree_dataclass
@@ -27,28 +34,29 @@ class Graph:
 
     @property
     def p(self) -> int:
+        """The number of robots."""
         return self.W.shape[-1]
 
-    def at(self, t):
-        """W(t), the coupling matrix in force at time t, shape (p, p)."""
+    def at(self, t: ArrayLike) -> jax.Array:
+        """W(t), the coupling matrix in force at time t (a scalar), shape (p, p)."""
         if self.W.shape[0] == 1:
             return self.W[0]
         idx = jnp.clip(jnp.searchsorted(self.t_switch, t, side="right") - 1, 0, self.W.shape[0] - 1)
         return self.W[idx]
 
 
-def _graph(W, name, dtype=np.float64):
+def _graph(W: ArrayLike, name: str, dtype: DTypeLike = np.float64) -> Graph:
     W = np.asarray(W, dtype=np.float64)
     return Graph(W=jnp.asarray(W[None], dtype), t_switch=jnp.zeros((1,), dtype), name=name)
 
 
-def _check_p(p, minimum, kind):
+def _check_p(p: object, minimum: int, kind: str) -> None:
     if not isinstance(p, (int, np.integer)) or p < minimum:
         raise JaxsyncError(f"a {kind} needs an integer number of robots p >= {minimum}; got p = {p!r}")
 
 
-def ring_matrix(p):
-    """Two-way ring: each robot hears both neighbours with weight 2/m = 1 (p = 2: one edge, weight 1)."""
+def ring_matrix(p: int) -> np.ndarray:
+    """Two-way ring: each robot hears both neighbours with weight 2/m = 1 (p = 2: one edge, weight 1); W (p, p)."""
     _check_p(p, 2, "ring")
     W = np.zeros((p, p))
     for i in range(p):
@@ -59,8 +67,8 @@ def ring_matrix(p):
     return W
 
 
-def chain_matrix(p):
-    """Inline chain with the end-robot law of Corollary (CorollaryInline): self-loops at both ends."""
+def chain_matrix(p: int) -> np.ndarray:
+    """Inline chain with the end-robot law of Corollary (CorollaryInline): self-loops at both ends; W (p, p)."""
     _check_p(p, 2, "chain")
     W = np.zeros((p, p))
     for i in range(p - 1):
@@ -70,8 +78,8 @@ def chain_matrix(p):
     return W
 
 
-def directed_ring_matrix(p):
-    """One-way ring: robot i hears only robot i−1, with weight 2/m = 2."""
+def directed_ring_matrix(p: int) -> np.ndarray:
+    """One-way ring: robot i hears only robot i−1, with weight 2/m = 2; W (p, p)."""
     _check_p(p, 2, "directed ring")
     W = np.zeros((p, p))
     for i in range(p):
@@ -79,16 +87,17 @@ def directed_ring_matrix(p):
     return W
 
 
-def complete_matrix(p):
-    """All-to-all coupling, weight 2/(p − 1) so that D1 = K1 − 2 K2 as on the ring."""
+def complete_matrix(p: int) -> np.ndarray:
+    """All-to-all coupling, weight 2/(p − 1) so that D1 = K1 − 2 K2 as on the ring; W (p, p)."""
     _check_p(p, 2, "complete graph")
     return (np.ones((p, p)) - np.eye(p)) * (2.0 / (p - 1))
 
 
-def edges_matrix(p, edges, weights=None, directed=True):
-    """W from an edge list: edge (i, j) means robot i receives s_j.
+def edges_matrix(p: int, edges: Iterable[Sequence[int]], weights: Sequence[float] | None = None,
+                 directed: bool = True) -> np.ndarray:
+    """W (p, p) from an edge list: edge (i, j) means robot i receives s_j.
 
-    Weights default to the paper's 2/m_i, m_i the number of robots i hears.
+    Weights (one per edge) default to the paper's 2/m_i, m_i the number of robots i hears.
     With ``directed=False`` every edge is added both ways.
     """
     _check_p(p, 1, "graph")
@@ -99,13 +108,13 @@ def edges_matrix(p, edges, weights=None, directed=True):
     if weights is not None and len(weights) != len(edges):
         raise JaxsyncError(f"graph has {len(edges)} edges but {len(weights)} weights")
     W = np.zeros((p, p))
-    pairs = []
+    pairs: list[tuple[int, int, float | None]] = []
     for k, (i, j) in enumerate(edges):
         w = None if weights is None else float(weights[k])
         pairs.append((i, j, w))
         if not directed and i != j:
             pairs.append((j, i, w))
-    seen = {}
+    seen: dict[tuple[int, int], int] = {}
     for k, (i, j, _) in enumerate(pairs):
         if (i, j) in seen:
             how = "" if directed else " (directed = false adds every edge both ways)"
@@ -129,8 +138,9 @@ _BUILDERS = {
 GRAPH_KINDS = tuple(_BUILDERS) + ("edges",)
 
 
-def make_graph(kind, p, edges=None, weights=None, directed=True, dtype=jnp.float32):
-    """A fixed-topology Graph by name (one of GRAPH_KINDS)."""
+def make_graph(kind: str, p: int, edges: Iterable[Sequence[int]] | None = None, weights: Sequence[float] | None = None,
+               directed: bool = True, dtype: DTypeLike = jnp.float32) -> Graph:
+    """A fixed-topology Graph by name (one of GRAPH_KINDS); ``edges``, ``weights``, ``directed``: kind "edges" (edges_matrix)."""
     if kind == "edges":
         if edges is None:
             raise JaxsyncError("graph = 'edges' needs an 'edges' list of [i, j] pairs")
@@ -140,8 +150,8 @@ def make_graph(kind, p, edges=None, weights=None, directed=True, dtype=jnp.float
     return _graph(_BUILDERS[kind](p), kind, dtype)
 
 
-def schedule(graphs, t_switch, dtype=jnp.float32):
-    """A switching topology: ``graphs[k]`` is in force from ``t_switch[k]`` on (t_switch[0] = 0)."""
+def schedule(graphs: Sequence[Graph | ArrayLike], t_switch: ArrayLike, dtype: DTypeLike = jnp.float32) -> Graph:
+    """A switching topology: ``graphs[k]`` (a Graph or a matrix (p, p)) is in force from ``t_switch[k]`` on (t_switch[0] = 0)."""
     Ws = [np.asarray(g.W[0] if isinstance(g, Graph) else g, np.float64) for g in graphs]
     p = Ws[0].shape[0]
     for k, W in enumerate(Ws):
@@ -156,19 +166,19 @@ def schedule(graphs, t_switch, dtype=jnp.float32):
 # ----------------------------------------------------------------------------- spectra
 
 
-def modified_laplacian(W, k1, k2):
-    """The block matrix L^p_{K1,−K2} = I ⊗ diag(k1) − W ⊗ diag(k2), shape (p n, p n)."""
+def modified_laplacian(W: ArrayLike, k1: ArrayLike, k2: ArrayLike) -> jax.Array:
+    """The block matrix L^p_{K1,−K2} = I ⊗ diag(k1) − W ⊗ diag(k2), shape (p n, p n); W (p, p), k1 and k2 (n,)."""
     W = jnp.asarray(W)
     p = W.shape[-1]
     return jnp.kron(jnp.eye(p, dtype=W.dtype), jnp.diag(k1)) - jnp.kron(W, jnp.diag(k2))
 
 
-def u_matrix(p, k2):
-    """U^p_{K2}: every block equal to diag(k2), shape (p n, p n)."""
+def u_matrix(p: int, k2: ArrayLike) -> jax.Array:
+    """U^p_{K2}: every block equal to diag(k2) (k2 (n,)), shape (p n, p n)."""
     return jnp.kron(jnp.ones((p, p)), jnp.diag(k2))
 
 
-def _helmert(p):
+def _helmert(p: int) -> np.ndarray:
     """The Helmert basis (p, p − 1), NumPy float64."""
     V = np.zeros((p, p - 1))
     for k in range(1, p):
@@ -178,20 +188,20 @@ def _helmert(p):
     return V
 
 
-def sync_basis(p, dtype=jnp.float64):
+def sync_basis(p: int, dtype: DTypeLike = jnp.float64) -> jax.Array:
     """V_sync: an orthonormal basis (p, p − 1) of the complement of 1/√p (Helmert construction)."""
     return jnp.asarray(_helmert(p), dtype)
 
 
-def per_joint_laplacian(W, k1, k2):
-    """L_k = k1_k I − k2_k W for each joint k; shape (n, p, p).  Diagonal gains decouple joints."""
+def per_joint_laplacian(W: ArrayLike, k1: jax.Array, k2: jax.Array) -> jax.Array:
+    """L_k = k1_k I − k2_k W for each joint k; W (p, p), k1 and k2 (n,); shape (n, p, p).  Diagonal gains decouple joints."""
     W = jnp.asarray(W)
     p = W.shape[-1]
     return k1[:, None, None] * jnp.eye(p, dtype=W.dtype) - k2[:, None, None] * W
 
 
-def split_spectrum(W, k1, k2):
-    """Tracking gain D1 (n,) and synchronization gains D2 (n, p − 1) of the symmetric part of L.
+def split_spectrum(W: ArrayLike, k1: jax.Array, k2: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Tracking gain D1 (n,) and synchronization gains D2 (n, p − 1) of the symmetric part of L (W (p, p), k1 and k2 (n,)).
 
     D1 = [1]ᵀ L_sym [1] and D2 = eig(V_syncᵀ L_sym V_sync) per joint (Sec. "Contraction with
     Multiple Time Scales"); for digraphs L_sym = (L + Lᵀ)/2 (the corollary on digraphs).
@@ -207,7 +217,7 @@ def split_spectrum(W, k1, k2):
     return D1, D2
 
 
-def split_spectrum_float64(W, k1, k2):
+def split_spectrum_float64(W: ArrayLike, k1: ArrayLike, k2: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """``split_spectrum`` in NumPy float64, whatever JAX's precision: the reports' and theorems' figures
     (a float32 process — a float32 scenario's `jaxsync run` — reads its spectra in float64 too)."""
     W, k1, k2 = (np.asarray(x, np.float64) for x in (W, k1, k2))
@@ -223,36 +233,36 @@ def split_spectrum_float64(W, k1, k2):
     return D1, D2
 
 
-def _equal(x, tol):
+def _equal(x: ArrayLike, tol: float) -> bool:
     x = np.asarray(x, np.float64)
     return bool(np.ptp(x) <= tol * max(1.0, np.abs(x).max()))
 
 
-def is_regular(W, tol=1e-9):
+def is_regular(W: ArrayLike, tol: float = 1e-9) -> bool:
     """True when [1] is an eigenvector of W itself (equal row sums), so of L = K1 − K2 W: the synchronized
     state is then a particular solution of the coupled dynamics, which Theorem tracking_sync needs.
     (Equal row sums of W's symmetric part alone do not make it one: L 1 ≠ D1 1 for a W that is not symmetric.)"""
     return _equal(np.asarray(W, np.float64).sum(axis=1), tol)
 
 
-def is_column_regular(W, tol=1e-9):
+def is_column_regular(W: ArrayLike, tol: float = 1e-9) -> bool:
     """True when [1]ᵀ is a left eigenvector of W (equal column sums)."""
     return _equal(np.asarray(W, np.float64).sum(axis=0), tol)
 
 
-def is_normal(W, tol=1e-9):
+def is_normal(W: ArrayLike, tol: float = 1e-9) -> bool:
     """W Wᵀ = Wᵀ W: then the eigenvalues of L's symmetric part are the real parts of L's own (the decay rates)."""
     W = np.asarray(W, np.float64)
     return bool(np.abs(W @ W.T - W.T @ W).max() <= tol * max(1.0, np.abs(W).max() ** 2))
 
 
-def is_balanced(W, tol=1e-9):
+def is_balanced(W: ArrayLike, tol: float = 1e-9) -> bool:
     """In-degree equals out-degree at every node (row sums equal column sums)."""
     W = np.asarray(W)
     return bool(np.allclose(W.sum(axis=0), W.sum(axis=1), atol=tol))
 
 
-def analyze(W, k1, k2, tol=1e-9):
+def analyze(W: ArrayLike, k1: ArrayLike, k2: ArrayLike, tol: float = 1e-9) -> dict[str, Any]:
     """Spectra of the network and which of the paper's conditions hold (a JSON-able dict).
 
     W (p, p) is one coupling matrix (for a schedule, call once per graph); k1, k2 (n,).
@@ -316,20 +326,20 @@ def analyze(W, k1, k2, tol=1e-9):
     }
 
 
-def spectrum(kind, p, k1, k2, edges=None):
+def spectrum(kind: str, p: int, k1: ArrayLike, k2: ArrayLike, edges: Iterable[Sequence[int]] | None = None) -> dict[str, Any]:
     """``analyze`` of the graph ``make_graph(kind, p, edges)`` under gains k1, k2 (n,), named by its kind."""
     return {"graph": kind, **analyze(np.asarray(make_graph(kind, p, edges=edges).W[0], np.float64), k1, k2)}
 
 
-def ring_spectrum(p, k1, k2):
-    """Closed form for the two-way ring: eig = k1 − 2 k2 cos(2πj/p), j = 0 … p − 1 (j = 0 is D1)."""
+def ring_spectrum(p: int, k1: float, k2: float) -> np.ndarray:
+    """Closed form for the two-way ring: eig = k1 − 2 k2 cos(2πj/p), j = 0 … p − 1 (j = 0 is D1); shape (p,), scalar gains."""
     if p == 2:
         return np.array([k1 - k2, k1 + k2])
     j = np.arange(p)
     return k1 - 2.0 * k2 * np.cos(2.0 * np.pi * j / p)
 
 
-def chain_spectrum(p, k1, k2):
-    """Closed form for the inline chain with end self-loops: eig = k1 − 2 k2 cos(πj/p) (j = 0 is D1)."""
+def chain_spectrum(p: int, k1: float, k2: float) -> np.ndarray:
+    """Closed form for the inline chain with end self-loops: eig = k1 − 2 k2 cos(πj/p) (j = 0 is D1); shape (p,), scalar gains."""
     j = np.arange(p)
     return k1 - 2.0 * k2 * np.cos(np.pi * j / p)

@@ -3,12 +3,16 @@ from __future__ import annotations
 
 import ast
 import math
+from typing import TYPE_CHECKING
 
 import jax
 import jax.numpy as jnp
 
 from jaxsync._tree import pytree_dataclass, static_field
 from jaxsync.errors import JaxsyncError
+
+if TYPE_CHECKING:
+    from collections.abc import Callable, Iterable
 
 _FUNCS = {
     "sin": jnp.sin, "cos": jnp.cos, "tan": jnp.tan, "exp": jnp.exp, "log": jnp.log,
@@ -19,11 +23,12 @@ _CONSTS = {"pi": math.pi, "e": math.e}
 _BINOPS = {ast.Add: jnp.add, ast.Sub: jnp.subtract, ast.Mult: jnp.multiply, ast.Div: jnp.divide, ast.Pow: jnp.power}
 
 
-def compile_expression(expr, key, what="reference", m=0):
+def compile_expression(expr: object, key: str, what: str = "reference", m: int = 0
+                       ) -> Callable[[jax.Array | None, jax.Array], jax.Array]:
     """Parse an arithmetic expression of ``t`` (and, with m > 0, of ``q[0]`` … ``q[m-1]``).
 
-    Returns fn(q, t); anything but numbers, the names, + - * / ** and the functions above is
-    refused with a JaxsyncError naming ``key``.  Shared by references and the pre-conditioning
+    Returns fn(q, t) (q (m,) or None, t a scalar array; a scalar array); anything but numbers, the
+    names, + - * / ** and the functions above is refused with a JaxsyncError naming ``key``.  Shared by references and the pre-conditioning
     maps of concurrent synchronization (jaxsync/concurrent.py).
     """
     names = ("q[k], " if m else "") + "t, pi, e"
@@ -65,7 +70,7 @@ def compile_expression(expr, key, what="reference", m=0):
     return build(tree)
 
 
-def _compile(expr: str, key: str):
+def _compile(expr: object, key: str) -> Callable[[jax.Array], jax.Array]:
     """A reference expression of t alone → fn(t)."""
     f = compile_expression(expr, key)
     return lambda t: f(None, t)
@@ -75,24 +80,30 @@ def _compile(expr: str, key: str):
 class Reference:
     """q_d(t) per joint from expression strings (static: the expressions are program structure)."""
 
-    exprs: tuple = static_field()
+    exprs: tuple = static_field()  # of str
 
     @classmethod
-    def create(cls, exprs, key="reference.q"):
+    def create(cls, exprs: Iterable[object], key: str = "reference.q") -> Reference:
+        """The reference of one expression per joint (strings, or numbers for constants), each validated.
+
+        Raises JaxsyncError naming ``key[k]`` for an expression that is not one of t.
+        """
         exprs = tuple(str(e) for e in exprs)
         for k, e in enumerate(exprs):
             _compile(e, f"{key}[{k}]")  # validate now, with the key in the message
         return cls(exprs=exprs)
 
     @property
-    def dof(self):
+    def dof(self) -> int:
+        """The number of joints (expressions)."""
         return len(self.exprs)
 
-    def position(self, t):
+    def position(self, t: jax.Array) -> jax.Array:
+        """q_d(t) at time t (scalar array), shape (dof,)."""
         fs = [_compile(e, "reference") for e in self.exprs]
         return jnp.stack([f(t) for f in fs])
 
-    def __call__(self, t):
+    def __call__(self, t: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
         """(q_d, q̇_d, q̈_d) at time t (scalar array), each of shape (dof,)."""
         vel = lambda tt: jax.jvp(self.position, (tt,), (jnp.ones_like(tt),))
         (q, qd), (_, qdd) = jax.jvp(vel, (t,), (jnp.ones_like(t),))

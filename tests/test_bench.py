@@ -1,8 +1,13 @@
-"""The benchmark suite: quick mode writes well-formed records, and every baseline computes the
-same trajectory as jaxsync (correctness of the comparisons, not speed)."""
+"""The benchmark suite: quick mode writes well-formed records, every baseline computes the same
+trajectory as jaxsync (correctness of the comparisons, not speed), and ``python -m benchmarks`` from
+the repository's folder is its entry point (there is no ``jaxsync bench``: the suite is not installed)."""
 from __future__ import annotations
 
+import importlib.util
 import json
+import pathlib
+import subprocess
+import sys
 
 import jax
 import numpy as np
@@ -15,6 +20,7 @@ from benchmarks import workloads as W
 from jaxsync import scenario as S
 from jaxsync import sim
 
+ROOT = pathlib.Path(__file__).resolve().parent.parent
 T = 150
 
 
@@ -90,8 +96,25 @@ def test_quick_mode_writes_wellformed_records(tmp_path):
     assert (tmp_path / "bench-cpu-quick.png").stat().st_size > 1000
 
 
-def test_bench_verb_is_registered():
+def test_python_m_benchmarks_is_the_entry_point_and_jaxsync_has_no_bench_verb(tmp_path):
+    """The suite runs as ``python -m benchmarks`` from the repository's folder (no PYTHONPATH: -m puts the
+    folder on sys.path); the installed package holds no verb that would need the checkout."""
+    res = subprocess.run([sys.executable, "-m", "benchmarks", "--quick", "--only", "env", "--out", str(tmp_path)],
+                         cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert json.loads((tmp_path / "bench-cpu-quick.json").read_text())["env"]["jax"] == jax.__version__
     from jaxsync import cli
 
-    args = cli.build_parser().parse_args(["bench", "--quick", "--only", "env"])
-    assert args.func.__module__ == "jaxsync.cli.bench"
+    verbs = next(a for a in cli.build_parser()._actions if a.dest == "verb").choices
+    assert "bench" not in verbs and importlib.util.find_spec("jaxsync.cli.bench") is None
+
+
+def test_a_section_whose_extra_is_missing_is_refused_in_one_line(tmp_path):
+    code = ("import sys; sys.modules['mujoco'] = None; sys.modules['scipy'] = None\n"
+            "from benchmarks.suite import main\n"
+            f"sys.exit(main(['--quick', '--only', 'env,baselines', '--out', {str(tmp_path / 'o')!r}]))")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    err = [x for x in res.stderr.splitlines() if "error" in x]
+    assert res.returncode == 2 and len(err) == 1 and "Traceback" not in res.stderr, res.stderr[-2000:]
+    assert 'pip install -e ".[bench]"' in err[0] and "mujoco, scipy" in err[0] and "--skip baselines" in err[0]
+    assert not (tmp_path / "o").exists()  # refused before anything ran

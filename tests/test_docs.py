@@ -2,7 +2,8 @@
 command verbatim, a link to every document in docs/); every key the scenario schema accepts, and every
 value a named key accepts (graph kinds, integrators, robot models, laws, ...), is in the keys document
 (docs/scenarios.md), which lists no key the schema lacks; every sweep-file key is in docs/sweeps.md;
-every relative link in README.md and docs/*.md points to a file (and heading) that exists.
+every relative link in README.md and docs/*.md points to a file (and heading) that exists; the README's
+table of verbs lists exactly the command's verbs, and no document names a `jaxsync VERB` the command lacks.
 
 Cheap: reads files and walks the schema's data structure (jaxsync/scenario/schema.py); nothing compiles.
 """
@@ -189,6 +190,37 @@ def test_readme_links_every_document():
     assert _docs(), "docs/ holds no document"
     unlinked = [d.name for d in _docs() if d.resolve() not in linked]
     assert not unlinked, f"README.md links none of docs/{unlinked}"
+
+
+def _command_verbs():
+    from jaxsync import cli
+
+    return set(next(a for a in cli.build_parser()._actions if a.dest == "verb").choices)
+
+
+def named_verbs(text):
+    """The verbs a Markdown text runs or names: `jaxsync VERB` inline, and command lines in its code blocks
+    (``jaxsync estimate: …``, a message's prefix, is no verb)."""
+    inline = re.findall(r"`(?:\.venv/bin/)?jaxsync ([a-z][a-z-]*)\b(?!:)", text)
+    blocks = "\n".join(_FENCE.findall(text))
+    commands = re.findall(r"^\s*(?:\.venv/bin/)?jaxsync ([a-z][a-z-]*)\b(?!:)", blocks, re.M)
+    return set(inline) | set(commands)
+
+
+def test_the_readme_verbs_table_lists_exactly_the_commands_verbs():
+    text = README.read_text()
+    section = text[text.index("## The verbs"):]
+    section = section[:section.index("\n## ")]
+    rows = re.findall(r"^\| `jaxsync ([a-z-]+)", section, re.M)
+    assert sorted(rows) == sorted(_command_verbs()), rows
+
+
+@pytest.mark.parametrize("path", [README] + _docs(), ids=lambda p: str(p.relative_to(ROOT)))
+def test_the_documents_name_no_verb_the_command_lacks(path):
+    unknown = named_verbs(path.read_text()) - _command_verbs()
+    assert not unknown, f"{path.name} names jaxsync verbs that do not exist: {sorted(unknown)}"
+    assert named_verbs("`jaxsync bench` and\n```bash\n.venv/bin/jaxsync bogus --x\n```\n`jaxsync estimate: 5 s`") == {
+        "bench", "bogus"}
 
 
 # ----------------------------------------------------------------------------- every key, in one place

@@ -91,7 +91,7 @@ def test_unsupported_per_rollout_leaves_are_named():
     sc = _sc("delayed-pair", seeds=2, duration=0.5)
     mask = jax.tree_util.tree_map(lambda _: False, sc.network)
     g = mask.groups[0]
-    mask = replace(mask, groups=(replace(g, ext=replace(g.ext, delay=replace(g.ext.delay, steps=True))),))
+    mask = replace(mask, groups=(replace(g, ext=g.ext.with_part(replace(g.ext.delay, steps=True))),))
     with pytest.raises(NotImplementedError, match="delays"):
         sim.rollout_fn(sc.network, sc.cfg, sc.x0, sc.dist, batched=mask)
 

@@ -32,8 +32,9 @@ def _run(argv, capsys):
 def test_bare_command_prints_usage_with_every_verb(capsys):
     rc, out, _ = _run([], capsys)
     assert rc == 0 and out.startswith("usage: jaxsync")
-    for verb in ("run", "spectrum", "tune", "sweep", "bench", "list"):
+    for verb in ("run", "spectrum", "tune", "sweep", "list"):
         assert re.search(rf"^\s+{verb}\s", out, re.M), verb
+    assert not re.search(r"^\s+bench\s", out, re.M)  # the benchmark suite is python -m benchmarks, from a checkout
 
 
 def test_version(capsys):
@@ -80,7 +81,7 @@ def test_readme_starts_with_the_two_commands():
 # ----------------------------------------------------------------------------- missing extras
 
 
-@pytest.mark.parametrize("argv,extra", [(["bench", "--quick"], "bench"), (["run", "four-robot-mjx"], "mjx")])
+@pytest.mark.parametrize("argv,extra", [(["run", "four-robot-mjx"], "mjx")])  # the suite's: tests/test_bench.py
 def test_a_missing_optional_dependency_is_one_line_naming_the_extra(tmp_path, argv, extra):
     code = ("import sys; sys.modules['mujoco'] = None; sys.modules['scipy'] = None\n"
             "from jaxsync.cli import main\n"

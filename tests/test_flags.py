@@ -29,11 +29,11 @@ from jaxsync.errors import JaxsyncError
 from test_validation import TINY
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-VERBS = ("run", "spectrum", "tune", "sweep", "bench", "list")
+VERBS = ("run", "spectrum", "tune", "sweep", "list")  # no bench: the suite is python -m benchmarks, from a checkout
 # Where each shared flag belongs: --set where a scenario or sweep file is read, --out where the
-# verb writes, --no-figures where it draws (bench: its throughput plot).
+# verb writes, --no-figures where it draws.
 SHARED = {"--quiet": set(VERBS), "--set": {"run", "spectrum", "tune", "sweep"},
-          "--out": {"run", "spectrum", "tune", "sweep", "bench"}, "--no-figures": {"run", "tune", "sweep", "bench"}}
+          "--out": {"run", "spectrum", "tune", "sweep"}, "--no-figures": {"run", "tune", "sweep"}}
 
 
 def _verbs():
@@ -53,7 +53,7 @@ def test_every_verb_has_a_description_and_every_flag_a_help_string():
     verbs = _verbs()
     assert set(verbs) == set(VERBS)
     for name, p in verbs.items():
-        assert p.description and "``" not in p.description, name  # bench showed its docstring's ``jaxsync bench``
+        assert p.description and "``" not in p.description, name  # no docstring markup in a description
         for a in p._actions:
             if a.help != "==SUPPRESS==":  # the hidden flags a sweep passes to its workers
                 assert a.help and a.help.strip(), (name, a.option_strings or a.dest)
@@ -82,7 +82,6 @@ def test_help_shows_the_defaults_and_no_markup(capsys, verb):
 
 
 def test_the_copies_of_library_constants_match_them():
-    from benchmarks import suite
     from jaxsync.cli import _flags
     from jaxsync import tune
     from jaxsync.cli import catalog
@@ -90,7 +89,6 @@ def test_the_copies_of_library_constants_match_them():
 
     assert _flags.OBJECTIVES == tuple(tune.OBJECTIVES)
     assert _flags.LEASE_S == claims.LEASE_S
-    assert _flags.BENCH_SECTIONS == tuple(suite.SECTIONS)
     assert _flags.LIST_WHAT == catalog.WHAT
     from jaxsync.graphs import GRAPH_KINDS
     assert _flags.GRAPH_KINDS == GRAPH_KINDS
@@ -119,6 +117,7 @@ REFUSED = [
     (["spectrum", "--graph", "ring", "--p", "1", "--k1", "5", "--k2", "2"], "--p"),
     (["spectrum", "--graph", "ring", "--p", "4", "--k1", "[1, 2]", "--k2", "[1, 2, 3]"], "--k2"),
     (["list", "everything"], "everything"),
+    (["bench", "--quick"], "'bench'"),  # no such verb (the benchmark suite is python -m benchmarks, from a checkout)
 ]
 
 
@@ -179,15 +178,11 @@ def test_quiet_keeps_the_results_and_drops_the_progress(capsys, tiny, tmp_path):
     assert json.loads(capsys.readouterr().out)["D1"] == [1.0]
 
 
-def test_sweep_and_bench_quiet_print_the_results_only(capsys, tiny_sweep, tmp_path):
+def test_sweep_quiet_prints_the_results_only(capsys, tiny_sweep, tmp_path):
     assert cli.main(["sweep", str(tiny_sweep), "--out", str(tmp_path / "s"), "--processes", "1", "--no-figures", "--quiet"]) == 0
     out = capsys.readouterr()
     assert not _progress_lines(out.err), out.err  # "sweep tiny-sweep: [####…] 2/2 chunks …"
     assert out.out.startswith("sweep tiny-sweep: 8 rows")
-    assert cli.main(["bench", "--quick", "--only", "env", "--out", str(tmp_path / "b"), "--quiet", "--no-figures"]) == 0
-    out = capsys.readouterr()
-    assert not _progress_lines(out.err), out.err  # the suite's "[env]", "env: {…}", "wrote …" lines
-    assert out.out.strip() and (tmp_path / "b" / "bench-cpu-quick.json").is_file()
 
 
 # ----------------------------------------------------------------------------- caches and display flags

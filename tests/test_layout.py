@@ -15,9 +15,8 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 PKG = ROOT / "jaxsync"
 
 # Imports a function may make at call time: optional heavy dependencies (imported on first use,
-# so `import jaxsync` needs neither), the MJX backend that needs one of them, and the benchmark
-# suite of a source checkout (jaxsync bench finds it at run time).
-LAZY_OK = ("mujoco", "matplotlib", "scipy", "benchmarks", "jaxsync.robots.mjx")
+# so `import jaxsync` needs neither) and the MJX backend that needs one of them.
+LAZY_OK = ("mujoco", "matplotlib", "scipy", "jaxsync.robots.mjx")
 # The simulation engine is being rewritten (issue 14, item 1) and keeps its function-local
 # imports until then; so do the bodies kept verbatim for that rewrite.  Drop entries as they go.
 ENGINE = ()  # no module is exempt (the engine's rewrite landed without function-local imports)
@@ -108,7 +107,7 @@ def _cycle(graph):
 def test_the_folders_show_the_architecture():
     for pkg in ("cli", "scenario", "tune", "sweep", "figures", "robots"):
         assert (PKG / pkg / "__init__.py").is_file(), pkg
-    for verb in ("run", "spectrum", "tune", "sweep", "bench", "setup"):
+    for verb in ("run", "spectrum", "tune", "sweep", "setup"):
         assert f"jaxsync.cli.{verb}" in MODULES, verb
     gone = ("cli.py", "_cli_run.py", "bench.py", "tune.py", "sweep.py", "_sweep_spec.py", "_sweep_store.py",
             "_sweep_launch.py", "_sweep_report.py", "figures.py", "figures_ext.py", "scenario.py", "checks.py")

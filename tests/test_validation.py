@@ -326,17 +326,6 @@ def test_sweep_flags(capsys, tiny, tmp_path, flags, needles):
     refused(capsys, ["sweep", str(sweep_file), "--out", str(tmp_path / "o")] + flags, *needles, where=tmp_path)
 
 
-@pytest.mark.parametrize("flags,needles", [
-    (["--repeats", "-1"], ["--repeats", "-1"]), (["--repeats", "0"], ["--repeats", "0"]),
-    (["--skip", "bogus"], ["--skip", "bogus"]), (["--only", "env,nonsense"], ["--only", "nonsense"]),
-    (["--batches", "1,x"], ["--batches", "1,x"]), (["--batches", "0"], ["--batches"]), (["--tag", "a/b"], ["--tag", "a/b"]),
-])
-def test_bench_flags(capsys, tmp_path, flags, needles):
-    (tmp_path / "f").write_text("x")
-    refused(capsys, ["bench", "--quick", "--out", str(tmp_path / "o")] + flags, *needles, where=tmp_path)
-    refused(capsys, ["bench", "--quick", "--out", str(tmp_path / "f")], "--out", where=tmp_path)
-
-
 # ----------------------------------------------------------------------------- sweep files
 
 SWEEP = """scenario = "{tiny}"

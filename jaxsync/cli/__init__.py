@@ -1,4 +1,4 @@
-"""The ``jaxsync`` command: ``run``, ``spectrum``, ``tune``, ``sweep``, ``bench``, ``list``.
+"""The ``jaxsync`` command: ``run``, ``spectrum``, ``tune``, ``sweep``, ``list``.
 
 ``_flags.py`` holds every verb's flags and the checks of their values that need no library; one
 module per verb holds its ``main(args)``, which sets up JAX for the process (``setup.py``) and
@@ -7,7 +7,10 @@ imports JAX and the library (seconds), is imported only once the flags are accep
 flag is answered at once.  Bad input raises JaxsyncError, printed as one line with exit code 2 —
 never a traceback; so is an optional dependency that is not installed, with the ``pip install``
 that brings it.  Ctrl-C or SIGTERM at any moment ends the command cleanly with 130 / 143 and no
-half-written output (``_signals.py``).
+half-written output (``_signals.py``).  The public name is ``main`` (the console script).
+
+The benchmark suite is not a verb: it lives beside the package in a source checkout, not in the
+installed wheel; ``python -m benchmarks`` runs it from the repository's folder (benchmarks/README.md).
 """
 from __future__ import annotations
 
@@ -39,18 +42,20 @@ from jaxsync.cli import _flags, _signals  # noqa: E402  (the standard library on
 from jaxsync.cli._flags import build_parser  # noqa: E402,F401  (the parser, for tests and docs)
 from jaxsync.errors import JaxsyncError  # noqa: E402
 
-# An optional dependency missing at run time -> the extra of pyproject.toml that installs it.
-_EXTRAS = {"mujoco": "mjx", "scipy": "bench", "jupytext": "notebooks", "nbclient": "notebooks"}
+__all__ = ["main"]
+
+# An optional dependency missing at run time -> the extra of pyproject.toml that installs it (MJX
+# imports scipy; the mjx extra brings it).
+_EXTRAS = {"mujoco": "mjx", "scipy": "mjx", "jupytext": "notebooks", "nbclient": "notebooks"}
 
 
-def _missing_extra(err, verb):
+def _missing_extra(err):
     """One line for an optional dependency that is not installed, or None for any other import error."""
     top = (err.name or "").split(".")[0]
     if top not in _EXTRAS:
         return None
-    extra = "bench" if verb == "bench" else _EXTRAS[top]
-    what = {"mjx": "robot.model = \"mjcf\" (MJCF robots through MJX) needs", "bench": "the benchmark suite needs",
-            "notebooks": "the notebooks need"}[extra]
+    extra = _EXTRAS[top]
+    what = {"mjx": "robot.model = \"mjcf\" (MJCF robots through MJX) needs", "notebooks": "the notebooks need"}[extra]
     return f"{what} {top}, which is not installed: pip install -e \".[{extra}]\" (in the repository's folder)"
 
 
@@ -59,7 +64,6 @@ def _one_line(err):
 
 
 def _dispatch(argv, intr):
-    args = None
     try:
         parser = build_parser()
         argv = sys.argv[1:] if argv is None else list(argv)
@@ -81,7 +85,7 @@ def _dispatch(argv, intr):
         print(f"jaxsync: error: {_one_line(err)}", file=sys.stderr)
         return 2
     except ModuleNotFoundError as err:
-        line = _missing_extra(err, getattr(args, "verb", None))
+        line = _missing_extra(err)
         _signals.cleanup()
         if line is None:
             print(f"jaxsync: error: ModuleNotFoundError: {_one_line(err)} (an internal error, not your input)", file=sys.stderr)

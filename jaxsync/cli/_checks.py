@@ -59,33 +59,12 @@ def numbers(text, flag, positive=True, allow_zero=False, hi=1e30):
     return [float(x) for x in v] if isinstance(v, list) else float(v)
 
 
-def int_list(text, flag, lo=1, hi=INT_MAX):
-    """Comma-separated integers (e.g. --batches 1,64)."""
-    parts = [x.strip() for x in str(text).split(",")]
-    try:
-        vals = [int(x) for x in parts]
-    except ValueError:
-        raise JaxsyncError(f"{flag} must be comma-separated integers; got {text!r}") from None
-    for x in vals:
-        integer(x, f"{flag} (each entry)", lo, hi)
-    return vals
-
-
 def processes(text):
     """--processes N: a count of worker processes in the digits 0-9, as sweep.launch.parse_processes reads it
     (its twin here, so that the flag is checked before the library is imported)."""
     if not (isinstance(text, str) and re.fullmatch(r"[0-9]{1,9}", text, re.ASCII)) or int(text) < 1:
         raise JaxsyncError(f"--processes must be a positive integer or 'auto'; got {text!r}")
     return int(text)
-
-
-def sections(text, flag, known):
-    """Comma-separated names, each one of ``known``."""
-    names = [x.strip() for x in str(text).split(",")]
-    bad = [x for x in names if x not in known]
-    if not names or bad:
-        raise JaxsyncError(f"{flag} {text!r}: unknown section(s) {bad or [text]}; expected some of {','.join(known)}")
-    return names
 
 
 def edge_pairs(text, flag):

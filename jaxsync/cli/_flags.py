@@ -29,8 +29,6 @@ from jaxsync.errors import JaxsyncError
 GRAPH_KINDS = ("ring", "chain", "inline", "directed-ring", "complete", "edges")  # graphs.GRAPH_KINDS (tests/test_flags.py)
 OBJECTIVES = ("spectral", "rollout")  # jaxsync.tune.OBJECTIVES
 LEASE_S = 120.0  # jaxsync.sweep.claims.LEASE_S
-BENCH_SECTIONS = ("env", "throughput", "processes", "baselines", "mjx", "limit", "scaling", "memory", "gradient",
-                  "helpers")  # benchmarks.suite.SECTIONS
 LIST_WHAT = ("scenarios", "sweeps", "assets")  # jaxsync.cli.catalog.WHAT
 MAX_STEPS = 1_000_000  # tune's optimizer steps: the history holds one record each
 
@@ -112,7 +110,7 @@ def build_parser():
                     epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action=_Version, help="show the versions of jaxsync, JAX, MuJoCo and NumPy and exit")
     sub = parser.add_subparsers(dest="verb", metavar="VERB", parser_class=Parser)
-    for add in (_run, _spectrum, _tune, _sweep, _bench, _list):
+    for add in (_run, _spectrum, _tune, _sweep, _list):
         add(sub)
     return parser
 
@@ -127,9 +125,9 @@ def check(args):
 def quiet(on):
     """``--quiet``: while the verb runs, stderr lets through only jaxsync's messages and Python's warnings.
 
-    The progress lines are the library's (``_console.Progress``) and the benchmark suite's; the
-    results go to stdout and the files, and stay.  Filtering the stream keeps a display flag out
-    of everything the verb computes (a run's program depends on nothing of it).
+    The progress lines are the library's (``_console.Progress``); the results go to stdout and the
+    files, and stay.  Filtering the stream keeps a display flag out of everything the verb computes
+    (a run's program depends on nothing of it).
     """
     if not on:
         yield
@@ -333,22 +331,6 @@ def _check_sweep(args):
             raise JaxsyncError(f"--processes {n}: this machine would start {n} workers; at most {most} here "
                                "(one per CPU core or accelerator is what helps)")
     _checks.job_flags(args.coordinator, args.num_processes, args.process_id)
-
-
-def _bench(sub):
-    p = _verb(sub, "bench", "benchmark suite: speed vs NumPy/SciPy/MuJoCo, machine limit, scaling",
-              "Run the benchmark suite of a source checkout (benchmarks/, python -m benchmarks): jaxsync's speed "
-              "against NumPy, SciPy and MuJoCo, against the machine's limit, and its scaling. Writes "
-              "bench-<device>-<mode>.json, .md and .png to --out and prints the Markdown tables.")
-    p.add_argument("--quick", action="store_true", help="CI-sized run (under a minute on 2 cores)")
-    p.add_argument("--out", default=None, help="folder for bench-<device>-<mode>.json/.md/.png (default benchmarks/results)")
-    p.add_argument("--only", default=None, help=f"comma-separated sections, out of {', '.join(BENCH_SECTIONS)}")
-    p.add_argument("--skip", default=None, help="comma-separated sections to leave out")
-    p.add_argument("--batches", default=None, help="comma-separated seed counts for the throughput sweep")
-    p.add_argument("--repeats", type=int, default=None, help="timed runs per figure (median reported)")
-    p.add_argument("--tag", default=None, help="file-name tag (default: cpu or gpu)")
-    _no_figures(p, "the throughput plot (bench-<device>-<mode>.png)")
-    _quiet(p)
 
 
 def _list(sub):

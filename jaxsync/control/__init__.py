@@ -11,14 +11,25 @@ references from a group above) are per-group ``Extension`` s (``control.extensio
 accelerations of every law are ``control.laws.group_accel``, written once for the engine's
 joint-major layout (``jaxsync.sim``).  ``sync_torque`` is the law for one robot, as printed in
 the paper: the tests check the engine against it.
+
+``__all__`` is the public surface: ``Gains`` (a group's K1, K2, Λ, P), ``composite`` and
+``sync_torque``.  The modules of the variants (``adaptive``, ``delay``, ``concurrent``, ``extension``,
+``laws``) are reached by their names; a scenario file selects the variants (docs/scenarios.md).
 """
 from __future__ import annotations
 
+from typing import Any
+
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from jaxsync._tree import pytree_dataclass
 from jaxsync.errors import JaxsyncError
+
+Array = jax.Array
+
+__all__ = ["Gains", "composite", "sync_torque"]
 
 
 @pytree_dataclass
@@ -31,7 +42,8 @@ class Gains:
     mask: jnp.ndarray  # partial-state coupling P = diag(mask), entries in {0, 1}
 
     @classmethod
-    def create(cls, dof, k1, k2, lam, mask=None, dtype=jnp.float32, key="gains", allow_zero_k2=True):
+    def create(cls, dof: int, k1: Any, k2: Any, lam: Any, mask: Any = None, dtype: Any = jnp.float32, key: str = "gains",
+               allow_zero_k2: bool = True) -> "Gains":
         """Validated gains; scalars broadcast to every joint."""
         vals = {}
         for name, v in (("k1", k1), ("k2", k2), ("lam", lam), ("mask", 1.0 if mask is None else mask)):
@@ -54,7 +66,7 @@ class Gains:
         return cls(**{k: jnp.asarray(v, dtype) for k, v in vals.items()})
 
 
-def composite(q, qd, q_des, qd_des, qdd_des, lam):
+def composite(q: Array, qd: Array, q_des: Array, qd_des: Array, qdd_des: Array, lam: Array) -> tuple[Array, Array, Array]:
     """(q̇_r, q̈_r, s) for one or many robots; every argument broadcasts against q."""
     e = q - q_des
     ed = qd - qd_des
@@ -64,6 +76,6 @@ def composite(q, qd, q_des, qd_des, qdd_des, lam):
     return qr_d, qr_dd, s
 
 
-def sync_torque(robot, gains, q, qd, qr_d, qr_dd, s, u):
+def sync_torque(robot: Any, gains: Gains, q: Array, qd: Array, qr_d: Array, qr_dd: Array, s: Array, u: Array) -> Array:
     """τ of eq. (tracking_controllerCH5_general) for one robot (q (n,)), given its coupling input u."""
     return robot.mass(q) @ qr_dd + robot.coriolis(q, qd, qr_d) + robot.gravity(q) - gains.k1 * s + u

@@ -13,14 +13,18 @@ second JVP), for comparison; the paper's q̈_d came from a filter or a nonlinear
 from __future__ import annotations
 
 import math
+from typing import Any, Callable, Optional, Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from jaxsync._tree import pytree_dataclass, static_field
+from jaxsync.control._part import Part
 from jaxsync.errors import JaxsyncError
 from jaxsync.reference import compile_expression
+
+Array = jax.Array
 
 QDD_MODES = ("filter", "exact")
 # Default filter cut-off ω_c [rad/s] (the paper does not state its filter constant).  50 rad/s
@@ -29,23 +33,32 @@ QDD_MODES = ("filter", "exact")
 # ω_c·dt ≤ 0.5 for dt ≤ 10 ms, well inside RK4's stability region.
 DEFAULT_OMEGA = 50.0
 
-def compile_map(expr, m, key):
+def compile_map(expr: str, m: int, key: str) -> Callable[[Array, Array], Array]:
     """Parse one map expression of the sender's joints ``q[0] … q[m-1]`` and ``t`` → fn(q, t)."""
     return compile_expression(expr, key, what="map", m=m)
 
 
 @pytree_dataclass
-class Follow:
-    """Where a lower group's references come from: robot ``robots[i]`` of group ``group``."""
+class Follow(Part):
+    """Where a lower group's references come from: robot ``robots[i]`` of group ``group``.
+
+    The part (control._part) replaces the group's reference; with ``qdd = "filter"`` its state is
+    the filter's z (n, p, B), integrated with the robots."""
 
     robots: jnp.ndarray  # (p,) int32 indices into the sending group
     omega: jnp.ndarray  # () high-pass filter cut-off ω_c [rad/s]
     group: int = static_field(default=0)
-    exprs: tuple = static_field(default=None)  # n map expressions, or None for the identity
+    exprs: Optional[tuple] = static_field(default=None)  # n map expressions, or None for the identity
     n_src: int = static_field(default=1)
     qdd: str = static_field(default="filter")
 
-    def f(self, q, t):
+    key = "follow"
+    integrated = True  # the filter state (none with qdd = "exact")
+
+    def per_rollout(self, mask: Any) -> Optional[str]:
+        return "per-rollout follower maps" if any(jax.tree_util.tree_leaves(mask)) else None
+
+    def f(self, q: Array, t: Array) -> Array:
         """The pre-conditioning map: sender states q (m, *batch) → (n, *batch), elementwise over batch."""
         if self.exprs is None:
             return q
@@ -55,23 +68,47 @@ class Follow:
     def _qd_of(self, q, qd, t):
         return jax.jvp(lambda a, b: self.f(a, b), (q, t), (qd, jnp.ones_like(t)))
 
-    def reference(self, q_src, qd_src, t):
+    def sent(self, q_src: Array, qd_src: Array, t: Array) -> tuple[Array, Array]:
         """(q_d, q̇_d) of every receiving robot, (n, p, B), from the sending group's joint-major (q, q̇)."""
         return self._qd_of(q_src[:, self.robots], qd_src[:, self.robots], t)
 
-    def exact_qdd(self, q_src, qd_src, qdd_src, t):
+    def exact_qdd(self, q_src: Array, qd_src: Array, qdd_src: Array, t: Array) -> Array:
         """q̈_d (n, p, B) by differentiating the map along the sender's true (q̇, q̈)."""
         qs, qds, qdds = q_src[:, self.robots], qd_src[:, self.robots], qdd_src[:, self.robots]
         vel = lambda a, b, c: self._qd_of(a, b, c)[1]
         return jax.jvp(vel, (qs, qds, t), (qds, qdds, jnp.ones_like(t)))[1]
 
-    def filter_qdd(self, qd_des, z):
+    def filter_qdd(self, qd_des: Array, z: Array) -> tuple[Array, Array]:
         """(q̈_d estimate, ż) of the filtered derivative of the sent q̇_d; z like qd_des."""
         y = self.omega * (qd_des - z)
         return y, y
 
+    def init(self, t: Array, q: Array, qd: Array, lam: Array, qs: tuple, qds: tuple) -> Any:
+        """z(0) = q̇_d(0) (no initial kick), or None with exact q̈_d."""
+        if self.qdd != "filter":
+            return None
+        return self.sent(qs[self.group], qds[self.group], t)[1]
 
-def from_spec(spec, where, g, p, n, groups, dtype):
+    def reference(self, state: Any, qs: tuple, qds: tuple, qdds: tuple, t: Array) -> tuple:
+        src = self.group
+        rq, rqd = self.sent(qs[src], qds[src], t)
+        if self.qdd == "exact":
+            rqdd = self.exact_qdd(qs[src], qds[src], qdds[src], t)
+        else:
+            rqdd = self.filter_qdd(rqd, state)[0]
+        return rq, rqd, rqdd
+
+    def state_dot(self, state: Any, ref: tuple) -> Any:
+        return self.filter_qdd(ref[1], state)[1]
+
+    def tracked(self, qs: tuple, t: Array) -> Array:
+        return self.f(qs[self.group][:, self.robots], t)
+
+    def extras(self, g: int, state: Any, rq: Array, log_states: bool) -> dict:
+        return {f"q_ref_{g}": jnp.transpose(rq, (2, 1, 0))} if log_states else {}
+
+
+def from_spec(spec: Any, where: str, g: int, p: int, n: int, groups: Sequence[Any], dtype: Any) -> Follow:
     """A Follow from a group's ``follow`` table; ``groups`` are the groups built so far."""
     key = f"{where}.follow" if where else "follow"
     if not isinstance(spec, dict):
@@ -110,7 +147,7 @@ def from_spec(spec, where, g, p, n, groups, dtype):
                   group=src, exprs=exprs, n_src=m, qdd=qdd)
 
 
-def nominal_center(follow, q_src_center, dtype):
+def nominal_center(follow: Follow, q_src_center: Any, dtype: Any) -> np.ndarray:
     """Where the receiving robots start by default: the map of their senders' nominal start, (p, n)."""
     q = jnp.asarray(np.asarray(q_src_center), dtype)[follow.robots]
     t0 = jnp.asarray(0.0, dtype)

@@ -9,36 +9,56 @@ between the two stored samples around it — also for RK4's stages at t + dt/2 a
 need s at t + c·dt − T.  Before t = 0 the history is constant, r(t < 0) = r(0).  Per-edge delays
 are a (p, p) matrix; T_ij = 0 means that edge is instantaneous.  A non-zero delay must be at
 least dt (the stage times then never reach past the newest stored sample).
+``Delay`` is the part (control._part): its state (ring buffer (N, n, p, B), newest step index k
+shared by every seed) is held through a step and written at each step's start.
 """
 from __future__ import annotations
 
 import math
+from typing import Any, Optional
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from jaxsync._tree import pytree_dataclass, static_field
+from jaxsync.control._part import Part
 from jaxsync.errors import JaxsyncError
+
+Array = jax.Array
 
 
 @pytree_dataclass
-class Delay:
+class Delay(Part):
     """Per-edge delays as multiples of dt (floats) and the static ring-buffer length."""
 
     steps: jnp.ndarray  # (p, p) T_ij / dt
     instant: jnp.ndarray  # (p, p) bool: T_ij == 0
     n_buf: int = static_field(default=2)
 
-    def init(self, r0):
-        """(ring buffer, k): the constant pre-history r(0) in every slot; r0 (n, p, B) joint-major."""
+    key = "delay"
+
+    def per_rollout(self, mask: Any) -> Optional[str]:
+        return "per-rollout delays" if any(jax.tree_util.tree_leaves(mask)) else None
+
+    def refined(self, factor: int) -> "Delay":
+        return refined(self, factor)
+
+    def init(self, t: Array, q: Array, qd: Array, lam: Array, qs: tuple, qds: tuple) -> tuple:
+        """(ring buffer, k): the constant pre-history r(0) = q̇ + Λ q in every slot, k = −1."""
+        r0 = qd + lam * q
         return jnp.broadcast_to(r0, (self.n_buf,) + r0.shape), jnp.asarray(-1, jnp.int32)
 
-    def push(self, hist, k, r):
-        """Store r(t_k) at slot k mod N; returns (hist, k) with k the last stored step index."""
+    def on_step(self, state: Any, q: Array, qd: Array, lam: Array) -> tuple:
+        """Store r(t_k) = q̇ + Λ q at slot k mod N; k becomes the last stored step index."""
+        hist, k = state
         k = k + 1
-        return hist.at[k % self.n_buf].set(r), k
+        return hist.at[k % self.n_buf].set(qd + lam * q), k
 
-    def sent(self, hist, k, c):
+    def coupling(self, state: Any, c: float, W: Array, s: Array, rd: Array) -> Array:
+        return delayed_coupling(self, state[0], state[1], c, W, s, rd)
+
+    def sent(self, hist: Array, k: Array, c: float) -> Array:
         """r_j(t_k + c·dt − T_ij) for every edge, (n, p_i, p_j, B), by linear interpolation in the buffer."""
         pos = k.astype(self.steps.dtype) + c - self.steps  # fractional step index, (p, p)
         m0 = jnp.floor(pos)
@@ -52,21 +72,21 @@ class Delay:
         return jnp.moveaxis(out, -1, 0)
 
 
-def refined(delay, factor):
+def refined(delay: Delay, factor: int) -> Delay:
     """The same delays at a step ``factor`` times smaller (steps × factor, a buffer long enough)."""
     steps = delay.steps * factor
     n_buf = int(math.ceil(float(jnp.max(steps)) - 1e-9)) + 2
     return Delay(steps=steps, instant=delay.instant, n_buf=max(n_buf, 2))
 
 
-def delayed_coupling(delay, hist, k, c, W, s, rd):
+def delayed_coupling(delay: Delay, hist: Array, k: Array, c: float, W: Array, s: Array, rd: Array) -> Array:
     """Σ_j W_ij s_j(t − T_ij), (n, p, B); s (n, p, B) now, rd = q̇_{d,j}(t) + Λ q_{d,j}(t) broadcasting against s."""
     s_del = delay.sent(hist, k, c) - jnp.broadcast_to(rd, s.shape)[:, None]  # (n, p_i, p_j, B)
     s_use = jnp.where(delay.instant[None, :, :, None], s[:, None], s_del)
     return jnp.einsum("ij,nijb->nib", W, s_use)
 
 
-def from_spec(spec, where, p, dt, duration, dtype):
+def from_spec(spec: Any, where: str, p: int, dt: float, duration: float, dtype: Any) -> Delay:
     """A Delay from a group's ``delay`` table (T: seconds, a number or a p×p per-edge matrix)."""
     pre = f"{where}." if where else ""
     key = f"{pre}delay.T"

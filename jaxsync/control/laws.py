@@ -1,24 +1,33 @@
-"""Accelerations of one group under its law, on the engine's joint-major slabs.
+"""A group's closed loop on the engine's joint-major slabs: the sync law and the parts' hooks.
 
 Shapes: q, q̇ and every per-robot signal are (n, p, B) — joint, robot, seed; the reference is
 (n, 1, 1) for the leader's q_d(t) or (n, p, B) for a follower group; gains are the group's
 ``Gains`` with leaves (n, 1, 1), or (n, 1, B) when they differ per rollout (sweep grid points);
-W is (p, p), or (p, p, B).  Laws: see control.extension.  The plain law is the closed loop of
-eq. (tracking_controllerCH5_general) substituted into M q̈ + C q̇ + g = τ + d:
+W is (p, p), or (p, p, B).  The plain law is the closed loop of eq.
+(tracking_controllerCH5_general) substituted into M q̈ + C q̇ + g = τ + d:
     M (q̈ − q̈_r) = −C(q, q̇) s − K1 s + u + d,
 one M, one C·v and no g per evaluation (a third of the work of forming τ and then solving).
+The variants are ``Part`` s (control._part): ``group_accel`` calls their hooks in one order —
+the law's Λ, the coupling (a part may form it: delays), the added links (inhibition), the law's
+closed loop, the other parts' state derivatives — and knows none of them by name.
 """
 from __future__ import annotations
 
+from typing import Any, Optional
+
+import jax
 import jax.numpy as jnp
 
 from jaxsync._linalg import spd_solve_entries
+from jaxsync._tree import pytree_dataclass
 from jaxsync.control import composite
-from jaxsync.control import delay as _delay
+from jaxsync.control._part import Part
 from jaxsync.robots import _batched as R
 
+Array = jax.Array
 
-def couple(W, s):
+
+def couple(W: Array, s: Array) -> Array:
     """Σ_j W_ij s_j for every robot i: W (p, p) or (p, p, B), s (n, p, B) → (n, p, B).
 
     One (p × p)·(p × nB) matmul for a shared W (measured faster on CPU than a fused
@@ -29,55 +38,70 @@ def couple(W, s):
     return jnp.sum(W[None] * s[:, None], axis=2)
 
 
-def lam_of(group):
-    """The Λ the group's law uses (zero for velocity coupling, eq. tracking_controllerpd_simple)."""
-    if group.ext is not None and group.ext.law == "velocity":
-        return jnp.zeros_like(group.gains.lam)
-    return group.gains.lam
+@pytree_dataclass
+class Sync(Part):
+    """The synchronization tracking law, eq. (tracking_controllerCH5_general): the default law."""
 
+    law = "sync"
 
-def group_accel(group, t, c, q, qd, ref, ctrl, d, want_tau=False):
-    """(q̈, a_hat_dot, filt_dot, τ) of one group at stage time t = t_k + c·dt.
-
-    ``ctrl`` is the group's sim.Ctrl (joint-major); ``d`` the disturbance torques or None;
-    τ (the applied torque, for effort costs) only with ``want_tau``, else None.
-    """
-    ext = group.ext
-    law = "sync" if ext is None else ext.law
-    gains, robots = group.gains, group.robots
-    lam = lam_of(group)
-    rq, rqd, rqdd = ref
-    qr_d, qr_dd, s = composite(q, qd, rq, rqd, rqdd, lam)
-    W = group.graph.at(t)
-    if ext is not None and ext.delay is not None:
-        u = _delay.delayed_coupling(ext.delay, ctrl.hist, ctrl.k, c, W, s, rqd + lam * rq)
-    else:
-        u = couple(W, s)
-    u = (gains.k2 * gains.mask) * u
-    if ext is not None and ext.inhibition is not None:
-        u = u - ext.inhibition.k * couple(ext.inhibition.H, s)
-    v = u - gains.k1 * s  # every law's feedback part
-    f = v if d is None else v + d
-    a_dot = filt_dot = tau = None
-    n = q.shape[0]
-    if law == "sync":
+    def accel(self, robots: Any, q: Array, qd: Array, qr_d: Array, qr_dd: Array, s: Array, v: Array,
+              f: Array, d: Optional[Array], state: Any, want_tau: bool) -> tuple:
+        n = q.shape[0]
         if R.explicit(robots):
             qdd = R.law_accel(robots, q, qd, qr_d, qr_dd, f)
         else:
             M, cv = R.mass_coriolis(robots, q, qd, s)
             qdd = qr_dd + jnp.stack(spd_solve_entries(M, [f[i] - cv[i] for i in range(n)]))
-        if want_tau:
-            tau = R.torque(robots, q, qd, qr_d, qr_dd) + v
-    elif law in ("pd", "velocity"):
-        tau = jnp.stack(R.gravity(robots, q)) + v
-        qdd = R.forward_dynamics(robots, q, qd, tau if d is None else tau + d)
-    else:  # adaptive, eq. (adaptive_sync_law)
-        Y = R.regressor(robots, q, qd, qr_d, qr_dd)
-        a_hat, gamma = ctrl.a_hat, ext.adaptive.gamma
-        n_a = a_hat.shape[0]
-        tau = jnp.stack([sum(Y[i][k] * a_hat[k] for k in range(n_a)) for i in range(n)]) + v
-        qdd = R.forward_dynamics(robots, q, qd, tau if d is None else tau + d)
-        a_dot = -gamma * jnp.stack([sum(Y[i][k] * s[i] for i in range(n)) for k in range(n_a)])
-    if ext is not None and ext.follow is not None and ext.follow.qdd == "filter":
-        filt_dot = ext.follow.filter_qdd(rqd, ctrl.filt)[1]
-    return qdd, a_dot, filt_dot, (tau if want_tau else None)
+        tau = R.torque(robots, q, qd, qr_d, qr_dd) + v if want_tau else None
+        return qdd, tau, None
+
+
+SYNC = Sync()
+
+
+def parts_of(group: Any) -> tuple:
+    """The group's parts (() for the plain law)."""
+    return () if group.ext is None else group.ext.parts
+
+
+def law_of(group: Any) -> Part:
+    """The part whose closed loop the group runs: its law part, or the sync law."""
+    for part in parts_of(group):
+        if part.law is not None:
+            return part
+    return SYNC
+
+
+def lam_of(group: Any) -> Array:
+    """The Λ the group's law uses (zero for velocity coupling, eq. tracking_controllerpd_simple)."""
+    return law_of(group).lam(group.gains.lam)
+
+
+def group_accel(group: Any, t: Array, c: float, q: Array, qd: Array, ref: tuple, ctrl: Any, d: Optional[Array],
+                want_tau: bool = False) -> tuple:
+    """(q̈, {part key: d/dt of its integrated state}, τ or None) of one group at stage time t = t_k + c·dt.
+
+    ``ctrl`` is the group's sim.Ctrl (joint-major), ``ref`` its (q_d, q̇_d, q̈_d); ``d`` the
+    disturbance torques or None; τ (the applied torque, for effort costs) only with ``want_tau``.
+    """
+    gains, states = group.gains, ctrl.states
+    parts = parts_of(group)
+    law = law_of(group)
+    lam = law.lam(gains.lam)
+    rq, rqd, rqdd = ref
+    qr_d, qr_dd, s = composite(q, qd, rq, rqd, rqdd, lam)
+    W = group.graph.at(t)
+    u = None
+    for part in parts:
+        u = part.coupling(states.get(part.key), c, W, s, rqd + lam * rq) if u is None else u
+    u = (gains.k2 * gains.mask) * (couple(W, s) if u is None else u)
+    for part in parts:
+        u = part.adjust(u, s)
+    v = u - gains.k1 * s  # every law's feedback part
+    f = v if d is None else v + d
+    qdd, tau, law_dot = law.accel(group.robots, q, qd, qr_d, qr_dd, s, v, f, d, states.get(law.key), want_tau)
+    dots = {}
+    for part in parts:
+        if part.integrated and part.key in states:
+            dots[part.key] = law_dot if part is law else part.state_dot(states.get(part.key), ref)
+    return qdd, dots, (tau if want_tau else None)

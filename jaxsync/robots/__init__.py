@@ -1,4 +1,11 @@
-"""Robot models behind one contract (mass / coriolis / gravity)."""
+"""Robot models behind one contract (mass / coriolis / gravity).
+
+``__all__`` is the public surface: the closed-form models, the contract a new model implements
+(``AbstractRobot``; ``christoffel_coriolis`` gives its C(q, q̇)v from M alone), and ``stack``, which
+makes p robots of one class one group's robots.  MJCF robots come from a scenario's
+``robot.model = "mjcf"`` (``robots.tree``, ``robots.mjx``).  ``MODELS`` maps the scenario files'
+model names to classes (for the scenario builder; not public).
+"""
 from jaxsync.robots.base import AbstractRobot, christoffel_coriolis, stack
 from jaxsync.robots.cart_pendulum import CartDoublePendulum
 from jaxsync.robots.point_mass import PointMass
@@ -11,4 +18,4 @@ MODELS = {
     "point-mass": PointMass,
 }
 
-__all__ = ["AbstractRobot", "CartDoublePendulum", "MODELS", "PointMass", "TwoLinkArm", "christoffel_coriolis", "stack"]
+__all__ = ["AbstractRobot", "CartDoublePendulum", "PointMass", "TwoLinkArm", "christoffel_coriolis", "stack"]

@@ -9,28 +9,36 @@ small next to MJX's own work.
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import jax
 import jax.numpy as jnp
 
 from jaxsync._linalg import spd_solve_entries
 
+if TYPE_CHECKING:
+    from jaxsync.robots.base import AbstractRobot
 
-def joint_major(robots):
+    Slabs = list[jax.Array]  # one (p, B) slab per joint (or per parameter)
+
+
+def joint_major(robots: AbstractRobot) -> bool:
+    """True for robots whose class evaluates ``*_entries`` on joint-major slabs (AbstractRobot.joint_major)."""
     return bool(getattr(type(robots), "joint_major", False))
 
 
-def explicit(robots):
+def explicit(robots: AbstractRobot) -> bool:
     """True for robots that advance their own dynamics (MJX: ``law_accel``)."""
     return bool(getattr(type(robots), "explicit_dynamics", False))
 
 
-def scan_stages(robots):
+def scan_stages(robots: AbstractRobot) -> bool:
     """True for robots whose evaluation is large enough to run RK4's stages as one lax.scan
     (sim.integrate): MJX and MJCF trees (class flag ``scan_stages``), so the program holds it once."""
     return explicit(robots) or bool(getattr(type(robots), "scan_stages", False))
 
 
-def to_slabs(robots, batched=None):
+def to_slabs(robots: AbstractRobot, batched: Any = None) -> AbstractRobot:
     """Stacked leaves (p, *r) → (*r, p, 1) for joint-major robots; batched leaves (B, p, *r) → (*r, p, B).
 
     ``batched`` is None or a pytree of bools shaped like ``robots`` (True: the leaf has a leading
@@ -46,7 +54,7 @@ def to_slabs(robots, batched=None):
         lambda a, b: jnp.moveaxis(a, (0, 1), (-1, -2)) if b else jnp.moveaxis(a, 0, -1)[..., None], robots, mask)
 
 
-def _vmapped(robots, method, *slabs):
+def _vmapped(robots: AbstractRobot, method: str, *slabs: jax.Array) -> jax.Array:
     """robots.method on every robot and seed: slabs (k, p, B) → the method's output moved to (..., p, B)."""
     args = [jnp.moveaxis(x, 0, -1) for x in slabs]  # (p, B, k)
     per_seed = jax.vmap(lambda r, *a: getattr(r, method)(*a), in_axes=(None,) + (0,) * len(args))
@@ -54,27 +62,27 @@ def _vmapped(robots, method, *slabs):
     return jnp.moveaxis(out, (0, 1), (-2, -1))
 
 
-def mass(robots, q):
-    """M(q) as a nested list [[M_ij]] of (p, B) slabs."""
+def mass(robots: AbstractRobot, q: jax.Array) -> list[Slabs]:
+    """M(q) as a nested list [[M_ij]] of (p, B) slabs; q (n, p, B)."""
     if joint_major(robots):
         return robots.mass_entries(q)
     M = _vmapped(robots, "mass", q)
     return [[M[i, j] for j in range(M.shape[1])] for i in range(M.shape[0])]
 
 
-def _vector(robots, method, entries, *slabs):
+def _vector(robots: AbstractRobot, method: str, entries: str, *slabs: jax.Array) -> Slabs:
     if joint_major(robots):
         return getattr(robots, entries)(*slabs)
     out = _vmapped(robots, method, *slabs)
     return [out[i] for i in range(out.shape[0])]
 
 
-def coriolis(robots, q, qd, v):
+def coriolis(robots: AbstractRobot, q: jax.Array, qd: jax.Array, v: jax.Array) -> Slabs:
     """C(q, q̇) v as a list of slabs."""
     return _vector(robots, "coriolis", "coriolis_entries", q, qd, v)
 
 
-def mass_coriolis(robots, q, qd, v):
+def mass_coriolis(robots: AbstractRobot, q: jax.Array, qd: jax.Array, v: jax.Array) -> tuple[list[Slabs], Slabs]:
     """(M(q), C(q, q̇) v) as from ``mass`` and ``coriolis``; in one pass for robots that offer it
     (``mass_coriolis_entries``: a scanned MJCF chain shares its frames between the two)."""
     if joint_major(robots) and hasattr(robots, "mass_coriolis_entries"):
@@ -82,19 +90,21 @@ def mass_coriolis(robots, q, qd, v):
     return mass(robots, q), coriolis(robots, q, qd, v)
 
 
-def gravity(robots, q):
+def gravity(robots: AbstractRobot, q: jax.Array) -> Slabs:
+    """g(q) as a list of slabs."""
     return _vector(robots, "gravity", "gravity_entries", q)
 
 
-def regressor(robots, q, qd, v, a):
-    """Y(q, q̇, v, a) as a nested list [[Y_ik]] (n × n_params) of slabs."""
+def regressor(robots: Any, q: jax.Array, qd: jax.Array, v: jax.Array, a: jax.Array) -> list[Slabs]:
+    """Y(q, q̇, v, a) as a nested list [[Y_ik]] (n × n_params) of slabs (``robots``: a model with a regressor;
+    joint-major ones define ``regressor_entries``, which AbstractRobot does not declare)."""
     if joint_major(robots):
         return robots.regressor_entries(q, qd, v, a)
     Y = _vmapped(robots, "regressor", q, qd, v, a)
     return [[Y[i, k] for k in range(Y.shape[1])] for i in range(Y.shape[0])]
 
 
-def forward_dynamics(robots, q, qd, tau):
+def forward_dynamics(robots: AbstractRobot, q: jax.Array, qd: jax.Array, tau: jax.Array) -> jax.Array:
     """q̈ = M⁻¹ (τ − C(q, q̇) q̇ − g), (n, p, B)."""
     if not joint_major(robots):
         return _vmapped(robots, "forward_dynamics", q, qd, tau)
@@ -103,12 +113,12 @@ def forward_dynamics(robots, q, qd, tau):
     return jnp.stack(spd_solve_entries(robots.mass_entries(q), rhs))
 
 
-def law_accel(robots, q, qd, qr_d, qr_dd, f):
+def law_accel(robots: AbstractRobot, q: jax.Array, qd: jax.Array, qr_d: jax.Array, qr_dd: jax.Array, f: jax.Array) -> jax.Array:
     """q̈ under τ = M q̈_r + C q̇_r + g + f through the robot's own dynamics (explicit robots)."""
     return _vmapped(robots, "law_accel", q, qd, qr_d, qr_dd, f)
 
 
-def torque(robots, q, qd, qr_d, qr_dd):
+def torque(robots: AbstractRobot, q: jax.Array, qd: jax.Array, qr_d: jax.Array, qr_dd: jax.Array) -> jax.Array:
     """M(q) q̈_r + C(q, q̇) q̇_r + g(q): the model part of the law's τ, (n, p, B)."""
     M = mass(robots, q)
     cv, g = coriolis(robots, q, qd, qr_d), gravity(robots, q)

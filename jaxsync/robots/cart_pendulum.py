@@ -15,11 +15,17 @@ With b1 = m1 lc1 + m2 l1, b2 = m2 lc2, b3 = m2 l1 lc2:
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import jax.numpy as jnp
 
 from jaxsync._math import sincos, stored
 from jaxsync._tree import pytree_dataclass, replace
 from jaxsync.robots.base import JointMajorRobot
+
+if TYPE_CHECKING:
+    import jax
+    from jax.typing import ArrayLike, DTypeLike
 
 # Chosen parameters (SI): a 2 kg cart carrying 1.0 kg / 0.6 m and 0.8 kg / 0.5 m rods.
 DEFAULT = dict(m0=2.0, m1=1.0, m2=0.8, l1=0.6, l2=0.5, grav=9.81)
@@ -40,14 +46,15 @@ class CartDoublePendulum(JointMajorRobot):
     joint_units = ("m", "rad", "rad")
 
     @classmethod
-    def create(cls, dtype=jnp.float32, **overrides):
+    def create(cls, dtype: DTypeLike = jnp.float32, **overrides: ArrayLike) -> CartDoublePendulum:
+        """The cart of DEFAULT, with any parameter overridden by keyword."""
         unknown = set(overrides) - set(DEFAULT)
         if unknown:
             raise ValueError(f"unknown cart-pendulum parameter(s) {sorted(unknown)}; expected some of {sorted(DEFAULT)}")
         vals = {**DEFAULT, **overrides}
         return cls(**{k: jnp.asarray(v, dtype) for k, v in vals.items()})
 
-    def _consts(self):
+    def _consts(self) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array, jax.Array]:
         lc1, lc2 = 0.5 * self.l1, 0.5 * self.l2
         I1, I2 = self.m1 * self.l1**2 / 12, self.m2 * self.l2**2 / 12
         b1 = self.m1 * lc1 + self.m2 * self.l1
@@ -58,12 +65,12 @@ class CartDoublePendulum(JointMajorRobot):
         return b1, b2, b3, j22, j33
 
     @staticmethod
-    def _trig(q):
+    def _trig(q: jax.Array) -> tuple[jax.Array, ...]:
         """cos, sin of θ1, θ2 and θ1 + θ2: two sincos (stored: _math.stored) and the angle-addition formulas."""
         c1, s1, c2, s2 = stored((*sincos(q[1]), *sincos(q[2])), q[0])  # once per evaluation, not per consumer
         return c1, s1, c2, s2, c1 * c2 - s1 * s2, s1 * c2 + c1 * s2
 
-    def mass_entries(self, q):
+    def mass_entries(self, q: jax.Array) -> list[list[jax.Array]]:
         b1, b2, b3, j22, j33 = self._consts()
         c1, _, c2, _, c12, _ = self._trig(q)
         m11 = jnp.broadcast_to(self.m0 + self.m1 + self.m2, c1.shape)
@@ -73,7 +80,7 @@ class CartDoublePendulum(JointMajorRobot):
         m23 = j33 + b3 * c2
         return [[m11, m12, m13], [m12, m22, m23], [m13, m23, jnp.broadcast_to(j33, c1.shape)]]
 
-    def coriolis_entries(self, q, qd, v):
+    def coriolis_entries(self, q: jax.Array, qd: jax.Array, v: jax.Array) -> list[jax.Array]:
         b1, b2, b3, _, _ = self._consts()
         _, s1, _, s2, _, s12 = self._trig(q)
         A = b1 * s1
@@ -87,17 +94,17 @@ class CartDoublePendulum(JointMajorRobot):
             Cc * qd[1] * v[1],
         ]
 
-    def gravity_entries(self, q):
+    def gravity_entries(self, q: jax.Array) -> list[jax.Array]:
         b1, b2, _, _, _ = self._consts()
         _, s1, _, _, _, s12 = self._trig(q)
         s12 = b2 * s12
         return [jnp.zeros_like(s12), -self.grav * (b1 * s1 + s12), -self.grav * s12]
 
-    def potential(self, q):
+    def potential(self, q: jax.Array) -> jax.Array:
         b1, b2, _, _, _ = self._consts()
         return self.grav * (b1 * jnp.cos(q[1]) + b2 * jnp.cos(q[1] + q[2]))
 
-    def scaled(self, factor):
+    def scaled(self, factor: float) -> CartDoublePendulum:
         # The paper's ten-robot groups: "all the physical parameters ... twice larger";
         # masses and lengths are multiplied, gravity is not a robot parameter.
         return replace(self, **{k: getattr(self, k) * factor for k in _SCALED})

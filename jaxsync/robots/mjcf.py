@@ -15,6 +15,7 @@ import pathlib
 import re
 import stat
 import xml.etree.ElementTree as ET
+from typing import TYPE_CHECKING, Any
 
 import jax.numpy as jnp
 import mujoco
@@ -23,17 +24,34 @@ import numpy as np
 from jaxsync._console import warn
 from jaxsync.errors import JaxsyncError
 
+if TYPE_CHECKING:
+    from typing import Protocol, Self, TypedDict, TypeVar
+
+    from jax.typing import DTypeLike
+
+    class _Backend(Protocol):
+        """What ``FromFile`` needs of the class it is mixed into."""
+
+        @classmethod
+        def from_mjmodel(cls, m: mujoco.MjModel, dtype: DTypeLike, key: str) -> Self: ...
+
+    _B = TypeVar("_B", bound=_Backend)
+
+    class JointData(TypedDict):
+        joint_names: tuple[str, ...]
+        joint_units: tuple[str, ...]
+
 _JOINT_OK = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
 _DSBL = mujoco.mjtDisableBit
 
 
-def asset_names():
+def asset_names() -> list[str]:
     """MJCF files shipped in jaxsync/assets."""
     root = importlib.resources.files("jaxsync") / "assets"
     return sorted(p.name for p in root.iterdir() if p.name.endswith(".xml"))
 
 
-def asset_path(name):
+def asset_path(name: str) -> str:
     """Filesystem path of a shipped asset (``"panda.xml"``; the suffix may be left out)."""
     name = name if name.endswith(".xml") else f"{name}.xml"
     res = importlib.resources.files("jaxsync") / "assets" / name
@@ -42,7 +60,7 @@ def asset_path(name):
     return str(res)
 
 
-def _resolve(file, key):
+def _resolve(file: object, key: str) -> str:
     """The path of ``file``: an existing path (a scenario file's relative paths arrive anchored to its
     folder: scenario.load), else a shipped asset name (``panda.xml``)."""
     if not isinstance(file, str) or not file:
@@ -61,7 +79,7 @@ def _resolve(file, key):
                        f"({', '.join(asset_names())})")
 
 
-_WARNED = set()  # files whose actuator settings were already reported in this process
+_WARNED: set[str] = set()  # files whose actuator settings were already reported in this process
 
 
 def _ignored_actuation(m):
@@ -121,7 +139,7 @@ def _elements(path):
     return out, dirs
 
 
-def check_files(path, label):
+def check_files(path: str, label: str) -> None:
     """Refuse, in one line, an MJCF file that makes MuJoCo open anything but regular files.
 
     MuJoCo opens what ``<include file>`` and the asset files (meshes, textures, height fields,
@@ -177,12 +195,12 @@ def _check_files(path, label, seen):
                     _check_files(hit, label, seen)
 
 
-def file_label(file, key="robot.file"):
+def file_label(file: str, key: str = "robot.file") -> str:
     """How error lines name an MJCF file: the scenario key and the resolved path."""
     return f"{key} = {_resolve(file, key)}"
 
 
-def load_mjmodel(file, key="robot.file", dtype=None):
+def load_mjmodel(file: str, key: str = "robot.file", dtype: DTypeLike | None = None) -> mujoco.MjModel:
     """Compile an MJCF file (path or shipped asset name) into a mujoco.MjModel.
 
     Every error names the file's path.  The file and what it includes are checked to be regular
@@ -270,7 +288,7 @@ def _row(m, field, i):
     return f" (entry {i})"
 
 
-def check_numbers(m, key="robot.file", dtype=np.float64):
+def check_numbers(m: mujoco.MjModel, key: str = "robot.file", dtype: DTypeLike = np.float64) -> None:
     """Raise JaxsyncError unless every floating-point number of the model is finite and fits ``dtype``.
 
     MuJoCo compiles ``gravity="nan 0 -9.81"`` or ``mass="1e39"`` without complaint; a NaN gives NaN
@@ -298,7 +316,7 @@ def check_numbers(m, key="robot.file", dtype=np.float64):
 MASS_CONDITION_MAX = 1e10
 
 
-def check_mass_matrix(m, key="robot.file"):
+def check_mass_matrix(m: mujoco.MjModel, key: str = "robot.file") -> None:
     """Raise JaxsyncError when the mass matrix at the reference configuration qpos0 is near-singular.
 
     A link with mass on its joint axis and ~0 inertia about it makes M(q) (nearly) singular: q̈ =
@@ -323,7 +341,7 @@ def check_mass_matrix(m, key="robot.file"):
                        "axis? Give it inertia (<inertial>) or armature (<joint armature=...> or robot.params.armature)")
 
 
-def check_mjmodel(m, key="robot.file", drop_damping=False, mass_matrix=True):
+def check_mjmodel(m: mujoco.MjModel, key: str = "robot.file", drop_damping: bool = False, mass_matrix: bool = True) -> None:
     """Raise JaxsyncError unless ``m`` is a fully actuated, constraint-free hinge/slide robot with
     finite numbers and (``mass_matrix``) a mass matrix that is not near-singular at qpos0."""
     check_numbers(m, key)
@@ -334,7 +352,7 @@ def check_mjmodel(m, key="robot.file", drop_damping=False, mass_matrix=True):
             kind = mujoco.mjtJoint(int(m.jnt_type[j])).name.removeprefix("mjJNT_").lower()
             raise JaxsyncError(f"{key}: joint '{_name(m, mujoco.mjtObj.mjOBJ_JOINT, j)}' is a {kind} joint; only hinge and slide joints are supported")
     # Fully actuated: one plain motor (fixed gain, no bias, no dynamics) per joint.
-    owner = {}
+    owner: dict[int, str] = {}
     for a in range(m.nu):
         aname = _name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, a)
         plain = (
@@ -380,7 +398,7 @@ def check_mjmodel(m, key="robot.file", drop_damping=False, mass_matrix=True):
         check_mass_matrix(m, key)
 
 
-def joint_data(m):
+def joint_data(m: mujoco.MjModel) -> JointData:
     """{"joint_names": (...), "joint_units": (...)} per degree of freedom of MjModel ``m``: the joint's
     name in the file (q1, q2, … where it has none) and "rad" for a hinge, "m" for a slide ("" else)."""
     units = {int(mujoco.mjtJoint.mjJNT_HINGE): "rad", int(mujoco.mjtJoint.mjJNT_SLIDE): "m"}
@@ -396,7 +414,7 @@ class FromFile:
     """``from_file`` of an MJCF backend (a class with ``from_mjmodel(m, dtype, key, **kwargs)``)."""
 
     @classmethod
-    def from_file(cls, file, dtype=jnp.float32, key="robot.file", **kwargs):
+    def from_file(cls: type[_B], file: str, dtype: DTypeLike = jnp.float32, key: str = "robot.file", **kwargs: Any) -> _B:
         """Robot from an MJCF path or a shipped asset name (``"panda.xml"``); errors name the file."""
         kwargs.setdefault("name", pathlib.Path(str(file)).stem)
         return cls.from_mjmodel(load_mjmodel(file, key, dtype), dtype, file_label(file, key), **kwargs)

@@ -34,6 +34,7 @@ import contextlib
 import copy
 import io
 import pathlib
+from typing import TYPE_CHECKING, Any
 
 import jax
 import jax.numpy as jnp
@@ -46,6 +47,9 @@ from jaxsync.robots import tree
 from jaxsync.robots.base import AbstractRobot
 from jaxsync.robots.mjcf import (  # noqa: F401 - the MJCF helpers, also imported from here
     _DSBL, FromFile, asset_names, asset_path, check_mjmodel, check_numbers, file_label, joint_data, load_mjmodel)
+
+if TYPE_CHECKING:
+    from jax.typing import ArrayLike, DTypeLike
 
 
 
@@ -69,9 +73,10 @@ mjx = _LazyMJX()
 
 # Compiler options for TOP-LEVEL jits of MJX programs (jax.jit(f, compiler_options=...) or
 # .lower(...).compile(compiler_options=...); JAX refuses them on nested jits).  XLA:CPU's newer
-# fusion emitters turn MJX's unrolled body-tree code for a 7-link chain into a program ~50x
+# fusion emitters turn MJX's unrolled body-tree code for a 7-link chain into a program far
 # slower per call (Panda mass matrix: 6-12 ms instead of 0.13 ms) and slower to compile; the
-# classic emitters do not (on the closed forms they are 6-20 % slower with RK4, so the command
+# classic emitters do not (on the closed forms they are slower with RK4 — the ratios: see
+# benchmarks/README.md, section "Targets and what is missed", item (4) — so the command
 # sets the flag only for MJCF scenarios: jaxsync.cli.setup.setup_jax).  The same effect
 # process-wide: XLA_FLAGS=--xla_cpu_use_fusion_emitters=false, set before JAX starts.
 XLA_CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
@@ -129,16 +134,22 @@ class MJXRobot(FromFile, AbstractRobot):
     shared: _Shared = static_field()
     dof: int = static_field(default=1)
     name: str = static_field(default="mjcf")
-    joint_names: tuple = static_field(default=())  # per dof, from the file (mjcf.joint_data)
-    joint_units: tuple = static_field(default=())
+    joint_names: tuple[str, ...] = static_field(default=())  # per dof, from the file (mjcf.joint_data)
+    joint_units: tuple[str, ...] = static_field(default=())
 
     # sim.accelerations advances groups of this class through their own (MJX) dynamics,
     # law_accel, not through the closed-loop shortcut that uses mass()/coriolis() only.
     explicit_dynamics = True
 
     @classmethod
-    def from_mjmodel(cls, m, dtype=jnp.float32, key="robot.file", armature=None, gravity=None, drop_damping=False, name="mjcf"):
-        """Check, configure (constraints off) and upload a mujoco.MjModel; returns one robot."""
+    def from_mjmodel(cls, m: mujoco.MjModel, dtype: DTypeLike = jnp.float32, key: str = "robot.file",
+                     armature: ArrayLike | None = None, gravity: ArrayLike | None = None, drop_damping: bool = False,
+                     name: str = "mjcf") -> MJXRobot:
+        """Check, configure (constraints off) and upload a mujoco.MjModel; returns one robot.
+
+        ``armature``: a number or one per joint (nv,), replacing the file's; ``gravity`` (3,);
+        ``drop_damping``: remove the joints' damping instead of refusing it.
+        """
         m = copy.copy(m)
         if armature is not None:
             arm = np.broadcast_to(np.asarray(armature, np.float64), (m.nv,))
@@ -161,14 +172,15 @@ class MJXRobot(FromFile, AbstractRobot):
                    **joint_data(m))
 
     @property
-    def model(self):
+    def model(self) -> Any:
         """This robot's mjx.Model: the shared one with its own inertial arrays."""
         return self.shared.model.replace(**{k: getattr(self, k) for k in _PER_ROBOT})
 
     # --------------------------------------------------------------- MJX plumbing
 
     @property
-    def dtype(self):
+    def dtype(self) -> np.dtype:
+        """The float dtype of the robot's arrays."""
         return self.body_mass.dtype
 
     def _data(self, q, qd=None, tau=None):
@@ -193,35 +205,35 @@ class MJXRobot(FromFile, AbstractRobot):
     # constants with the model's; the computations are local, so promote as standard JAX does
     # there and return the robot's dtype.
 
-    def mass(self, q):
+    def mass(self, q: jax.Array) -> jax.Array:
         with jax.numpy_dtype_promotion("standard"):
             return mjx.full_m(self.model, self._position(q)).astype(q.dtype)
 
-    def coriolis(self, q, qd, v):
+    def coriolis(self, q: jax.Array, qd: jax.Array, v: jax.Array) -> jax.Array:
         with jax.numpy_dtype_promotion("standard"):
             dpos = self._position(q)
             bias = lambda w: self._velocity_forces(dpos, w)[0]
             _, dbias = jax.jvp(bias, (qd.astype(self.dtype),), (v.astype(self.dtype),))
             return (0.5 * dbias).astype(q.dtype)
 
-    def gravity(self, q):
+    def gravity(self, q: jax.Array) -> jax.Array:
         with jax.numpy_dtype_promotion("standard"):
             bias, passive = self._velocity_forces(self._position(q), jnp.zeros_like(q))
             return (bias - passive).astype(q.dtype)
 
-    def bias(self, q, qd):
+    def bias(self, q: jax.Array, qd: jax.Array) -> jax.Array:
         """MuJoCo's qfrc_bias = C(q, q̇) q̇ + g_gravity(q), shape (dof,)."""
         with jax.numpy_dtype_promotion("standard"):
             return self._velocity_forces(self._position(q), qd)[0].astype(q.dtype)
 
-    def forward_dynamics(self, q, qd, tau):
+    def forward_dynamics(self, q: jax.Array, qd: jax.Array, tau: jax.Array) -> jax.Array:
         """q̈ from ``mjx.forward`` with τ applied as generalized force (actuator controls zero)."""
         with jax.numpy_dtype_promotion("standard"):
             d = mjx.forward(self.model, self._data(q, qd, tau))
             return d.qacc.astype(q.dtype)
 
-    def law_accel(self, q, qd, qr_d, qr_dd, f):
-        """q̈ of the robot under τ = M(q) q̈_r + C(q, q̇) q̇_r + g(q) + f, through MJX's forward stage.
+    def law_accel(self, q: jax.Array, qd: jax.Array, qr_d: jax.Array, qr_dd: jax.Array, f: jax.Array) -> jax.Array:
+        """q̈ (dof,) of the robot under τ = M(q) q̈_r + C(q, q̇) q̇_r + g(q) + f, through MJX's forward stage.
 
         The law of eq. (tracking_controllerCH5_general) with f = −K1 s + K2 P Σ_j W_ij s_j + d.
         One MJX position pass and one linearized velocity pass give M, b = qfrc_bias, 2 C q̇_r and
@@ -231,7 +243,7 @@ class MJXRobot(FromFile, AbstractRobot):
         """
         return _law_accel(self, q, qd, qr_d, qr_dd, f)
 
-    def potential(self, q):
+    def potential(self, q: jax.Array) -> jax.Array:
         """V(q) = −Σ_b (1 − gravcomp_b) m_b gᵀ x_b + ½ Σ_j k_j (q_j − q_spring,j)², with ∇V = gravity(q)."""
         m = self.model
         with jax.numpy_dtype_promotion("standard"):
@@ -239,6 +251,7 @@ class MJXRobot(FromFile, AbstractRobot):
             grav = jnp.zeros(3, self.dtype) if (m.opt.disableflags & _DSBL.mjDSBL_GRAVITY) else m.opt.gravity
             weight = m.body_mass * (1.0 - m.body_gravcomp)
             v_grav = -jnp.sum(weight * (d.xipos @ grav))
+            v_spring: float | jax.Array
             if m.opt.disableflags & _DSBL.mjDSBL_SPRING:
                 v_spring = 0.0
             else:
@@ -247,7 +260,7 @@ class MJXRobot(FromFile, AbstractRobot):
                 v_spring = 0.5 * jnp.sum(m.jnt_stiffness * dq * dq)
             return (v_grav + v_spring).astype(q.dtype)
 
-    def scaled(self, factor):
+    def scaled(self, factor: float) -> MJXRobot:
         """Masses, rotational inertias and armature multiplied by ``factor`` (M, C, g_gravity scale exactly)."""
         f = jnp.asarray(factor, self.dtype)
         return replace(self, **{k: getattr(self, k) * f for k in _PER_ROBOT})
@@ -283,9 +296,10 @@ _PARAMS = ("armature", "drop_damping", "gravity")
 BACKENDS = ("tree", "mjx")
 
 
-def build_robot(spec, dtype, where):
+def build_robot(spec: dict[str, Any], dtype: DTypeLike, where: str) -> AbstractRobot:
     """robot.model = "mjcf": one TreeRobot (robot.backend = "tree", the default) or MJXRobot ("mjx") from a scenario's robot table."""
-    if jnp.dtype(dtype) == jnp.float64 and not jax.config.jax_enable_x64:
+    # jax sets its flags on jax.config at run time (setattr), so the checker does not know the attribute
+    if jnp.dtype(dtype) == jnp.float64 and not jax.config.jax_enable_x64:  # type: ignore[attr-defined]
         raise JaxsyncError("sim.dtype = 'float64' needs 64-bit JAX: call jax.config.update('jax_enable_x64', True) first")
     backend = spec.get("backend", "tree")
     if backend not in BACKENDS:
@@ -297,7 +311,7 @@ def build_robot(spec, dtype, where):
     unknown = sorted(set(params) - set(_PARAMS))
     if unknown:
         raise JaxsyncError(f"unknown mjcf parameter(s) {unknown} in '{where}.params'; expected some of {', '.join(_PARAMS)}")
-    kwargs = {}
+    kwargs: dict[str, Any] = {}
     big = float(jnp.finfo(dtype).max)  # what the model's arrays are cast to
     if "armature" in params:
         a = np.asarray(params["armature"], np.float64) if not isinstance(params["armature"], (str, bool)) else None

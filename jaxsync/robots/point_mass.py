@@ -6,10 +6,16 @@ whole pipeline.
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import jax.numpy as jnp
 
 from jaxsync._tree import pytree_dataclass, replace, static_field
 from jaxsync.robots.base import AbstractRobot
+
+if TYPE_CHECKING:
+    import jax
+    from jax.typing import ArrayLike, DTypeLike
 
 
 @pytree_dataclass
@@ -18,43 +24,45 @@ class PointMass(AbstractRobot):
     dof: int = static_field(default=1)
 
     @classmethod
-    def create(cls, dof=2, m=1.0, dtype=jnp.float32):
+    def create(cls, dof: int = 2, m: ArrayLike = 1.0, dtype: DTypeLike = jnp.float32) -> PointMass:
+        """``dof`` joints of masses ``m`` (a number or one per joint)."""
         m = jnp.broadcast_to(jnp.asarray(m, dtype), (dof,))
         return cls(m=m, dof=dof)
 
     joint_major = True  # the *_entries methods below broadcast over trailing batch axes
 
-    def mass_entries(self, q):
+    def mass_entries(self, q: jax.Array) -> list[list[jax.Array]]:
         z = jnp.zeros_like(q[0])
         return [[self.m[i] + z if i == j else z for j in range(self.dof)] for i in range(self.dof)]
 
-    def coriolis_entries(self, q, qd, v):
+    def coriolis_entries(self, q: jax.Array, qd: jax.Array, v: jax.Array) -> list[jax.Array]:
         return [jnp.zeros_like(v[i]) for i in range(self.dof)]
 
-    def gravity_entries(self, q):
+    def gravity_entries(self, q: jax.Array) -> list[jax.Array]:
         return [jnp.zeros_like(q[i]) for i in range(self.dof)]
 
-    def regressor_entries(self, q, qd, v, a):
+    def regressor_entries(self, q: jax.Array, qd: jax.Array, v: jax.Array, a: jax.Array) -> list[list[jax.Array]]:
+        """Y with M a = Y m: [[Y_ik]] (dof × dof), diagonal."""
         z = jnp.zeros_like(a[0] * self.m[0])
         return [[a[i] + z if i == k else z for k in range(self.dof)] for i in range(self.dof)]
 
-    def mass(self, q):
+    def mass(self, q: jax.Array) -> jax.Array:
         return jnp.diag(self.m)
 
-    def coriolis(self, q, qd, v):
+    def coriolis(self, q: jax.Array, qd: jax.Array, v: jax.Array) -> jax.Array:
         return jnp.zeros_like(v)
 
-    def gravity(self, q):
+    def gravity(self, q: jax.Array) -> jax.Array:
         return jnp.zeros_like(q)
 
-    def forward_dynamics(self, q, qd, tau):
+    def forward_dynamics(self, q: jax.Array, qd: jax.Array, tau: jax.Array) -> jax.Array:
         return tau / self.m
 
-    def regressor(self, q, qd, v, a):
+    def regressor(self, q: jax.Array, qd: jax.Array, v: jax.Array, a: jax.Array) -> jax.Array:
         return jnp.diag(a)
 
-    def parameters(self):
+    def parameters(self) -> jax.Array:
         return self.m
 
-    def scaled(self, factor):
+    def scaled(self, factor: float) -> PointMass:
         return replace(self, m=self.m * factor)

@@ -42,13 +42,15 @@ stored once (``_once``), and the class asks the engine to run RK4's stages as on
 one ``lax.scan`` over their links (``_chain_scan``: the same algorithms, one link per iteration,
 the model's data stacked per link; the subtree sums as a reversed scan), and both in one pass
 when the engine asks for both (``mass_coriolis_entries``: the law's M and C(q, q̇) s).  XLA then
-compiles one link instead of seven: the Panda ring's cold compile is 2–3× shorter and its run
-faster, though the model's 0/±1 rotation entries are no longer folded (benchmarks/README.md).
+compiles one link instead of seven: the Panda ring's cold compile is shorter and its run faster,
+though the model's 0/±1 rotation entries are no longer folded (see benchmarks/README.md, section
+"MJCF tree backend", "Serial chains scanned over their links").
 Smaller chains and branched trees stay unrolled; g(q) and V(q) are unrolled for every model.
 """
 from __future__ import annotations
 
 import copy
+from typing import TYPE_CHECKING, Any
 
 import jax
 import jax.numpy as jnp
@@ -60,6 +62,9 @@ from jaxsync._tree import pytree_dataclass, replace, static_field
 from jaxsync.errors import JaxsyncError
 from jaxsync.robots.base import JointMajorRobot
 from jaxsync.robots.mjcf import FromFile, check_mjmodel, check_numbers, joint_data
+
+if TYPE_CHECKING:
+    from jax.typing import ArrayLike, DTypeLike
 
 MAX_DOF = 8  # the entry-wise solve (jaxsync._linalg.spd_solve_entries) unrolls at most this many joints
 
@@ -228,7 +233,7 @@ def _shift(m, c):
     return m * (np.dot(c, c) * np.eye(3) - np.outer(c, c))
 
 
-def unsupported_reason(m):
+def unsupported_reason(m: mujoco.MjModel) -> str | None:
     """Why the tree evaluator cannot represent the (checked) MjModel ``m``, or None."""
     if m.nv > MAX_DOF:
         return f"it has {m.nv} joints and the tree backend's unrolled solve handles at most {MAX_DOF}"
@@ -237,14 +242,17 @@ def unsupported_reason(m):
     return None
 
 
-def tree_arrays(m):
-    """The links of a checked, hinge/slide-only MjModel as NumPy arrays (float64) and static lists."""
+def tree_arrays(m: mujoco.MjModel) -> tuple[dict[str, np.ndarray], dict[str, tuple]]:
+    """The links of a checked, hinge/slide-only MjModel: ({data field: NumPy array (float64), shapes as
+    TreeRobot's}, {static field: tuple}: parent, slide, massless, pattern)."""
     HINGE = int(mujoco.mjtJoint.mjJNT_HINGE)
     gravity_on = not (int(m.opt.disableflags) & int(mujoco.mjtDisableBit.mjDSBL_GRAVITY))
     spring_on = not (int(m.opt.disableflags) & int(mujoco.mjtDisableBit.mjDSBL_SPRING))
     n = m.njnt
+    mass: Any  # a body's mass in the first loop, then the links' masses
     parent, slide, rot, pos = [], [], [], []
-    bodies = [[] for _ in range(n)]  # per link: (mass, com, inertia about com, gravity weight) in link axes
+    # per link: (mass, com, inertia about com, gravity weight) in link axes
+    bodies: list[list[tuple[float, np.ndarray, np.ndarray, float]]] = [[] for _ in range(n)]
     frame = {0: (-1, np.eye(4))}  # body -> (link carrying it, body frame in that link's frame)
     for b in range(1, m.nbody):
         link, T = frame[int(m.body_parentid[b])]
@@ -373,9 +381,9 @@ class TreeRobot(FromFile, JointMajorRobot):
     grav_mass: jnp.ndarray  # (n,) weight mass m (1 − gravcomp)
     grav_com: jnp.ndarray  # (3, n) its first moment, link frame
     gravity_acc: jnp.ndarray  # (3,) the model's gravity (zero when disabled)
-    parent: tuple = static_field(default=())  # parent link, −1 for the world
-    slide: tuple = static_field(default=())  # joint kind per link: True slide, False hinge
-    massless: tuple = static_field(default=())  # links that carry no body (first joints of multi-joint bodies)
+    parent: tuple[int, ...] = static_field(default=())  # parent link, −1 for the world
+    slide: tuple[bool, ...] = static_field(default=())  # joint kind per link: True slide, False hinge
+    massless: tuple[bool, ...] = static_field(default=())  # links that carry no body (first joints of multi-joint bodies)
     # M and C v of a serial chain (every link's parent the link before) as one lax.scan over its
     # links instead of unrolled (see _chain_scan); chosen at build time by _scan_chain
     scan: bool = static_field(default=False)
@@ -385,17 +393,23 @@ class TreeRobot(FromFile, JointMajorRobot):
     pattern: tuple = static_field(default=())
     dof: int = static_field(default=1)
     name: str = static_field(default="mjcf")
-    joint_names: tuple = static_field(default=())  # per dof, from the file (mjcf.joint_data)
-    joint_units: tuple = static_field(default=())
+    joint_names: tuple[str, ...] = static_field(default=())  # per dof, from the file (mjcf.joint_data)
+    joint_units: tuple[str, ...] = static_field(default=())
 
     # RK4's four stages as one lax.scan (robots/_batched.scan_stages): the tree's evaluation then
-    # appears once in the program; measured to compile 2-5x faster at the same run time.
+    # appears once in the program; it compiles faster at the same run time (see benchmarks/README.md,
+    # section "MJCF tree backend", "RK4's stages as one lax.scan").
     scan_stages = True
 
     @classmethod
-    def from_mjmodel(cls, m, dtype=jnp.float32, key="robot.file", armature=None, gravity=None, drop_damping=False, name="mjcf",
-                     scan=None):
-        """Check a mujoco.MjModel (as MJXRobot does) and read its tree; returns one robot."""
+    def from_mjmodel(cls, m: mujoco.MjModel, dtype: DTypeLike = jnp.float32, key: str = "robot.file",
+                     armature: ArrayLike | None = None, gravity: ArrayLike | None = None, drop_damping: bool = False,
+                     name: str = "mjcf", scan: bool | None = None) -> TreeRobot:
+        """Check a mujoco.MjModel (as MJXRobot does) and read its tree; returns one robot.
+
+        ``armature``, ``gravity``, ``drop_damping`` as MJXRobot.from_mjmodel; ``scan``: evaluate M and
+        C v by a scan over the links (None: for serial chains of SCAN_MIN_DOF joints or more).
+        """
         m = copy.copy(m)
         if armature is not None:
             m.dof_armature[:] = np.broadcast_to(np.asarray(armature, np.float64), (m.nv,))
@@ -413,11 +427,13 @@ class TreeRobot(FromFile, JointMajorRobot):
         scan = _scan_chain(static["parent"]) if scan is None else bool(scan)
         if scan and tuple(static["parent"]) != tuple(range(-1, int(m.nv) - 1)):
             raise ValueError("scan=True needs a serial chain (every link's parent the link before)")
-        return cls(**{k: jnp.asarray(v, dtype) for k, v in arrays.items()}, **static, scan=scan, dof=int(m.nv), name=name,
-                   **joint_data(m))
+        # The fields by name: a checker matches each ** dict against every parameter, whatever its keys.
+        return cls(**{k: jnp.asarray(v, dtype) for k, v in arrays.items()}, **static, scan=scan, dof=int(m.nv),  # type: ignore[arg-type]
+                   name=name, **joint_data(m))
 
     @property
-    def dtype(self):
+    def dtype(self) -> np.dtype:
+        """The float dtype of the robot's arrays."""
         return self.link_mass.dtype
 
     # ------------------------------------------------------------------ parameters and slabs
@@ -500,7 +516,7 @@ class TreeRobot(FromFile, JointMajorRobot):
 
     # ------------------------------------------------------------------ the contract
 
-    def mass_entries(self, q):
+    def mass_entries(self, q: jax.Array) -> list[list[jax.Array]]:
         """M(q) by the composite-rigid-body algorithm in world coordinates (Featherstone ch. 6)."""
         n = self.dof
         if self.scan:
@@ -508,7 +524,7 @@ class TreeRobot(FromFile, JointMajorRobot):
         one = self._one(q)
         R, p, S = self._frames(q, one)
         # Spatial inertia about the world origin (m, h = m c, I0), summed over each subtree.
-        Ic = [None if body is None else _origin_inertia(*body) for body in self._bodies(R, p, one)]
+        Ic: list[Any] = [None if body is None else _origin_inertia(*body) for body in self._bodies(R, p, one)]
         for k in reversed(range(n)):  # children are numbered after their parents
             par = self.parent[k]
             if par >= 0 and Ic[k] is not None:
@@ -526,7 +542,7 @@ class TreeRobot(FromFile, JointMajorRobot):
         shape = self._shape(q)
         return _once([[self._full(x, shape) for x in row] for row in M], one)
 
-    def coriolis_entries(self, q, qd, v):
+    def coriolis_entries(self, q: jax.Array, qd: jax.Array, v: jax.Array) -> list[jax.Array]:
         """C(q, q̇) v, Christoffel form: the symmetric bilinear recursive Newton-Euler (module docstring)."""
         n = self.dof
         if self.scan:
@@ -552,7 +568,7 @@ class TreeRobot(FromFile, JointMajorRobot):
         shape = self._shape(q)
         return _once([self._full(_mul(0.5, _mdot(S[k], f[k])), shape) for k in range(n)], one)
 
-    def mass_coriolis_entries(self, q, qd, v):
+    def mass_coriolis_entries(self, q: jax.Array, qd: jax.Array, v: jax.Array) -> tuple[list[list[jax.Array]], list[jax.Array]]:
         """(M(q), C(q, q̇) v) together: for a scanned chain one pass shares the frames."""
         if self.scan:
             return self._chain_scan(q, qd, v)
@@ -675,7 +691,7 @@ class TreeRobot(FromFile, JointMajorRobot):
             cv = [zs["cv"][k] for k in range(n)]
         return M, cv
 
-    def gravity_entries(self, q):
+    def gravity_entries(self, q: jax.Array) -> list[jax.Array]:
         """g(q): gravity on the compensated weights plus joint springs (MuJoCo's bias − passive at rest)."""
         n = self.dof
         R, p, S = self._frames(q, self._one(q))
@@ -696,7 +712,7 @@ class TreeRobot(FromFile, JointMajorRobot):
             out.append(self._full(_add(gk, _mul(self._entry("stiffness", k), _sub(q[k], self._entry("springref", k)))), shape))
         return out
 
-    def potential(self, q):
+    def potential(self, q: jax.Array) -> jax.Array:
         """V(q) = −gᵀ Σ_b m_b (1 − gravcomp_b) c_b + ½ Σ_k k_k (q_k − q_spring,k)², with ∇V = g(q)."""
         R, p, _ = self._frames(q, self._one(q))
         G, _ = self._weights(R, p)
@@ -707,7 +723,7 @@ class TreeRobot(FromFile, JointMajorRobot):
             V = _sum(V, _neg(_dot(G[k], g)), _mul(_mul(0.5, self._entry("stiffness", k)), _mul(dq, dq)))
         return self._full(V, self._shape(q))
 
-    def scaled(self, factor):
+    def scaled(self, factor: float) -> TreeRobot:
         """Masses, rotational inertias and armature multiplied by ``factor`` (as MJXRobot.scaled)."""
         f = jnp.asarray(factor, self.dtype)
         return replace(self, **{k: getattr(self, k) * f for k in _SCALED})
@@ -717,7 +733,8 @@ def _pack(xs, one, shape):
     """Slabs ``xs`` as one array (len(xs), *shape), divided by ``one`` (stored once, see ``_once``;
     None: not divided).  Measured (benchmarks/README.md): stacked slab by slab, which XLA:CPU
     emits as one kernel per slab and a copy; grouping them into fused concatenates of up to 8
-    (its limit) cut kernels 5x but ran 2x slower (a fused concatenate branches per element)."""
+    (its limit) cut kernels but ran slower (a fused concatenate branches per element; see
+    benchmarks/README.md, section "MJCF tree backend", "Serial chains scanned over their links")."""
     a = jnp.stack([jnp.broadcast_to(x, shape) for x in xs])
     return a if one is None else a / one
 

@@ -12,12 +12,17 @@ lc1 = 0.5, Ie = 0.25, lce = 0.6 (SI units).
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import jax.numpy as jnp
 
 from jaxsync._math import sincos
 from jaxsync._tree import pytree_dataclass, replace
 from jaxsync.robots.base import JointMajorRobot
+
+if TYPE_CHECKING:
+    import jax
+    from jax.typing import ArrayLike, DTypeLike
 
 SLOTINE_LI = dict(m1=1.0, l1=1.0, me=2.0, delta_e=math.radians(30.0), I1=0.12, lc1=0.5, Ie=0.25, lce=0.6)
 
@@ -38,7 +43,7 @@ class TwoLinkArm(JointMajorRobot):
     joint_units = ("rad", "rad")
 
     @classmethod
-    def create(cls, dtype=jnp.float32, **overrides):
+    def create(cls, dtype: DTypeLike = jnp.float32, **overrides: ArrayLike) -> TwoLinkArm:
         """The textbook arm, with any parameter overridden by keyword."""
         unknown = set(overrides) - set(SLOTINE_LI)
         if unknown:
@@ -46,8 +51,8 @@ class TwoLinkArm(JointMajorRobot):
         vals = {**SLOTINE_LI, **overrides}
         return cls(**{k: jnp.asarray(v, dtype) for k, v in vals.items()})
 
-    def parameters(self):
-        """(a1, a2, a3, a4) of the textbook."""
+    def parameters(self) -> jax.Array:
+        """(a1, a2, a3, a4) of the textbook, shape (4,) (joint-major parameter leaves: (4, *their batch axes))."""
         a2 = self.Ie + self.me * self.lce**2
         a1 = self.I1 + self.m1 * self.lc1**2 + a2 + self.me * self.l1**2
         a3 = self.me * self.l1 * self.lce * jnp.cos(self.delta_e)
@@ -55,22 +60,22 @@ class TwoLinkArm(JointMajorRobot):
         # Broadcast: in a sweep some parameters vary per rollout ((p, B) slabs) and others not ((p, 1)).
         return jnp.stack(jnp.broadcast_arrays(a1, a2, a3, a4))
 
-    def mass_entries(self, q):
+    def mass_entries(self, q: jax.Array) -> list[list[jax.Array]]:
         a1, a2, a3, a4 = self.parameters()
         c2, s2 = sincos(q[1])
         m12 = a2 + a3 * c2 + a4 * s2
         return [[a1 + 2 * a3 * c2 + 2 * a4 * s2, m12], [m12, jnp.broadcast_to(a2, m12.shape)]]
 
-    def coriolis_entries(self, q, qd, v):
+    def coriolis_entries(self, q: jax.Array, qd: jax.Array, v: jax.Array) -> list[jax.Array]:
         _, _, a3, a4 = self.parameters()
         c2, s2 = sincos(q[1])
         h = a3 * s2 - a4 * c2
         return [-h * (qd[1] * v[0] + (qd[0] + qd[1]) * v[1]), h * qd[0] * v[0]]
 
-    def gravity_entries(self, q):
+    def gravity_entries(self, q: jax.Array) -> list[jax.Array]:
         return [jnp.zeros_like(q[0]), jnp.zeros_like(q[1])]
 
-    def regressor_entries(self, q, qd, v, a):
+    def regressor_entries(self, q: jax.Array, qd: jax.Array, v: jax.Array, a: jax.Array) -> list[list[jax.Array]]:
         """Y with M(q) a + C(q, q̇) v = Y (a1, a2, a3, a4)ᵀ (Slotine & Li, eq. 9.23 form), as [[Y_ik]]."""
         c2, s2 = sincos(q[1])
         w1 = qd[1] * v[0] + (qd[0] + qd[1]) * v[1]
@@ -80,10 +85,10 @@ class TwoLinkArm(JointMajorRobot):
         row2 = [z, a[0] + a[1] + z, a[0] * c2 + qd[0] * v[0] * s2, a[0] * s2 - qd[0] * v[0] * c2]
         return [row1, row2]
 
-    def regressor(self, q, qd, v, a):
+    def regressor(self, q: jax.Array, qd: jax.Array, v: jax.Array, a: jax.Array) -> jax.Array:
         return jnp.stack([jnp.stack(row) for row in self.regressor_entries(q, qd, v, a)])
 
-    def scaled(self, factor):
+    def scaled(self, factor: float) -> TwoLinkArm:
         # Masses, lengths and inertias all multiplied (the paper's "all physical parameters");
         # the offset angle δe is not a physical size and is kept.
         return replace(self, **{k: getattr(self, k) * factor for k in SLOTINE_LI if k != "delta_e"})

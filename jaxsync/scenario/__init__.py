@@ -6,15 +6,16 @@ validates, checks what the run asks of the machine and of its time grid (``budge
 turns the dict into arrays: a Network, a SimConfig, the sampled initial states and disturbances
 of every seed (``_build.py``); ``checks.warnings`` says where the paper's theorems do not cover
 a built scenario.
+
+``__all__`` is the public surface.  The dict helpers also imported here (``apply_overrides``,
+``check_keys``, ``parse_toml``, ``parse_value``, ``set_key``, ``with_sim``, ``sample_at``, ``SCHEMA``)
+serve sweep files, tune and the command; they are not public.
 """
 from jaxsync.scenario import budget, checks, schema
-from jaxsync.scenario._build import ROBOT_BUILDERS, Scenario, build, sample, sample_at, seed_keys
+from jaxsync.scenario._build import Scenario, build, sample, sample_at
 from jaxsync.scenario._load import (SCHEMA, apply_overrides, check_keys, list_scenarios, load, parse_toml, parse_value,
                                     set_key, with_sim)
 from jaxsync.scenario.checks import warnings
 from jaxsync.scenario.schema import validate
 
-__all__ = [
-    "ROBOT_BUILDERS", "SCHEMA", "Scenario", "apply_overrides", "budget", "build", "check_keys", "checks", "list_scenarios",
-    "load", "parse_toml", "parse_value", "sample", "sample_at", "schema", "seed_keys", "set_key", "validate", "warnings", "with_sim",
-]
+__all__ = ["Scenario", "build", "list_scenarios", "load", "sample", "validate", "warnings"]

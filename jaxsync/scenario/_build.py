@@ -11,6 +11,7 @@ import functools
 import importlib
 import inspect
 import math
+from typing import TYPE_CHECKING, Any
 
 import jax
 import jax.numpy as jnp
@@ -26,20 +27,32 @@ from jaxsync.robots import MODELS, stack
 from jaxsync.scenario import budget, schema
 from jaxsync.sim import INTEGRATORS, Disturbance, Group, Network, SimConfig, State
 
+if TYPE_CHECKING:
+    from collections.abc import Callable, Sequence
+
+    from jax.typing import ArrayLike, DTypeLike
+
+    from jaxsync.robots.base import AbstractRobot
+
+    # per group: the centres and spreads of the initial state ({"q", "qd", "q_spread", "qd_spread"}: arrays (p, n)
+    # or (n,), q and qd None for the default) and the disturbance (amplitude (n,), omega_min, omega_max) or None
+    Init = dict[str, Any]
+    DistSpec = tuple[Any, float, float] | None
+
 
 @dataclasses.dataclass(frozen=True)
 class Scenario:
     """Everything a rollout needs, plus the dict it came from."""
 
-    spec: dict
+    spec: dict[str, Any]
     network: Network
     cfg: SimConfig
-    x0: State  # leading seed axis (B,)
-    dist: tuple  # per group Disturbance with leading seed axis, or None
-    dtype: object
+    x0: State | None  # leading seed axis (B,); None when built with draw=False
+    dist: tuple[Disturbance | None, ...] | None  # per group Disturbance with leading seed axis, or None
+    dtype: Any  # jnp.float32 or jnp.float64
     seeds: int
     seed: int = 0  # sim.seed: the base of every per-seed key (seed_keys)
-    sampling: tuple = ()  # (inits, dists) so that sample(network, *sampling, n, seed, dtype, offset) draws more seeds
+    sampling: tuple[tuple[Init, ...], tuple[DistSpec, ...]] | tuple[()] = ()  # (inits, dists) so that sample(network, *sampling, n, seed, dtype, offset) draws more seeds
 
 
 def _get(d, key, default, where):
@@ -79,7 +92,8 @@ def _per_joint(v, n, where, p=None):
     return a
 
 
-ROBOT_BUILDERS = {}  # model name -> callable(spec: dict, dtype, where) -> one robot (a user's own backends)
+# model name -> callable(spec: dict, dtype, where) -> one robot (a user's own backends)
+ROBOT_BUILDERS: dict[str, Callable[[dict[str, Any], DTypeLike, str], AbstractRobot]] = {}
 
 
 # model name -> module whose ``build_robot`` builds it; imported on first use (mujoco is optional)
@@ -165,7 +179,7 @@ def _pfx(where, key):
     return f"{where}.{key}" if where else key
 
 
-def build(d, draw=True):
+def build(d: dict[str, Any], draw: bool = True) -> Scenario:
     """Validate a scenario dict and build its arrays (docs/scenarios.md documents every key).
 
     ``draw=False`` skips sampling the seeds (x0 and dist are None; ``sampling`` still holds
@@ -174,7 +188,7 @@ def build(d, draw=True):
     schema.validate(d)  # every key and the type of every value, before anything is built
     sim = d.get("sim", {})
     dtype_name = sim.get("dtype", "float32")
-    if dtype_name == "float64" and not jax.config.jax_enable_x64:
+    if dtype_name == "float64" and not jax.config.jax_enable_x64:  # type: ignore[attr-defined]  # set at run time (setattr)
         raise JaxsyncError("sim.dtype = 'float64' needs 64-bit JAX: call jax.config.update('jax_enable_x64', True) first (the jaxsync command does this for you)")
     dtype = jnp.float64 if dtype_name == "float64" else jnp.float32
     integrator = sim.get("integrator", "rk4")
@@ -195,6 +209,9 @@ def build(d, draw=True):
     n_ref = reference.dof
     budget.check_reference(reference, dt, steps, dtype)
 
+    groups: list[Group]
+    inits: list[Init]
+    dists: list[DistSpec]
     groups, inits, dists = [], [], []
     for g, (spec, where) in enumerate(_group_specs(d)):
         rspec = spec.get("robot", {})
@@ -257,19 +274,26 @@ def build(d, draw=True):
                     seed=seed, sampling=(tuple(inits), tuple(dists)))
 
 
-def seed_keys(seed, seeds, offset=0):
-    """Deterministic per-seed keys: seed index k always gets fold_in(PRNGKey(seed), k)."""
+def seed_keys(seed: int, seeds: int, offset: int = 0) -> jax.Array:
+    """Deterministic per-seed keys (seeds, 2) of seeds offset … offset + seeds − 1: seed index k always gets
+    fold_in(PRNGKey(seed), k)."""
     base = jax.random.PRNGKey(seed)
     return jax.vmap(lambda k: jax.random.fold_in(base, k))(jnp.arange(offset, offset + seeds))
 
 
-def sample(network, inits, dists, seeds, seed, dtype, offset=0):
-    """Initial states and disturbances of seeds offset … offset + seeds − 1 (``sample_at`` of those indices)."""
+def sample(network: Network, inits: Sequence[Init], dists: Sequence[DistSpec], seeds: int, seed: int, dtype: DTypeLike,
+           offset: int = 0) -> tuple[State, tuple[Disturbance | None, ...] | None]:
+    """Initial states and disturbances of seeds offset … offset + seeds − 1 (``sample_at`` of those indices).
+
+    ``inits``, ``dists``: per group, as a Scenario's ``sampling`` holds them.  Returns the State (q, q̇ per
+    group, (seeds, p, n)) and the per-group Disturbances (None where a group has none; None if no group has one).
+    """
     return sample_at(network, inits, dists, np.arange(offset, offset + seeds), seed, dtype)
 
 
-def sample_at(network, inits, dists, idx, seed, dtype):
-    """Initial states and disturbances of the seeds with indices ``idx`` (B,): seed k draws from
+def sample_at(network: Network, inits: Sequence[Init], dists: Sequence[DistSpec], idx: ArrayLike, seed: int,
+              dtype: DTypeLike) -> tuple[State, tuple[Disturbance | None, ...] | None]:
+    """Initial states and disturbances (as ``sample``) of the seeds with indices ``idx`` (B,): seed k draws from
     fold_in(PRNGKey(seed), k), whatever else is drawn beside it.
 
     The random draws are one compiled program (``_draws``), not op by op: eager JAX compiles
@@ -285,6 +309,7 @@ def sample_at(network, inits, dists, idx, seed, dtype):
     dtype = jnp.dtype(dtype)
     bounds = tuple(None if d is None else jnp.asarray([float(d[1]), float(d[2])], dtype) for d in dists)
     draws = _draws(jnp.asarray(idx, jnp.int32), jax.random.PRNGKey(seed), bounds, groups=groups, dtype=dtype)
+    ds: list[Disturbance | None]
     qs, qds, ds = [], [], []
     for (p, n), init, dist, (uq, uv, om, ph) in zip(groups, inits, dists, draws):
         q_center = np.broadcast_to(q_des0, (p, n)) if init["q"] is None else init["q"]

@@ -9,21 +9,25 @@ import importlib.resources
 import pathlib
 import re
 import tomllib
+from typing import TYPE_CHECKING, Any
 
 from jaxsync import _io
 from jaxsync.errors import JaxsyncError
 from jaxsync.scenario import schema
 
+if TYPE_CHECKING:
+    from collections.abc import Iterable
+
 SCHEMA = schema._keys(schema.SCENARIO)  # the keys alone (nested dicts; None: a value); types: schema.py
 
 
-def list_scenarios():
+def list_scenarios() -> list[str]:
     """Names of the scenarios shipped with the package."""
     root = importlib.resources.files("jaxsync") / "scenarios"
     return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
 
 
-def check_keys(d, schema_=None, where=""):
+def check_keys(d: object, schema_: dict[str, Any] | None = None, where: str = "") -> None:
     """Refuse any key of ``d`` the scenario schema does not hold, and any value of the wrong type (schema.py).
 
     ``schema_`` (a key-only dict like SCHEMA) checks the keys of a sub-table at ``where`` only.
@@ -45,7 +49,7 @@ def check_keys(d, schema_=None, where=""):
 _BARE_WORD = re.compile(r"[A-Za-z_./~][A-Za-z0-9_.+/~-]*")  # float64, rk4, semi-implicit-euler, assets/arm.xml
 
 
-def parse_value(text, item=None):
+def parse_value(text: str, item: str | None = None) -> Any:
     """A --set VALUE: a TOML value (numbers, arrays, quoted strings, booleans); a bare word is a string.
 
     Anything else that is not TOML (``5=6``, ``1 2``, an empty value) is refused, naming ``item``.
@@ -76,7 +80,7 @@ def _index(node, part, item, dotted):
     return int(part)
 
 
-def set_key(d, dotted, value, item=None):
+def set_key(d: dict[str, Any], dotted: str, value: object, item: str | None = None) -> None:
     """Set a dotted path (numeric parts index arrays) in a nested dict, creating tables as needed.
 
     Refuses (one line) an empty part, a path through a value (``sim.dt.x``), a bad index.
@@ -123,7 +127,7 @@ def _anchor_files(d, folder):
             robot["file"] = str(pathlib.Path(folder) / f)
 
 
-def load(name_or_path, overrides=()):
+def load(name_or_path: str | pathlib.Path, overrides: str | Iterable[str] = ()) -> dict[str, Any]:
     """The scenario dict for a shipped name or a TOML path, with ``KEY=VALUE`` overrides applied, validated.
 
     Relative ``robot.file`` paths in the file are relative to the file's folder.
@@ -149,7 +153,7 @@ def load(name_or_path, overrides=()):
     return d
 
 
-def parse_toml(text, what):
+def parse_toml(text: str, what: str) -> dict[str, Any]:
     """tomllib.loads, every failure one line naming ``what``."""
     try:
         return tomllib.loads(text)
@@ -159,7 +163,7 @@ def parse_toml(text, what):
         raise JaxsyncError(f"{what}: not valid TOML (nested too deeply)") from None
 
 
-def apply_overrides(d, overrides):
+def apply_overrides(d: dict[str, Any], overrides: str | Iterable[str]) -> dict[str, Any]:
     """Apply ``KEY=VALUE`` items (``--set``) to the nested dict ``d`` in place; returns ``d``."""
     if isinstance(overrides, str):
         overrides = [overrides]
@@ -171,6 +175,6 @@ def apply_overrides(d, overrides):
     return d
 
 
-def with_sim(d, **keys):
+def with_sim(d: dict[str, Any], **keys: Any) -> dict[str, Any]:
     """A copy of scenario dict ``d`` whose [sim] table has ``keys`` set (e.g. seeds=1)."""
     return {**d, "sim": {**d.get("sim", {}), **keys}}

@@ -23,6 +23,7 @@ import functools
 import math
 import os
 import re
+from typing import TYPE_CHECKING, Any
 
 import jax
 import jax.numpy as jnp
@@ -34,13 +35,16 @@ from jaxsync.reference import Reference
 from jaxsync.scenario.schema import show
 from jaxsync.sim._types import DIVERGENCE_BOUND
 
+if TYPE_CHECKING:
+    from jax.typing import DTypeLike
+
 MAX_STEPS = 2**31 - 1  # the step counter of a rollout is int32
 LOG_COPIES = 3  # device logs, host parts, the concatenated arrays written to trajectory.npz
 STATE_COPIES = 16  # RK4 stages, controller state, the carry of the scan
 _UNITS = {"": 1, "b": 1, "k": 1 << 10, "m": 1 << 20, "g": 1 << 30, "t": 1 << 40}
 
 
-def human(n):
+def human(n: float) -> str:
     """Bytes as 1.2 GB."""
     n = float(n)
     for unit in ("B", "KB", "MB", "GB", "TB", "PB"):
@@ -50,7 +54,7 @@ def human(n):
     return f"{n:.3g} EB"  # pragma: no cover
 
 
-def parse_size(text, what="JAXSYNC_MEMORY_LIMIT"):
+def parse_size(text: object, what: str = "JAXSYNC_MEMORY_LIMIT") -> float:
     """Bytes of a size such as 8G, 512M, 1.5GiB or 1000000."""
     m = re.fullmatch(r"\s*([0-9]*\.?[0-9]+(?:e[0-9]+)?)\s*([kmgt]?)(?:i?b)?\s*", str(text).lower())
     v = float(m.group(1)) * _UNITS[m.group(2)] if m else float("nan")
@@ -59,7 +63,7 @@ def parse_size(text, what="JAXSYNC_MEMORY_LIMIT"):
     return v
 
 
-def _available():
+def _available() -> int:
     try:
         with open("/proc/meminfo") as f:
             for line in f:
@@ -73,7 +77,7 @@ def _available():
         return 8 << 30
 
 
-def memory_limit():
+def memory_limit() -> tuple[float, str]:
     """(bytes, how it was chosen) of the largest run jaxsync starts."""
     env = os.environ.get("JAXSYNC_MEMORY_LIMIT")
     if env:
@@ -84,7 +88,7 @@ def memory_limit():
 # ----------------------------------------------------------------------------- time grid
 
 
-def time_grid(d):
+def time_grid(d: dict[str, Any]) -> tuple[float, float, int, int]:
     """(dt, duration, steps, log_every) of a validated scenario dict's [sim] table; refuses a grid that cannot run."""
     sim = d.get("sim", {})
     dt = float(sim.get("dt", 0.01))
@@ -122,7 +126,7 @@ def _dof(spec, n_ref):
     return n_ref
 
 
-def estimate(d, seeds, log_states=True):
+def estimate(d: dict[str, Any], seeds: int, log_states: bool = True) -> dict[str, int]:
     """{part: bytes} of a run of ``seeds`` rollouts of validated scenario dict ``d`` (see the module docstring)."""
     _, _, steps, log_every = time_grid(d)
     itemsize = 8 if d.get("sim", {}).get("dtype", "float32") == "float64" else 4
@@ -144,8 +148,9 @@ def estimate(d, seeds, log_states=True):
     }
 
 
-def check_memory(d, seeds, log_states=True, what="run"):
-    """Refuse (one line, naming the key) a run of ``seeds`` rollouts whose estimate exceeds memory_limit()."""
+def check_memory(d: dict[str, Any], seeds: int, log_states: bool = True, what: str = "run") -> int:
+    """Refuse (one line, naming the key, or ``what`` where it is not "run") a run of ``seeds`` rollouts whose
+    estimate exceeds memory_limit(); returns the estimate in bytes."""
     parts = estimate(d, seeds, log_states)
     total = sum(parts.values())
     limit, how = memory_limit()
@@ -185,7 +190,7 @@ ANNOUNCE_S = 5.0  # stages estimated longer than this are announced with their e
 _WORK_ENV = "JAXSYNC_WORK_LIMIT"
 
 
-def work_limit():
+def work_limit() -> tuple[float, str]:
     """(seconds, how it was chosen) of the longest stage jaxsync starts without being asked to."""
     env = os.environ.get(_WORK_ENV)
     if env:
@@ -199,14 +204,17 @@ def work_limit():
     return 900.0, f"{_WORK_ENV}=SECONDS raises it"
 
 
-def spectra_seconds(p, joints, graphs=1, repeats=1, eigenproblems=3):
+def spectra_seconds(p: int, joints: int, graphs: int = 1, repeats: int = 1, eigenproblems: int = 3) -> float:
     """Seconds of ``repeats`` spectral analyses of ``graphs`` p×p couplings of ``joints`` joints each
     (SPECTRA_RATE is graphs.analyze's: 3 symmetric eigenproblems; the D1/D2 split alone has 1)."""
     return repeats * graphs * joints * float(p) ** 3 / SPECTRA_RATE * eigenproblems / 3
 
 
-def check_seconds(seconds, what, key, knob):
-    """Refuse a stage estimated beyond work_limit() (one line naming ``key`` and ``knob``); announce a long one."""
+def check_seconds(seconds: float, what: str, key: str, knob: str) -> float:
+    """Refuse a stage estimated beyond work_limit() (one line naming ``key`` and ``knob``); announce a long one.
+
+    Returns ``seconds``.
+    """
     limit, how = work_limit()
     if seconds > limit:
         raise JaxsyncError(f"{key}: {what} would take about {format_seconds(seconds)} on this machine, more than the work limit "
@@ -216,8 +224,9 @@ def check_seconds(seconds, what, key, knob):
     return seconds
 
 
-def estimate_work(d, n_ref=None):
-    """{stage: seconds} of a validated scenario dict's stages before the rollout (see the module docstring)."""
+def estimate_work(d: dict[str, Any], n_ref: int | None = None) -> dict[str, Any]:
+    """{stage: seconds} of a validated scenario dict's stages before the rollout (see the module docstring), with
+    "biggest" (the largest robot count, its key) and "dof" (the widest group's joints)."""
     n_ref = n_ref if n_ref is not None else len(d.get("reference", {}).get("q", [None]))
     spectra, biggest, dof = 0.0, (0, "robot.count"), 1
     for spec, pre in _groups(d):
@@ -229,8 +238,9 @@ def estimate_work(d, n_ref=None):
     return {"spectra": spectra, "compile": COMPILE_PER_GROUP * len(_groups(d)), "biggest": biggest, "dof": dof}
 
 
-def check_work(d):
-    """Refuse (one line, naming the key) a scenario whose spectra or whose program would take beyond work_limit()."""
+def check_work(d: dict[str, Any]) -> dict[str, Any]:
+    """Refuse (one line, naming the key) a scenario whose spectra or whose program would take beyond work_limit();
+    returns estimate_work(d)."""
     w = estimate_work(d)
     p, key = w["biggest"]
     check_seconds(w["spectra"], f"the spectra of the {p}×{p} coupling (O(p³) per joint)", f"scenario key '{key}' = {p}",
@@ -261,7 +271,7 @@ def _evaluator(exprs, dtype):
     return jax.jit(worst)
 
 
-def check_reference(reference, dt, steps, dtype, key="reference.q"):
+def check_reference(reference: Reference, dt: float, steps: int, dtype: DTypeLike, key: str = "reference.q") -> None:
     """Refuse a reference q_d(t) that is non-finite (or beyond the divergence bound) at some t = k·dt/2 of the run."""
     n_points = 2 * steps + 1
     if n_points <= _MAX_POINTS:

@@ -5,14 +5,20 @@
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from jaxsync import analysis, graphs
 
+if TYPE_CHECKING:
+    from jaxsync.scenario._build import Scenario
+    from jaxsync.sim import Group, Network
 
-def heterogeneous(group):
+
+def heterogeneous(group: Group) -> bool:
     """True when the robots of a group differ in any physical parameter (robot.scale, params)."""
     for leaf in jax.tree_util.tree_leaves(group.robots):
         a = np.asarray(leaf)
@@ -21,7 +27,7 @@ def heterogeneous(group):
     return False
 
 
-def _d1(group):
+def _d1(group: Group) -> np.ndarray:
     """D1 per joint for every graph of the group's schedule, (S, n)."""
     W = np.asarray(group.graph.W, np.float64)
     k1 = jnp.asarray(np.asarray(group.gains.k1, np.float64))
@@ -29,12 +35,12 @@ def _d1(group):
     return np.stack([np.asarray(graphs.split_spectrum(jnp.asarray(w), k1, k2)[0]) for w in W])
 
 
-def warnings(scenario):
+def warnings(scenario: Scenario) -> list[str]:
     """Warnings for a built Scenario (list of one-line strings, possibly empty)."""
     return spectral_warnings(scenario.network) + _setup_warnings(scenario)
 
 
-def spectral_warnings(network):
+def spectral_warnings(network: Network) -> list[str]:
     """Where the spectra break a theorem's assumption (a graph that is not regular, L or D2 not positive)."""
     out = []
     for group in network.groups:
@@ -70,7 +76,7 @@ def _components(A):
     return comps
 
 
-def coupling_warnings(group):
+def coupling_warnings(group: Group) -> list[str]:
     """Where the coupling itself leaves the robots outside a synchronization result: no coupling at all
     (no edges, self-loops only, gains.mask all 0), a graph in several components, negative weights."""
     out, name = [], f"group '{group.name}'"

@@ -11,33 +11,46 @@ from __future__ import annotations
 
 import ast
 import math
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from jaxsync.errors import JaxsyncError
 
+if TYPE_CHECKING:
+    from collections.abc import Callable, Sequence
+    from typing import NoReturn, Protocol
+
+    from numpy.typing import DTypeLike
+
+    class _Kind(Protocol):
+        """A value kind: ``check(v, key, ctx)`` returns the value or raises JaxsyncError naming ``key``."""
+
+        def check(self, v: Any, key: str, ctx: _Ctx) -> Any: ...
+
 _MAX_SHOW = 80
 _INT_MAX = 2**31 - 1  # step counters, seeds and indices are int32 inside the programs
 
 
-def show(v):
+def show(v: object) -> str:
     """A value as the messages print it (repr, shortened)."""
     r = repr(v)
     return r if len(r) <= _MAX_SHOW else r[: _MAX_SHOW - 5] + " …" + r[-3:]
 
 
-def _fail(key, what, v):
+def _fail(key: str, what: str, v: object) -> NoReturn:
     raise JaxsyncError(f"scenario key '{key}' must be {what}; got {show(v)}")
 
 
-def is_number(v):
+def is_number(v: object) -> bool:
+    """An int or a float, not a bool."""
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
 class _Ctx:
     """What a check needs beyond the value: the scenario's float dtype."""
 
-    def __init__(self, dtype="float32"):
+    def __init__(self, dtype: DTypeLike = "float32") -> None:
         self.dtype = np.dtype(dtype)
         self.fmax = float(np.finfo(self.dtype).max)
 
@@ -48,12 +61,14 @@ class _Ctx:
 class Num:
     """A number: ``gt`` / ``ge`` lower bounds, ``le`` upper bound, ``integer`` (an integral value)."""
 
-    def __init__(self, gt=None, ge=None, le=None, integer=False, headroom=1.0):
+    def __init__(self, gt: float | None = None, ge: float | None = None, le: float | None = None, integer: bool = False,
+                 headroom: float = 1.0) -> None:
         # headroom: the largest value allowed is headroom × the dtype's largest (gains: 1e-8, so
         # that K1 − K2 W, its symmetric part and its spectrum stay finite)
         self.gt, self.ge, self.le, self.integer, self.headroom = gt, ge, le, integer, headroom
 
-    def what(self, article=True):
+    def what(self, article: bool = True) -> str:
+        """The kind in words ("a positive number"; without the article)."""
         noun = "integer" if self.integer else "number"
         if self.gt == 0 and self.ge is None:
             s = f"positive {noun}"
@@ -69,7 +84,8 @@ class Num:
             return s
         return ("an " if s[0] in "aeiou" else "a ") + s
 
-    def check(self, v, key, ctx, what=None, whole=None):
+    def check(self, v: Any, key: str, ctx: _Ctx, what: str | None = None, whole: Any = None) -> Any:
+        """``v`` (an int if ``integer``), or JaxsyncError naming ``key`` with ``what`` (the value shown: ``whole``)."""
         what = what or self.what()
         shown = v if whole is None else whole
         if not is_number(v):
@@ -115,17 +131,20 @@ def _shape(v):
 class Array:
     """A number, or a (rectangular) list of them of at most ``ndim`` levels; each entry checked by ``elem``."""
 
-    def __init__(self, elem=None, ndim=1, scalar=True, label="per joint", min_len=1):
+    def __init__(self, elem: Num | None = None, ndim: int = 1, scalar: bool = True, label: str = "per joint",
+                 min_len: int = 1) -> None:
         self.elem, self.ndim, self.scalar, self.label, self.min_len = elem or Num(), ndim, scalar, label, min_len
 
-    def what(self):
+    def what(self) -> str:
+        """The kind in words."""
         e = self.elem.what()
         rows = " or rows of them" if self.ndim >= 2 else ""
         if self.scalar:
             return f"{e} or a list of them ({self.label}){rows}"
         return f"a list of values, each {e} ({self.label}){rows}"
 
-    def check(self, v, key, ctx):
+    def check(self, v: Any, key: str, ctx: _Ctx) -> Any:
+        """``v`` as given, or JaxsyncError naming ``key``."""
         if is_number(v) and self.scalar:
             return self.elem.check(v, key, ctx, self.what())
         if not isinstance(v, list):
@@ -141,17 +160,23 @@ class Array:
 
 
 class Bool:
-    def check(self, v, key, ctx):
+    """true or false."""
+
+    def check(self, v: Any, key: str, ctx: _Ctx | None) -> Any:
+        """``v``, or JaxsyncError naming ``key``."""
         if not isinstance(v, bool):
             _fail(key, "true or false", v)
         return v
 
 
 class Str:
-    def __init__(self, choices=None, nonempty=True):
+    """A string: one of ``choices`` (a list, or a function returning it) if given, else any (non-empty if ``nonempty``)."""
+
+    def __init__(self, choices: Sequence[str] | Callable[[], Sequence[str]] | None = None, nonempty: bool = True) -> None:
         self.choices, self.nonempty = choices, nonempty
 
-    def check(self, v, key, ctx):
+    def check(self, v: Any, key: str, ctx: _Ctx | None) -> Any:
+        """``v``, or JaxsyncError naming ``key``."""
         if self.choices is not None:
             choices = self.choices() if callable(self.choices) else self.choices
             if v not in choices or not isinstance(v, str):
@@ -165,10 +190,11 @@ class Str:
 class Expressions:
     """A non-empty list of expressions of t (strings, or numbers for constants)."""
 
-    def __init__(self, of="t"):
+    def __init__(self, of: str = "t") -> None:
         self.of = of
 
-    def check(self, v, key, ctx):
+    def check(self, v: Any, key: str, ctx: _Ctx) -> Any:
+        """``v``, or JaxsyncError naming ``key``."""
         what = f"a non-empty list of expressions of {self.of} (strings, one per joint)"
         if not isinstance(v, list) or not v:
             _fail(key, what, v)
@@ -187,7 +213,7 @@ class Expressions:
 _MAX_DEPTH = 100
 
 
-def _depth(text):
+def _depth(text: str) -> int:
     """Nesting depth of an expression's syntax tree (0 where it does not parse: the builder names that)."""
     try:
         tree = ast.parse(text, mode="eval")
@@ -195,6 +221,7 @@ def _depth(text):
         return 0
     except (RecursionError, MemoryError, ValueError):
         return _MAX_DEPTH + 1
+    stack: list[tuple[ast.AST, int]]
     depth, stack = 0, [(tree, 1)]
     while stack:
         node, d = stack.pop()
@@ -208,7 +235,8 @@ def _depth(text):
 class Edges:
     """A list of [i, j] pairs of robot indices (integers ≥ 0)."""
 
-    def check(self, v, key, ctx):
+    def check(self, v: Any, key: str, ctx: _Ctx) -> Any:
+        """``v``, or JaxsyncError naming ``key``."""
         what = "a list of [i, j] pairs of robot indices (integers ≥ 0)"
         if not isinstance(v, list):
             _fail(key, what, v)
@@ -225,10 +253,11 @@ class Edges:
 class Table:
     """A table of known keys (``keys``: name → kind); ``open`` allows any key (each value checked by ``values``)."""
 
-    def __init__(self, keys=None, values=None, required=()):
+    def __init__(self, keys: dict[str, _Kind] | None = None, values: _Kind | None = None, required: tuple[str, ...] = ()) -> None:
         self.keys, self.values, self.required = keys, values, required
 
-    def check(self, v, key, ctx):
+    def check(self, v: Any, key: str, ctx: _Ctx) -> Any:
+        """``v``, or JaxsyncError naming the first bad key under ``key``."""
         if not isinstance(v, dict):
             _fail(key, "a table" + (f" (keys {', '.join(sorted(self.keys))})" if self.keys else ""), v)
         for k, x in v.items():
@@ -237,17 +266,18 @@ class Table:
                 known = ", ".join(sorted(self.keys))
                 raise JaxsyncError(f"unknown scenario key '{path}' (known here: {known})")
             kind = self.keys[k] if self.keys is not None else self.values
-            kind.check(x, path, ctx)
+            kind.check(x, path, ctx)  # type: ignore[union-attr]  # a Table has keys or values
         return v
 
 
 class ListOf:
     """A non-empty list whose items are checked by ``item`` (e.g. [[groups]], a graph schedule)."""
 
-    def __init__(self, item, what):
+    def __init__(self, item: _Kind, what: str) -> None:
         self.item, self.what = item, what
 
-    def check(self, v, key, ctx):
+    def check(self, v: Any, key: str, ctx: _Ctx) -> Any:
+        """``v``, or JaxsyncError naming the first bad item (``key.i``)."""
         if not isinstance(v, list) or not v:
             _fail(key, self.what, v)
         for i, x in enumerate(v):
@@ -258,10 +288,11 @@ class ListOf:
 class AnyOf:
     """The first kind that accepts the value; the message of ``kinds[0]`` otherwise."""
 
-    def __init__(self, *kinds, what):
+    def __init__(self, *kinds: _Kind, what: str) -> None:
         self.kinds, self.what = kinds, what
 
-    def check(self, v, key, ctx):
+    def check(self, v: Any, key: str, ctx: _Ctx) -> Any:
+        """What the first kind that accepts ``v`` returns, or JaxsyncError naming ``key``."""
         for kind in self.kinds:
             try:
                 return kind.check(v, key, ctx)
@@ -275,7 +306,8 @@ class Param:
 
     BOOL_PARAMS = ("drop_damping",)
 
-    def check(self, v, key, ctx):
+    def check(self, v: Any, key: str, ctx: _Ctx) -> Any:
+        """``v``, or JaxsyncError naming ``key``."""
         if key.rsplit(".", 1)[-1] in self.BOOL_PARAMS:
             return Bool().check(v, key, ctx)
         return Array(Num(), ndim=1, label="per joint or per parameter").check(v, key, ctx)
@@ -291,7 +323,7 @@ GAIN0 = Num(ge=0, headroom=1e-8)
 ANY_NUM = Num()
 INDEX = Num(ge=0, le=_INT_MAX, integer=True)
 
-_GRAPH_CORE = {
+_GRAPH_CORE: dict[str, _Kind] = {
     "kind": Str(),  # the kinds are named by the graph builder (it lists them)
     "edges": Edges(),
     "weights": Array(Num(headroom=1e-8), ndim=1, scalar=False, label="one per edge", min_len=0),
@@ -300,7 +332,7 @@ _GRAPH_CORE = {
 GRAPH = Table({**_GRAPH_CORE, "schedule": ListOf(Table({**_GRAPH_CORE, "t": NONNEG}),
                                                   "a non-empty list of {t = …, kind = …} tables")})
 
-GROUP = {
+GROUP: dict[str, _Kind] = {
     "name": Str(),
     "robot": Table({"model": Str(), "count": Num(ge=1, le=_INT_MAX, integer=True), "params": Table(values=Param()),
                     "scale": Array(POS, label="one per robot"), "file": Str(), "backend": Str(choices=("tree", "mjx"))}),
@@ -323,7 +355,7 @@ SIM = Table({
     "seeds": Num(ge=1, le=_INT_MAX, integer=True), "seed": Num(ge=0, le=_INT_MAX, integer=True),
     "log_every": Num(ge=1, le=_INT_MAX, integer=True),
 })
-TOP = {
+TOP: dict[str, _Kind] = {
     "name": Str(nonempty=False),
     "description": Str(nonempty=False),
     "sim": SIM,
@@ -349,7 +381,7 @@ def _keys(table):
     return out
 
 
-def validate(d):
+def validate(d: object) -> dict[str, Any]:
     """Check every key and value of scenario dict ``d`` (see the module docstring); returns ``d``."""
     if not isinstance(d, dict):
         raise JaxsyncError(f"a scenario must be a table of keys; got {show(d)}")

@@ -16,6 +16,7 @@ is bit-identical for every batch and chunk size (tests check it).  32 covers AVX
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING, Any
 
 import jax
 import jax.numpy as jnp
@@ -23,57 +24,70 @@ import jax.numpy as jnp
 from jaxsync.robots import _batched as R
 from jaxsync.sim._types import Ctrl
 
+if TYPE_CHECKING:
+    from jaxsync.sim._types import Disturbance, Network
+
 PAD = 32
 
 
-def padded(B):
+def padded(B: int) -> int:
+    """B rounded up to a multiple of PAD."""
     return -(-B // PAD) * PAD
 
 
-def pad(x, width):
+def pad(x: jax.Array, width: int) -> jax.Array:
     """Pad axis 0 to ``width`` with copies of its last entry."""
     extra = width - x.shape[0]
     return x if extra == 0 else jnp.concatenate([x, jnp.broadcast_to(x[-1:], (extra,) + x.shape[1:])], axis=0)
 
 
-def state_in(x, width):
+def state_in(x: jax.Array, width: int) -> jax.Array:
     """(B, p, n) → (n, p, width)."""
     return jnp.transpose(pad(x, width), (2, 1, 0))
 
 
-def state_out(x, B):
+def state_out(x: jax.Array, B: int) -> jax.Array:
     """(n, p, Bp) → (B, p, n)."""
     return jnp.transpose(x[..., :B], (2, 1, 0))
 
 
-def ctrl_in(c, width):
-    """A Ctrl with leading seed axes → joint-major (k: one shared step index)."""
+def _leaf_in(x: jax.Array, width: int) -> jax.Array:
+    """One controller-state leaf (B, *lead, p, n) → (*lead, n, p, width); (B,) → () (shared by every seed)."""
+    x = jnp.asarray(x)
+    if x.ndim == 1:
+        return x.reshape(-1)[0]
+    nd = x.ndim
+    return jnp.transpose(pad(x, width), tuple(range(1, nd - 2)) + (nd - 1, nd - 2, 0))
+
+
+def _leaf_out(x: jax.Array, B: int) -> jax.Array:
+    """The inverse of ``_leaf_in`` for the first B seeds."""
+    if x.ndim == 0:
+        return jnp.broadcast_to(x, (B,))
+    nd = x.ndim
+    return jnp.transpose(x[..., :B], (nd - 1,) + tuple(range(nd - 3)) + (nd - 2, nd - 3))
+
+
+def ctrl_in(c: Ctrl | None, width: int) -> Ctrl | None:
+    """A Ctrl with leading seed axes → joint-major (a step index: one shared value)."""
     if c is None:
         return None
-    return Ctrl(
-        a_hat=None if c.a_hat is None else state_in(c.a_hat, width),
-        filt=None if c.filt is None else state_in(c.filt, width),
-        hist=None if c.hist is None else jnp.transpose(pad(c.hist, width), (1, 3, 2, 0)),  # (B, N, p, n) → (N, n, p, B)
-        k=None if c.k is None else jnp.asarray(c.k).reshape(-1)[0],
-    )
+    return Ctrl(states=jax.tree_util.tree_map(lambda x: _leaf_in(x, width), c.states))
 
 
-def ctrl_out(c, B):
-    return Ctrl(
-        a_hat=None if c.a_hat is None else state_out(c.a_hat, B),
-        filt=None if c.filt is None else state_out(c.filt, B),
-        hist=None if c.hist is None else jnp.transpose(c.hist[..., :B], (3, 0, 2, 1)),
-        k=None if c.k is None else jnp.broadcast_to(c.k, (B,)),
-    )
+def ctrl_out(c: Ctrl, B: int) -> Ctrl:
+    """A joint-major Ctrl → leading seed axes (the first B seeds); the inverse of ``ctrl_in``."""
+    return Ctrl(states=jax.tree_util.tree_map(lambda x: _leaf_out(x, B), c.states))
 
 
-def _col(x, batched):
+def _col(x: jax.Array, batched: bool) -> jax.Array:
     """Per-joint vector (n,) → (n, 1, 1); per rollout (B, n) → (n, 1, B)."""
     return jnp.transpose(x)[:, None, :] if batched else x[:, None, None]
 
 
-def unsupported(batched):
-    """None if the layout places every per-rollout leaf marked in ``batched``, else what it does not.
+def unsupported(batched: Any) -> str | None:
+    """None if the layout places every per-rollout leaf marked in ``batched`` (None, or a pytree of bools
+    shaped like the Network: network_in), else what it does not.
 
     Placed: gains, parameters of joint-major robots, the weights of a fixed graph, inhibition
     gains, adaptation gains and initial estimates.  Not: parameters of vmapped (MJX) robots,
@@ -89,13 +103,14 @@ def unsupported(batched):
             return f"per-rollout parameters of {type(bg.robots).__name__} robots"
         if bg.graph.t_switch:
             return "per-rollout switching times"
-        be = bg.ext
-        if be is not None and (any(leaves((be.delay, be.follow))) or (be.inhibition is not None and be.inhibition.H)):
-            return "per-rollout delays, follower maps or inhibition links"
+        for mask in () if bg.ext is None else bg.ext.parts:  # the mask's parts are the parts' own classes
+            why = mask.per_rollout(mask)
+            if why is not None:
+                return why
     return None
 
 
-def network_in(network, batched, width):
+def network_in(network: Network, batched: Any, width: int) -> Network:
     """The network's leaves placed for the joint-major step (see control.laws for the shapes).
 
     ``batched`` is None or a pytree of bools like ``network``: True marks a leaf with a leading
@@ -119,21 +134,14 @@ def network_in(network, batched, width):
                 raise NotImplementedError("per-rollout weights of a switching graph")
             graph = dataclasses.replace(graph, W=jnp.moveaxis(graph.W, 0, -1))  # (B, 1, p, p) → (1, p, p, B)
         ext = group.ext
-        if ext is not None:
-            be = bg.ext
-            changes = {}
-            if ext.inhibition is not None:
-                changes["inhibition"] = dataclasses.replace(ext.inhibition, k=_col(ext.inhibition.k, be.inhibition.k))
-            if ext.adaptive is not None:
-                a0 = ext.adaptive.a0  # (p, n_a) or (B, p, n_a) → (n_a, p, 1 | B)
-                a0 = jnp.transpose(a0, (2, 1, 0)) if be.adaptive.a0 else jnp.transpose(a0)[..., None]
-                changes["adaptive"] = dataclasses.replace(ext.adaptive, gamma=_col(ext.adaptive.gamma, be.adaptive.gamma), a0=a0)
-            ext = dataclasses.replace(ext, **changes)
+        if ext is not None:  # each part places its own leaves
+            ext = dataclasses.replace(ext, parts=tuple(part.place(mask, _col) for part, mask in zip(ext.parts, bg.ext.parts)))
         groups.append(dataclasses.replace(group, robots=R.to_slabs(group.robots, bg.robots), graph=graph, gains=gains, ext=ext))
     return dataclasses.replace(network, groups=tuple(groups))
 
 
-def dist_in(dist, width):
+def dist_in(dist: tuple[Disturbance | None, ...] | None, width: int) -> tuple[Disturbance | None, ...] | None:
+    """Per group Disturbance with leading seed axes (B, p, n) → joint-major (n, p, width); None stays None."""
     if dist is None:
         return None
     return tuple(None if d is None else jax.tree_util.tree_map(lambda a: state_in(a, width), d) for d in dist)

@@ -1,10 +1,22 @@
 """The pytrees of a simulation: the network (constant), its state (evolving), the config and the output."""
 from __future__ import annotations
 
+import dataclasses
+from typing import TYPE_CHECKING
+
 import jax.numpy as jnp
 
 from jaxsync._tree import pytree_dataclass, static_field
 from jaxsync.robots.base import AbstractRobot
+
+if TYPE_CHECKING:
+    import jax
+    from jax.typing import ArrayLike
+
+    from jaxsync.control import Gains
+    from jaxsync.control.extension import Extension
+    from jaxsync.graphs import Graph
+    from jaxsync.reference import Reference
 
 INTEGRATORS = ("rk4", "semi-implicit-euler")
 DIVERGENCE_BOUND = 1e6  # |q| or |q̇| beyond this counts as a blow-up
@@ -15,24 +27,26 @@ class Group:
     """p robots of one model class on one graph with one set of gains."""
 
     robots: AbstractRobot  # stacked: every parameter array has a leading robot axis (p,)
-    graph: object  # graphs.Graph
-    gains: object  # control.Gains
+    graph: Graph
+    gains: Gains
     name: str = static_field(default="group")
-    ext: object = None  # control.extension.Extension (other laws, delay, inhibition, follower references) or None
+    ext: Extension | None = None  # other laws, delay, inhibition, follower references; None: the plain law
 
     @property
-    def p(self):
+    def p(self) -> int:
+        """The number of robots."""
         return self.graph.p
 
     @property
-    def dof(self):
+    def dof(self) -> int:
+        """The number of joints of each robot (n)."""
         return self.robots.dof
 
 
 @pytree_dataclass
 class Network:
-    groups: tuple  # of Group
-    reference: object  # reference.Reference
+    groups: tuple[Group, ...]
+    reference: Reference
 
 
 @pytree_dataclass
@@ -43,23 +57,22 @@ class Disturbance:
     omega: jnp.ndarray
     phase: jnp.ndarray
 
-    def __call__(self, t):
+    def __call__(self, t: ArrayLike) -> jax.Array:
+        """d(t), shaped like ``amp``."""
         return self.amp * jnp.sin(self.omega * t + self.phase)
 
 
 @pytree_dataclass
 class Ctrl:
-    """Controller state of one group (optax-style explicit state); None where the law has none.
+    """Controller state of one group (optax-style explicit state): one entry per part that has one.
 
-    Per seed: ``a_hat`` (p, n_params) adaptive estimates â; ``filt`` (p, n) the high-pass filter
-    state z of a follower's q̈_d; ``hist`` (N, p, n) the delay ring buffer of r = q̇ + Λ q and ``k``
-    () the step index of its newest sample.
+    ``states[key]`` is the state of the group's part with that key (control._part), in the
+    user's layout with a leading seed axis: "adaptive" â (B, p, n_params); "follow" the
+    high-pass filter state z of a follower's q̈_d (B, p, n); "delay" (ring buffer (B, N, p, n) of
+    r = q̇ + Λ q, step index of its newest sample (B,)).  Empty for the plain law.
     """
 
-    a_hat: object = None
-    filt: object = None
-    hist: object = None
-    k: object = None
+    states: dict = dataclasses.field(default_factory=dict)
 
 
 @pytree_dataclass
@@ -69,9 +82,9 @@ class State:
     ``ctrl`` is () until sim.init fills one Ctrl per group (rollout does it for you).
     """
 
-    q: tuple
-    qd: tuple
-    ctrl: tuple = ()
+    q: tuple[jax.Array, ...]
+    qd: tuple[jax.Array, ...]
+    ctrl: tuple[Ctrl, ...] = ()
 
 
 @pytree_dataclass
@@ -83,7 +96,8 @@ class SimConfig:
     log_states: bool = static_field(default=True)
 
     @property
-    def n_logs(self):
+    def n_logs(self) -> int:
+        """Log points of a rollout: every ``log_every`` steps, the initial state included."""
         return self.steps // self.log_every + 1
 
 
@@ -99,11 +113,11 @@ class CostWeights:
 @pytree_dataclass
 class Trajectory:
     t: jnp.ndarray  # (T,)
-    q: tuple  # per group (B, T, p, n), or () when states are not logged
-    qd: tuple
+    q: tuple[jax.Array, ...]  # per group (B, T, p, n), or () when states are not logged
+    qd: tuple[jax.Array, ...]
     sync_error: jnp.ndarray  # (B, T): ‖V_syncᵀ{q}‖ summed in quadrature over groups
     tracking_error: jnp.ndarray  # (B, T): ‖[1]ᵀ{q − q_d}‖ = √p ‖q̄ − q_d‖ per group, summed in quadrature
     diverged_at: jnp.ndarray  # (B,) int32: first log index with a non-finite or blown-up state, −1 if none
-    extras: dict = None  # extra logs of extension networks, each (B, T, ...); {} for plain networks
-    final: object = None  # State after the last step (with controller state): continue a run from it
-    cost: object = None  # (B,) time-averaged per-step cost when rollout was given CostWeights, else None
+    extras: dict[str, jax.Array] | None = None  # extra logs of extension networks, each (B, T, ...); {} for plain networks
+    final: State | None = None  # State after the last step (with controller state): continue a run from it
+    cost: jax.Array | None = None  # (B,) time-averaged per-step cost when rollout was given CostWeights, else None

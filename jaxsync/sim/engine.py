@@ -1,51 +1,46 @@
 """The one engine: ``init``, ``step`` and ``rollout`` of a network, every law and extension included.
 
-State of the whole batch, joint-major (sim._layout): per group q, q̇ (n, p, B) and a Ctrl
-(adaptive estimates, follower filter states, delay buffers).  Each step stores the delay
-buffers' new sample, then the integrator (sim.integrate) evaluates, per stage, the reference
-once (shared by every robot and seed), every group's law (control.laws.group_accel: the
-coupling as one matmul W @ s, the robots on whole slabs) and, for a cost, the per-step cost at
-the step's start.  Time is one ``lax.scan``; logs are decimated by a nested scan (the inner
+State of the whole batch, joint-major (sim._layout): per group q, q̇ (n, p, B) and a Ctrl (the
+states of the group's parts: control._part).  Each step first advances the parts' held states
+(``on_step``: a delay buffer's new sample), then the integrator (sim.integrate) evaluates, per
+stage, the leader's reference once (shared by every robot and seed), every group's closed loop
+(control.laws.group_accel: the coupling as one matmul W @ s, the robots on whole slabs, the
+parts' hooks) and, for a cost, the per-step cost at the step's start.  The engine loops over
+each group's parts and knows none of them by name.  Time is one ``lax.scan``; logs are decimated by a nested scan (the inner
 one runs ``log_every`` steps and emits nothing), so memory grows with the number of log points
 only.  One fused XLA program, no host callbacks.
 """
 from __future__ import annotations
 
 import dataclasses
+from typing import Any, Optional
 
 import chex
 import jax
 import jax.numpy as jnp
 
-from jaxsync.control import delay as _delay
 from jaxsync.control import laws
 from jaxsync.robots import _batched as R
 from jaxsync.sim import _layout as L
 from jaxsync.sim import integrate
-from jaxsync.sim._types import DIVERGENCE_BOUND, Ctrl, State, Trajectory
+from jaxsync.sim._types import DIVERGENCE_BOUND, CostWeights, Ctrl, Network, SimConfig, State, Trajectory
+
+Array = jax.Array
+ArrayLike = jax.typing.ArrayLike
 
 
-def has_extensions(network):
+def has_extensions(network: Network) -> bool:
     """True when any group carries an Extension (structure: a Python bool)."""
     return any(g.ext is not None for g in network.groups)
 
 
-def _follow(group):
-    return None if group.ext is None else group.ext.follow
-
-
-def _reference(network, g, t, lead, q, qd, qdds, ctrl):
-    """(q_d, q̇_d, q̈_d) of group g: the leader's (n, 1, 1), or from the group it follows (n, p, B)."""
-    fol = _follow(network.groups[g])
-    if fol is None:
-        return lead
-    src = fol.group
-    rq, rqd = fol.reference(q[src], qd[src], t)
-    if fol.qdd == "exact":
-        rqdd = fol.exact_qdd(q[src], qd[src], qdds[src], t)
-    else:
-        rqdd = fol.filter_qdd(rqd, ctrl.filt)[0]
-    return rq, rqd, rqdd
+def _reference(group, t, lead, q, qd, qdds, ctrl):
+    """(q_d, q̇_d, q̈_d) of a group: the leader's (n, 1, 1), or a part's (from a group above: (n, p, B))."""
+    for part in laws.parts_of(group):
+        ref = part.reference(ctrl.states.get(part.key), q, qd, qdds, t)
+        if ref is not None:
+            return ref
+    return lead
 
 
 def _lead(network, t):
@@ -57,16 +52,19 @@ def _sq(x):
     return jnp.sum(x * x, axis=(0, 1))
 
 
-def derivatives(net, t, c, q, qd, ctrl, dist, weights=None):
-    """(q̈ per group, ode derivatives per group (Ctrl of a_hat/filt), per-seed cost or None) at time t."""
+def derivatives(net: Network, t: Array, c: float, q: tuple, qd: tuple, ctrl: tuple, dist: Optional[tuple],
+                weights: Optional[CostWeights] = None) -> tuple:
+    """(q̈ per group, d/dt of the integrated part states per group ({key: …}), per-seed cost or None) at time t."""
     lead = _lead(net, t)
-    qdds, dots, cost = [], [], None
+    qdds: list = []
+    dots: list = []
+    cost = None
     for g, group in enumerate(net.groups):
-        ref = _reference(net, g, t, lead, q, qd, qdds, ctrl[g])
+        ref = _reference(group, t, lead, q, qd, qdds, ctrl[g])
         d = None if dist is None or dist[g] is None else dist[g](t)
-        qdd, a_dot, f_dot, tau = laws.group_accel(group, t, c, q[g], qd[g], ref, ctrl[g], d, want_tau=weights is not None)
+        qdd, dot, tau = laws.group_accel(group, t, c, q[g], qd[g], ref, ctrl[g], d, want_tau=weights is not None)
         qdds.append(qdd)
-        dots.append(Ctrl(a_hat=a_dot, filt=f_dot))
+        dots.append(dot)
         if weights is not None:
             dev = q[g] - jnp.mean(q[g], axis=1, keepdims=True)
             cg = weights.sync * _sq(dev) + weights.track * _sq(q[g] - ref[0]) + weights.effort * _sq(tau)
@@ -74,8 +72,14 @@ def derivatives(net, t, c, q, qd, ctrl, dist, weights=None):
     return tuple(qdds), tuple(dots), cost
 
 
-def _ode(ctrl):
-    return tuple(Ctrl(a_hat=c.a_hat, filt=c.filt) for c in ctrl)
+def _split(net, ctrl):
+    """Per group, the parts' states as (integrated with the robots, held through the step) dicts."""
+    ode, held = [], []
+    for group, c in zip(net.groups, ctrl):
+        live = {p.key for p in laws.parts_of(group) if p.integrated}
+        ode.append({k: v for k, v in c.states.items() if k in live})
+        held.append({k: v for k, v in c.states.items() if k not in live})
+    return tuple(ode), tuple(held)
 
 
 # True: RK4's four stages as one lax.scan over the tableau for every model (sim.integrate), as the
@@ -91,42 +95,28 @@ RK4_STAGES_AS_SCAN = False
 
 def _step(net, cfg, t, q, qd, ctrl, dist, weights=None):
     """One integrator step of the joint-major batch; returns (q, q̇, ctrl, cost at t or None)."""
-    ctrl = list(ctrl)
-    for g, group in enumerate(net.groups):  # store r(t_k) = q̇ + Λ q for delayed coupling
-        if group.ext is not None and group.ext.delay is not None:
-            hist, k = group.ext.delay.push(ctrl[g].hist, ctrl[g].k, qd[g] + laws.lam_of(group) * q[g])
-            ctrl[g] = dataclasses.replace(ctrl[g], hist=hist, k=k)
-    bufs = tuple((c.hist, c.k) for c in ctrl)
+    ode, held = _split(net, ctrl)
+    held = tuple({p.key: p.on_step(h[p.key], q[g], qd[g], laws.lam_of(group)) for p in laws.parts_of(group) if p.key in h}
+                 for g, (group, h) in enumerate(zip(net.groups, held)))  # at t_k, before the stages
 
     def f(c, y):
-        qq, vv, ode = y
-        full = tuple(Ctrl(a_hat=o.a_hat, filt=o.filt, hist=b[0], k=b[1]) for o, b in zip(ode, bufs))
+        qq, vv, o = y
+        full = tuple(Ctrl(states={**a, **b}) for a, b in zip(o, held))
         qdd, dots, cost = derivatives(net, t + c * cfg.dt, c, qq, vv, full, dist, weights)
         return (vv, qdd, dots), cost
 
     scan_stages = RK4_STAGES_AS_SCAN or any(R.scan_stages(g.robots) for g in net.groups)
-    (q, qd, ode), cost = integrate.step(f, (tuple(q), tuple(qd), _ode(ctrl)), cfg.dt, cfg.integrator, scan_stages)
-    ctrl = tuple(Ctrl(a_hat=o.a_hat, filt=o.filt, hist=b[0], k=b[1]) for o, b in zip(ode, bufs))
-    return q, qd, ctrl, cost
+    (q, qd, ode), cost = integrate.step(f, (tuple(q), tuple(qd), ode), cfg.dt, cfg.integrator, scan_stages)
+    return q, qd, tuple(Ctrl(states={**a, **b}) for a, b in zip(ode, held)), cost
 
 
 def _init_ctrl(net, t, q, qd):
     """Controller state of every group at time t (optax-style init), joint-major."""
-    lead = _lead(net, t)
     out = []
     for g, group in enumerate(net.groups):
-        ext = group.ext
-        c = Ctrl()
-        if ext is not None:
-            shape = q[g].shape
-            if ext.adaptive is not None:
-                c = dataclasses.replace(c, a_hat=jnp.broadcast_to(ext.adaptive.a0, ext.adaptive.a0.shape[:2] + shape[2:]).astype(q[g].dtype))
-            if ext.follow is not None and ext.follow.qdd == "filter":
-                c = dataclasses.replace(c, filt=ext.follow.reference(q[ext.follow.group], qd[ext.follow.group], t)[1])  # z(0) = q̇_d(0): no initial kick
-            if ext.delay is not None:
-                hist, k = ext.delay.init(qd[g] + laws.lam_of(group) * q[g])
-                c = dataclasses.replace(c, hist=hist, k=k)
-        out.append(c)
+        lam = laws.lam_of(group)
+        states = {p.key: p.init(t, q[g], qd[g], lam, q, qd) for p in laws.parts_of(group)}
+        out.append(Ctrl(states={k: v for k, v in states.items() if v is not None}))
     return tuple(out)
 
 
@@ -149,8 +139,8 @@ def _errors(net, t, q, ctrl, log_states):
     q_lead = net.reference.position(t)[:, None, None]
     sync, track, lead, extras = [], [], [], {}
     for g, group in enumerate(net.groups):
-        fol = _follow(group)
-        rq = q_lead if fol is None else fol.f(q[fol.group][:, fol.robots], t)
+        parts = laws.parts_of(group)
+        rq = next((r for r in (p.tracked(q, t) for p in parts) if r is not None), q_lead)
         dev = q[g] - jnp.mean(q[g], axis=1, keepdims=True)
         sync.append(_sq(dev))
         e = jnp.mean(q[g] - rq, axis=1)  # the [1]-mode √p·mean(q − q_d)
@@ -159,10 +149,8 @@ def _errors(net, t, q, ctrl, log_states):
             lead.append(_sqrt0(_sq(q[g] - q_lead)))
         else:
             lead.append(jnp.full(q[g].shape[2:], jnp.nan, q[g].dtype))
-        if group.ext is not None and group.ext.adaptive is not None:
-            extras[f"a_hat_{g}"] = jnp.transpose(ctrl[g].a_hat, (2, 1, 0))
-        if log_states and fol is not None:
-            extras[f"q_ref_{g}"] = jnp.transpose(rq, (2, 1, 0))
+        for p in parts:
+            extras.update(p.extras(g, ctrl[g].states.get(p.key), rq, log_states))
     sync, track = jnp.stack(sync), jnp.stack(track)  # (G, B)
     e_sync, e_track = _sqrt0(jnp.sum(sync, axis=0)), _sqrt0(jnp.sum(track, axis=0))
     if not has_extensions(net):
@@ -193,7 +181,8 @@ def _check_inputs(network, cfg, x0, dist, B):
         raise ValueError(f"cfg.steps = {cfg.steps} must be a multiple of cfg.log_every = {cfg.log_every}")
 
 
-def rollout(network, cfg, x0, dist=None, k0=0, batched=None, weights=None, checkpoint=False, truncate=0, remat_steps=True):
+def rollout(network: Network, cfg: SimConfig, x0: State, dist: Optional[tuple] = None, k0: ArrayLike = 0, batched: Any = None,
+            weights: Optional[CostWeights] = None, checkpoint: bool = False, truncate: int = 0, remat_steps: bool = True) -> Trajectory:
     """Simulate a batch of seeds from step index ``k0`` (time k0·dt); the one rollout every caller uses.
 
     x0: State with a leading seed axis (B,) (``ctrl`` () is initialized here, or a Trajectory's
@@ -221,7 +210,7 @@ def rollout(network, cfg, x0, dist=None, k0=0, batched=None, weights=None, check
     net = L.network_in(network, batched, Bp)
     q0 = tuple(L.state_in(a, Bp) for a in x0.q)
     qd0 = tuple(L.state_in(a, Bp) for a in x0.qd)
-    ctrl0 = _init_ctrl(net, t_of(jnp.asarray(0, jnp.int32)), q0, qd0) if x0.ctrl == () else tuple(L.ctrl_in(c, Bp) for c in x0.ctrl)
+    ctrl0: tuple = _init_ctrl(net, t_of(jnp.asarray(0, jnp.int32)), q0, qd0) if x0.ctrl == () else tuple(L.ctrl_in(c, Bp) for c in x0.ctrl)
     dist = L.dist_in(dist, Bp)
     n_out = cfg.steps // cfg.log_every
     per_window = truncate // cfg.log_every if truncate else 0
@@ -281,22 +270,22 @@ def rollout(network, cfg, x0, dist=None, k0=0, batched=None, weights=None, check
 # ----------------------------------------------------------------------------- user-layout helpers
 
 
-def refine(network, cfg, factor=2):
+def refine(network: Network, cfg: SimConfig, factor: int = 2) -> tuple[Network, SimConfig]:
     """(network, cfg) for the same run at a step ``factor`` times smaller (same duration and log times).
 
-    Delays are stored in steps (control.delay), so their buffers are re-sized; nothing else in a
-    network depends on dt.
+    Each part that counts in steps says how it changes (``Part.refined``: a delay's buffer is
+    re-sized); nothing else in a network depends on dt.
     """
     groups = []
     for g in network.groups:
-        if g.ext is not None and g.ext.delay is not None:
-            g = dataclasses.replace(g, ext=dataclasses.replace(g.ext, delay=_delay.refined(g.ext.delay, factor)))
+        if g.ext is not None:
+            g = dataclasses.replace(g, ext=dataclasses.replace(g.ext, parts=tuple(p.refined(factor) for p in g.ext.parts)))
         groups.append(g)
     cfg = dataclasses.replace(cfg, dt=cfg.dt / factor, steps=factor * cfg.steps, log_every=factor * cfg.log_every)
     return dataclasses.replace(network, groups=tuple(groups)), cfg
 
 
-def init(network, x0, t=0.0):
+def init(network: Network, x0: State, t: ArrayLike = 0.0) -> State:
     """x0 (leading seed axis) with the controller state of every group filled in (optax-style init)."""
     B = x0.q[0].shape[0]
     net = L.network_in(network, None, B)
@@ -306,7 +295,7 @@ def init(network, x0, t=0.0):
     return dataclasses.replace(x0, ctrl=tuple(L.ctrl_out(c, B) for c in ctrl))
 
 
-def step(network, cfg, t, state, dist=None):
+def step(network: Network, cfg: SimConfig, t: ArrayLike, state: State, dist: Optional[tuple] = None) -> State:
     """One integrator step of a batch in the user's layout (a State from ``init``); for custom loops.
 
     Converts layouts on every call: for long runs use ``rollout``.
@@ -320,7 +309,7 @@ def step(network, cfg, t, state, dist=None):
                  ctrl=tuple(L.ctrl_out(c, B) for c in ctrl))
 
 
-def accelerations(network, t, state, dist=None):
+def accelerations(network: Network, t: ArrayLike, state: State, dist: Optional[tuple] = None) -> tuple:
     """q̈ (B, p, n) of every group for a State from ``init`` (the law's closed loop at time t)."""
     B = state.q[0].shape[0]
     net = L.network_in(network, None, B)
@@ -330,7 +319,7 @@ def accelerations(network, t, state, dist=None):
     return tuple(L.state_out(a, B) for a in qdd)
 
 
-def errors(network, t, state):
+def errors(network: Network, t: ArrayLike, state: State) -> tuple[Array, Array]:
     """(sync_error (B,), tracking_error (B,)) of a batch of states at time t (see _errors)."""
     B = state.q[0].shape[0]
     net = L.network_in(network, None, B)

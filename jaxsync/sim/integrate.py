@@ -8,8 +8,18 @@ integrated with the robots.  Semi-implicit Euler updates q̇ first and q with th
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import jax
 import jax.numpy as jnp
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    # The integrated state y = (q, q̇, ode), three pytrees of arrays (any layout), and the stage function
+    # f(c, y) -> (dy, aux) with dy shaped like y (see the module docstring).
+    Y = tuple[Any, Any, Any]
+    StageFn = Callable[[float | jax.Array, Y], tuple[Y, Any]]
 
 _tmap = jax.tree_util.tree_map
 
@@ -17,8 +27,8 @@ _tmap = jax.tree_util.tree_map
 _RK4 = ((0.0, 1.0), (0.5, 2.0), (0.5, 2.0), (1.0, 1.0))
 
 
-def step(f, y, dt, kind, stages_as_scan=False):
-    """(y after one step of size dt, aux of the first stage); kind in INTEGRATORS.
+def step(f: StageFn, y: Y, dt: jax.Array, kind: str, stages_as_scan: bool = False) -> tuple[Y, Any]:
+    """(y after one step of size dt (a scalar array), aux of the first stage); kind in INTEGRATORS.
 
     ``stages_as_scan`` runs RK4's four stages as one lax.scan over the tableau, so a model that is
     slow to trace and compile (MJX) appears once in the program instead of four times.

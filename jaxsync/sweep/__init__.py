@@ -13,17 +13,15 @@
 * ``report``: the consolidated table, the per-grid-point summary, the heat maps, run.json.
 * ``launch``: one process, or N local workers (one per CPU core, each pinned to its core, or
   one per accelerator); several such processes, one per host, form a job sharing DIR.
+
+``__all__`` is the public surface: ``run`` a sweep, ``load`` or ``parse`` a sweep file, ``plan`` one
+(what it computes: programs, rows, chunks).  The other names imported here serve the command's
+workers and the tests; they are not public.
 """
-from jaxsync.sweep.claims import Claims
-from jaxsync.sweep.compute import TRACES, Stripe, my_chunks, run_chunks
-from jaxsync.sweep.grid import FORMAT, METRICS, Plan, Program, describe, plan, prepare_out
-from jaxsync.sweep.launch import Job, Processes, job_fingerprint, resolve_processes, run, run_worker
-from jaxsync.sweep.report import collect, consolidate, summarize
+from jaxsync.sweep import claims, compute, grid, launch, report, spec, store  # noqa: F401  (sweep.grid.plan, …)
+from jaxsync.sweep.compute import TRACES  # noqa: F401  (tests count program traces through it)
+from jaxsync.sweep.grid import Plan, plan, prepare_out
+from jaxsync.sweep.launch import job_fingerprint, resolve_processes, run, run_worker
 from jaxsync.sweep.spec import SweepSpec, base_scenario, load, parse
 
-__all__ = [
-    "FORMAT", "METRICS", "Claims", "Job", "Plan", "Processes", "Program", "Stripe", "SweepSpec", "TRACES", "base_scenario",
-    "collect", "consolidate", "describe", "job_fingerprint", "load", "my_chunks", "parse", "plan", "prepare_out",
-    "resolve_processes", "run", "run_chunks",
-    "run_worker", "summarize",
-]
+__all__ = ["Plan", "SweepSpec", "load", "parse", "plan", "run"]

@@ -32,7 +32,7 @@ from jaxsync import sim
 from jaxsync.analysis import fit_floor, fit_rates
 from jaxsync.sweep import claims, store
 
-TRACES = collections.Counter()  # program tracing counter (tests assert gains do not retrace)
+TRACES: collections.Counter[tuple] = collections.Counter()  # program tracing counter (tests assert gains do not retrace)
 
 
 def _row_metrics(xp, t, e_sync, e_track, div, floor):

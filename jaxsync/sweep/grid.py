@@ -32,6 +32,7 @@ import hashlib
 import json
 import math
 import pathlib
+from typing import TYPE_CHECKING, Any
 
 import jax
 import numpy as np
@@ -44,6 +45,10 @@ from jaxsync.graphs import split_spectrum_float64
 from jaxsync.sim import _layout as sim_layout
 from jaxsync.sweep import claims, store
 from jaxsync.sweep.spec import base_scenario
+
+if TYPE_CHECKING:
+    from jaxsync.sim import Network, SimConfig
+    from jaxsync.sweep.spec import SweepSpec
 
 FORMAT = 1  # bump when the meaning of chunk files changes (old output folders are refused)
 METRICS = ("sync_rate_fit", "tracking_rate_fit", "sync_error_final", "tracking_error_final")
@@ -62,45 +67,46 @@ class Program:
 
     index: int
     points: np.ndarray  # (G_p,) grid point indices, ascending
-    treedef: object  # of (network, cfg)
-    mask: tuple  # per leaf: True = varies over the points (gathered per row), False = shared
+    treedef: jax.tree_util.PyTreeDef  # of (network, cfg)
+    mask: tuple[bool, ...]  # per leaf: True = varies over the points (gathered per row), False = shared
     const: list  # shared leaves
     var: list  # varying leaves stacked over self.points (G_p, ...)
-    dtype: object
+    dtype: Any  # the scenario's float dtype
     steps: int
     log_every: int
     robots: int  # robots in the network (for robot-steps)
-    network: object = None
-    cfg: object = None
+    network: Network | None = None
+    cfg: SimConfig | None = None
     sampling: list = dataclasses.field(default_factory=list)
-    sample_class: np.ndarray = None
+    sample_class: np.ndarray | None = None
     seed: int = 0
     width: int = 0  # rows per chunk of this program (its last chunk is padded to it)
-    leaves: list = None  # every leaf of the first point (const and var in order)
+    leaves: list | None = None  # every leaf of the first point (const and var in order)
 
-    def local(self, g):
+    def local(self, g: Any) -> np.ndarray:
         """Positions of grid points ``g`` within ``self.points``."""
         return np.searchsorted(self.points, g)
 
 
 @dataclasses.dataclass
 class Plan:
-    spec: object  # SweepSpec
-    base: dict  # the base scenario dict with the fixed overrides applied
-    shape: tuple  # the grid's shape (values per axis)
-    programs: list
+    spec: SweepSpec
+    base: dict[str, Any]  # the base scenario dict with the fixed overrides applied
+    shape: tuple[int, ...]  # the grid's shape (values per axis)
+    programs: list[Program]
     program_of: np.ndarray  # (G,) program index of each grid point
     seeds: int
-    chunks: list  # per chunk: (program index, rows (r, 2) int64 [grid point, seed])
+    chunks: list[tuple[int, np.ndarray]]  # per chunk: (program index, rows (r, 2) int64 [grid point, seed])
     hash: str
     D1: np.ndarray  # (G,) min over joints/groups of the tracking gain D1
     D2: np.ndarray  # (G,) min over joints/groups of the synchronization gains D2
     how: str = "separable"  # "separable" (built per axis value) or "points" (built per grid point)
-    split_exact: np.ndarray = None  # (G,) D1/D2 are eigenvalues of L (graphs.analyze's split_exact) at each point
+    split_exact: np.ndarray | None = None  # (G,) D1/D2 are eigenvalues of L (graphs.analyze's split_exact) at each point
     builds: int = 0  # scenarios built to plan it
 
     @property
-    def n_points(self):
+    def n_points(self) -> int:
+        """Grid points."""
         return int(self.program_of.shape[0])
 
     @property

@@ -16,9 +16,9 @@ processes, so no host waits on another.
 
 On CPU worker i is pinned to core i (the command calls ``os.sched_setaffinity`` before JAX starts;
 XLA:CPU sizes its thread pool from the affinity, so each worker computes on one thread and N
-workers on N cores do not fight over them).  Measured on the idle 2-core machine
-(benchmarks/sweep_bench.py, results/sweep-cpu-idle.json): pinned 1.95× one process in steady
-state; unpinned as fast in that run but 1.45× in an earlier one.  On a machine shared with other
+workers on N cores do not fight over them).  Pinned and unpinned workers against one process, measured
+on the idle 2-core machine: see benchmarks/README.md, section "Sweep throughput, 1 vs 2 processes".
+On a machine shared with other
 jobs a pinned worker cannot leave a busy core; JAXSYNC_SWEEP_CPU_PIN=0 turns pinning off.  On GPU
 each worker gets its share of the local devices (``--local-devices``).
 """
@@ -110,7 +110,7 @@ class Processes:
     n: int
     platform: str | None = None
     devices: int | None = None
-    device_ids: tuple | None = None
+    device_ids: tuple[int, ...] | None = None
 
 
 def resolve_processes(processes, device_ids=None):

@@ -13,12 +13,16 @@ import importlib.resources
 import json
 import math
 import pathlib
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from jaxsync import _io, scenario
 from jaxsync.errors import JaxsyncError
 from jaxsync.scenario import budget
+
+if TYPE_CHECKING:
+    from typing import Any
 
 TOP_KEYS = ("name", "description", "scenario", "seeds", "chunk", "common_seeds", "set", "axes", "plot")
 RANGE_KEYS = ("start", "stop", "num", "step", "log")
@@ -33,17 +37,18 @@ class SweepSpec:
 
     source: str  # path of the sweep file (or "<dict>")
     scenario: str  # shipped scenario name or a path (resolved against the sweep file's folder)
-    fixed: tuple  # ((dotted key, value), ...) applied to the base before the axes
-    axes: tuple  # ((dotted key, (value, ...)), ...); the last axis varies fastest
+    fixed: tuple[tuple[str, Any], ...]  # ((dotted key, value), ...) applied to the base before the axes
+    axes: tuple[tuple[str, tuple[Any, ...]], ...]  # ((dotted key, (value, ...)), ...); the last axis varies fastest
     seeds: int | None  # Monte-Carlo seeds per grid point (None: the scenario's sim.seeds)
     chunk: int  # rollouts (grid point × seed pairs) per chunk file
     common_seeds: bool  # True: seed s draws the same initial state at every grid point
-    plot: tuple  # (x key, y key) of the heat maps, or ()
+    plot: tuple[str, ...]  # (x key, y key) of the heat maps, or ()
     name: str = "sweep"
-    overrides: tuple = ()  # the KEY=VALUE items applied to the sweep file (a launcher passes them on to its workers)
+    overrides: tuple[str, ...] = ()  # the KEY=VALUE items applied to the sweep file (a launcher passes them on to its workers)
 
     @property
-    def grid_shape(self):
+    def grid_shape(self) -> tuple[int, ...]:
+        """Values per axis."""
         return tuple(len(v) for _, v in self.axes)
 
 

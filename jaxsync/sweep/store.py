@@ -116,7 +116,7 @@ def read_chunk(out, k):
         raise CorruptChunk(f"{err}; it was moved to {where}: rerun the same command to recompute it") from None
 
 
-_verified = {}  # path -> (inode, size, mtime_ns) of a chunk file that read back as written
+_verified: dict[str, tuple[int, int, int]] = {}  # path -> (inode, size, mtime_ns) of a chunk file that read back as written
 _verified_lock = threading.Lock()
 
 

@@ -23,6 +23,7 @@ design is regular by construction.  A spectral design on a fixed irregular graph
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import jax
 import jax.numpy as jnp
@@ -31,6 +32,16 @@ import numpy as np
 from jaxsync._tree import pytree_dataclass, replace, static_field
 from jaxsync.errors import JaxsyncError
 from jaxsync.graphs import analyze, is_regular
+
+if TYPE_CHECKING:
+    from collections.abc import Mapping, Sequence
+
+    from jax.typing import ArrayLike, DTypeLike
+
+    from jaxsync.sim import Network
+
+    # One group's unconstrained coordinates θ: {"a": (n,), "b": (n,), "l": (n,)[, "w": (E,)]} (gains_from_theta).
+    Theta = Mapping[str, jax.Array]
 
 
 @pytree_dataclass
@@ -45,7 +56,7 @@ class GainBox:
     lam_max: jnp.ndarray
     d1_min: jnp.ndarray
     w_max: jnp.ndarray
-    edges: tuple = static_field(default=())
+    edges: tuple[tuple[int, int], ...] = static_field(default=())
     symmetric: bool = static_field(default=True)
     projected: bool = static_field(default=False)
 
@@ -59,7 +70,7 @@ def _unit(x, box, lo=0.0):
     return jnp.clip(x / SPAN, lo, 1.0) if box.projected else jax.nn.sigmoid(x)
 
 
-def project(theta, boxes):
+def project(theta: Sequence[Theta], boxes: Sequence[GainBox]) -> tuple[Theta, ...]:
     """Each group's θ clipped into its projected box (a no-op for sigmoid boxes): the step after every update."""
     out = []
     for th, box in zip(theta, boxes):
@@ -69,14 +80,18 @@ def project(theta, boxes):
     return tuple(out)
 
 
-def make_box(W, dof, k_max=10.0, d1_min=1.0, lam_max=10.0, w_max=2.0, tune_edges=False, dtype=jnp.float32, key="tune",
-             regular=False, projected=False):
+def make_box(W: ArrayLike, dof: int, k_max: ArrayLike = 10.0, d1_min: float = 1.0, lam_max: ArrayLike = 10.0,
+             w_max: float = 2.0, tune_edges: bool = False, dtype: DTypeLike = jnp.float32, key: str = "tune",
+             regular: bool = False, projected: bool = False) -> GainBox:
     """A validated GainBox for coupling matrices W (S, p, p) and robots of ``dof`` joints.
+
+    ``k_max``, ``lam_max``: a number or one per joint; ``tune_edges``: design the weights of W's edges
+    (a fixed graph) too; ``key`` names the box in the messages.
 
     ``regular``: refuse a fixed graph that is not regular (the spectral design's D1/D2 split needs one).
     ``projected``: linear coordinates projected into the box (the spectral design) instead of sigmoids.
     """
-    vals = {}
+    vals: dict[str, np.ndarray] = {}
     for name, v in (("k_max", k_max), ("lam_max", lam_max)):
         a = np.asarray(v, np.float64)
         if a.ndim == 0:
@@ -92,6 +107,7 @@ def make_box(W, dof, k_max=10.0, d1_min=1.0, lam_max=10.0, w_max=2.0, tune_edges
     W = np.asarray(W, np.float64)
     if not np.all(np.isfinite(W)):
         raise JaxsyncError(f"{key}: the coupling weights are not finite")
+    edges: tuple[tuple[int, int], ...]
     edges, symmetric = (), True
     if regular and not tune_edges:
         bad = [k for k, Wk in enumerate(W) if not is_regular(Wk)]
@@ -154,8 +170,10 @@ def _d1_coefficient(W, tau=None):
     return _max(jnp.ravel(jnp.sum(jnp.abs(Ws), axis=-1)), tau)  # smooth: ≥ the max, so D1 ≥ d1_min still holds
 
 
-def gains_from_theta(theta, box, W, tau=None):
-    """Feasible (k1, k2, lam, W) from unconstrained logits θ = {"a", "b", "l"[, "w"]}, each (n,) ((E,) for w).
+def gains_from_theta(theta: Theta, box: GainBox, W: jax.Array, tau: float | jax.Array | None = None
+                     ) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """Feasible (k1, k2, lam, W) from unconstrained logits θ = {"a", "b", "l"[, "w"]}, each (n,) ((E,) for w);
+    W (S, p, p) in and out (with the designed edge weights written in, made regular).
 
     K2 = h·u(a), h = min(k_max, (k_max − d1_min)/c);  K1 = lo + (k_max − lo)·u(b), lo = max(d1_min + c K2, 0);
     Λ = lam_max·u(l), with u = σ (then 0 < K2 < k_max, 0 < K1 < k_max and D1 = K1 − c K2 > d1_min for
@@ -192,14 +210,15 @@ def _unit_np(x, box, lo=0.0):
     return np.clip(x / SPAN, lo, 1.0) if box.projected else 1.0 / (1.0 + np.exp(-x))
 
 
-def theta_from_gains(k1, k2, lam, box, W, eps=1e-3):
-    """Logits whose gains are (k1, k2, lam), each ratio clipped into [eps, 1 − eps] of its range.
+def theta_from_gains(k1: ArrayLike, k2: ArrayLike, lam: ArrayLike, box: GainBox, W: jax.Array | np.ndarray,
+                     eps: float = 1e-3) -> dict[str, jax.Array]:
+    """Logits θ whose gains are (k1, k2, lam) (n,) under W (S, p, p), each ratio clipped into [eps, 1 − eps] of its range.
 
     Gains outside the box are moved to its nearest interior point (the command warns).  On a
     projected box the coordinates are exact (no eps): gains on the boundary stay where they are.
     """
     dtype = box.k_max.dtype
-    theta = {}
+    theta: dict[str, jax.Array] = {}
     if box.edges:
         W0 = np.asarray(W[0], np.float64)
         w = np.array([W0[i, j] for i, j in box.edges])
@@ -219,7 +238,7 @@ def theta_from_gains(k1, k2, lam, box, W, eps=1e-3):
     return theta
 
 
-def network_from_theta(network, theta, boxes):
+def network_from_theta(network: Network, theta: Sequence[Theta], boxes: Sequence[GainBox]) -> Network:
     """The network with every group's gains (and designed edge weights) taken from θ."""
     groups = []
     for group, th, box in zip(network.groups, theta, boxes):
@@ -230,7 +249,7 @@ def network_from_theta(network, theta, boxes):
     return replace(network, groups=tuple(groups))
 
 
-def written_weights(W0, quantum=2.0**-16):
+def written_weights(W0: ArrayLike, quantum: float = 2.0**-16) -> np.ndarray:
     """A designed W (p, p) as a tuned scenario writes it: weights on a grid of ``quantum``, rows rebalanced.
 
     The design is regular in its own float arithmetic; written as decimal floats and rebuilt in
@@ -244,7 +263,7 @@ def written_weights(W0, quantum=2.0**-16):
     return W + np.diag(r.max() - r)
 
 
-def theorem_gap(network, sync=True):
+def theorem_gap(network: Network, sync: bool = True) -> str | None:
     """Why a designed network is outside the paper's theorems, or None when it is covered.
 
     Every group and every graph of its schedule needs L > 0 (Theorem tracking_sync_conv); with

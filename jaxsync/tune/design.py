@@ -8,8 +8,10 @@ seeds) with optax (optimize.py), checks that the scenario's time step resolves t
 """
 from __future__ import annotations
 
+import os
 import pathlib
 import time
+from typing import TYPE_CHECKING, Any
 
 import jax
 import jax.numpy as jnp
@@ -28,13 +30,24 @@ from jaxsync.tune.rollout import CostWeights, gains_cost, resolve_dt, rollout_co
 from jaxsync.tune.spectral import spectral_objective
 from jaxsync.tune.toml import to_toml, tuned_spec
 
+if TYPE_CHECKING:
+    from collections.abc import Mapping, Sequence
+
+    from jax.typing import ArrayLike, DTypeLike
+
+    from jaxsync.sim import Network
+    from jaxsync.tune.box import GainBox
+
 OBJECTIVES = ("spectral", "rollout")
 
 
-def design_spectral(Ws, dof, k1, k2, lam, steps=None, lr=0.3, temperature=0.01, dtype=jnp.float32, progress=None, **box_kw):
+def design_spectral(Ws: ArrayLike, dof: int, k1: ArrayLike, k2: ArrayLike, lam: ArrayLike, steps: int | None = None,
+                    lr: float = 0.3, temperature: float = 0.01, dtype: DTypeLike = jnp.float32, progress: Progress | None = None,
+                    **box_kw: Any) -> tuple[dict[str, jax.Array], GainBox, list[dict[str, Any]]]:
     """Spectral design for one group: maximize softmin(D2)/softmax(D1) from starting gains (k1, k2, lam).
 
-    Ws (S, p, p); gains (n,).  Returns (theta, box, history); gains_from_theta(theta, box, Ws) are the result.
+    Ws (S, p, p); gains (n,); ``box_kw``: make_box's options.  Returns (theta, box, history);
+    gains_from_theta(theta, box, Ws) are the result.
     """
     Ws = jnp.asarray(Ws, dtype)
     steps = steps if steps is not None else default_steps("spectral", box_kw.get("tune_edges", False))
@@ -48,14 +61,14 @@ def design_spectral(Ws, dof, k1, k2, lam, steps=None, lr=0.3, temperature=0.01, 
     return theta[0], box, hist
 
 
-def default_steps(objective, tune_edges=False):
+def default_steps(objective: str, tune_edges: bool = False) -> int:
     """Optimizer steps by default: rollout 60; spectral 300, or 1000 with designed edge weights (the weights'
     landscape is the slow part: at 300 steps two random digraphs of 6 robots stopped 1.5 % and 4.8 % below
     the optimum a global search finds, at 1000 all 12 of p = 3 … 8 are within 0.1 % of it or above; issue 25)."""
     return 60 if objective == "rollout" else (1000 if tune_edges else 300)
 
 
-def scenario_groups(network):
+def scenario_groups(network: Network) -> list[dict[str, Any]]:
     """Per group: the scenario's own K1, K2, Λ, D1, D2 and min D2 / max D1, as history.json records an iterate."""
     out = []
     for group in network.groups:
@@ -70,7 +83,8 @@ def scenario_groups(network):
     return out
 
 
-def start_moved(own, first, d1_min, rtol=1e-6):
+def start_moved(own: Sequence[Mapping[str, Any]], first: Sequence[Mapping[str, Any]], d1_min: float, rtol: float = 1e-6
+                ) -> dict[str, Any] | None:
     """None when the optimizer's first iterate holds the scenario's gains; else {why, ratio_first_iterate, gains}."""
     for g, (a, b) in enumerate(zip(own, first)):
         diff = [k for k in ("k1", "k2") if not np.allclose(a[k], b[k], rtol=rtol, atol=0)]
@@ -81,9 +95,12 @@ def start_moved(own, first, d1_min, rtol=1e-6):
     return None
 
 
-def run(spec, out, objective="spectral", source=None, steps=None, lr=None, d1_min=1.0, k_max=10.0, lam_max=10.0,
-        tune_edges=False, w_max=2.0, temperature=0.01, seeds=8, held_out=16, horizon=None, chunk=50, truncate=0,
-        clip=1.0, w_sync=1.0, w_track=1.0, w_effort=1e-4, figures=True, progress=True):
+def run(spec: dict[str, Any], out: str | os.PathLike[str], objective: str = "spectral", source: str | None = None,
+        steps: int | None = None, lr: float | None = None, d1_min: float = 1.0, k_max: ArrayLike = 10.0,
+        lam_max: ArrayLike = 10.0, tune_edges: bool = False, w_max: float = 2.0, temperature: float = 0.01, seeds: int = 8,
+        held_out: int = 16, horizon: float | None = None, chunk: int = 50, truncate: int = 0, clip: float = 1.0,
+        w_sync: float = 1.0, w_track: float = 1.0, w_effort: float = 1e-4, figures: bool = True,
+        progress: bool = True) -> dict[str, Any]:
     """Design the gains of scenario dict ``spec`` and write tuned.toml, history.json (and tune.png) into ``out``.
 
     ``objective``: "spectral" (``steps`` default 300) or "rollout" (default 60; ``seeds`` training

@@ -10,6 +10,8 @@ stopped 1.0–1.4 % below (issue 25).
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -19,8 +21,15 @@ from jaxsync.errors import JaxsyncError
 from jaxsync.tune.box import gains_from_theta, project
 from jaxsync.tune.spectral import spectra
 
+if TYPE_CHECKING:
+    from collections.abc import Callable, Sequence
 
-def make_step(loss_fn, optimizer, project=None):
+    from jaxsync._console import Progress
+    from jaxsync.tune.box import GainBox, Theta
+
+
+def make_step(loss_fn: Callable[..., jax.Array | float], optimizer: optax.GradientTransformation,
+              project: Callable[[Any], Any] | None = None) -> Callable[..., tuple[Any, Any, jax.Array, jax.Array]]:
     """A jitted optimizer step (θ, opt_state, *data) → (θ', opt_state', loss, grad_norm).
 
     ``loss_fn(θ, *data)`` is minimized; every input is an array pytree, so a step traces once.
@@ -41,15 +50,15 @@ LR_DECAY = 0.01  # the spectral design's last learning rate, relative to its fir
 TEMPERATURE_DECAY = 0.01  # its last temperature, relative to --temperature
 
 
-def temperature_schedule(temperature, steps, decay=TEMPERATURE_DECAY):
+def temperature_schedule(temperature: float, steps: int, decay: float = TEMPERATURE_DECAY) -> np.ndarray:
     """The soft minimum's temperature at each of steps + 1 evaluations: geometric from ``temperature`` to decay × it."""
     return temperature * decay ** (np.arange(steps + 1) / max(steps, 1))
 
 
-def make_optimizer(lr, clip, lr_end=None, steps=None):
+def make_optimizer(lr: float, clip: float, lr_end: float | None = None, steps: int | None = None) -> optax.GradientTransformation:
     """Adam after global-norm gradient clipping (clip ≤ 0: no clipping); with ``lr_end`` the rate decays
-    geometrically from ``lr`` to ``lr_end`` over ``steps`` steps."""
-    rate = lr if lr_end is None else optax.exponential_decay(lr, transition_steps=max(steps, 1), decay_rate=lr_end / lr)
+    geometrically from ``lr`` to ``lr_end`` over ``steps`` steps (then required)."""
+    rate = lr if lr_end is None else optax.exponential_decay(lr, transition_steps=max(steps, 1), decay_rate=lr_end / lr)  # type: ignore[type-var]  # steps given with lr_end
     parts = ([optax.clip_by_global_norm(clip)] if clip and clip > 0 else []) + [optax.adam(rate)]
     return optax.chain(*parts)
 
@@ -76,12 +85,16 @@ def _record(arrays):
     return out
 
 
-def optimize(loss_fn, theta0, data, boxes, Ws, steps=200, lr=0.05, clip=1.0, progress=None, sign=1.0, lr_end=None,
-             schedule=None):
+def optimize(loss_fn: Callable[..., jax.Array | float], theta0: tuple[Theta, ...], data: tuple, boxes: Sequence[GainBox],
+             Ws: Sequence[jax.Array], steps: int = 200, lr: float = 0.05, clip: float = 1.0, progress: Progress | None = None,
+             sign: float = 1.0, lr_end: float | None = None, schedule: Sequence[float] | np.ndarray | None = None
+             ) -> tuple[Any, list[dict[str, Any]]]:
     """Run ``steps`` optimizer steps of loss_fn(θ, *data); returns (θ_final, history list).
 
-    Each history entry holds the iterate's objective (sign · loss), gradient norm, gains and
-    spectra (D1, D2, hard ratio per group); entry 0 is the start.  ``lr_end``: decay the rate
+    ``theta0``: per group θ (box.gains_from_theta), θ_final alike; ``data``: loss_fn's arguments after
+    θ; ``boxes``, ``Ws`` (S, p, p): per group, for the record.  Each history entry holds the iterate's
+    objective (sign · loss), gradient norm, gains and spectra (D1, D2, hard ratio per group); entry 0
+    is the start.  ``lr_end``: decay the rate
     to it (make_optimizer); ``schedule`` (steps + 1 values): step k evaluates loss_fn(θ, *data, schedule[k])
     (the spectral design's temperature), recorded as ``schedule`` in its history entry.
     """

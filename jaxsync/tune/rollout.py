@@ -14,6 +14,8 @@ s-mode decays at about λmax(L)/λmin(M)), so ``jaxsync tune`` checks the writte
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -22,12 +24,22 @@ from jaxsync import sim
 from jaxsync._tree import replace
 from jaxsync.tune.box import network_from_theta
 
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+    from jaxsync._console import Progress
+    from jaxsync.sim import Disturbance, Network, SimConfig, State
+    from jaxsync.tune.box import GainBox, Theta
+
+    Dists = tuple[Disturbance | None, ...] | None  # per group, leading seed axis (B,)
+
 
 CostWeights = sim.CostWeights  # sync ‖V_syncᵀq‖², tracking ‖q − [1]q_d‖², effort ‖τ‖² weights
 
 
-def gains_cost(network, cfg, x0, dist, weights, chunk=50, truncate=0, checkpoint=False, remat_steps=True):
-    """Monte-Carlo cost: the mean over the seeds of x0 (leading axis B) of the time-averaged
+def gains_cost(network: Network, cfg: SimConfig, x0: State, dist: Dists, weights: sim.CostWeights, chunk: int = 50,
+               truncate: int = 0, checkpoint: bool = False, remat_steps: bool = True) -> jax.Array:
+    """Monte-Carlo cost (a scalar): the mean over the seeds of x0 (leading axis B) of the time-averaged
     per-step cost (left Riemann sum; sim.rollout's ``weights``) over the whole chunks of
     ``chunk`` steps in cfg.steps.
 
@@ -36,16 +48,20 @@ def gains_cost(network, cfg, x0, dist, weights, chunk=50, truncate=0, checkpoint
     (reverse mode recomputes each step's internals from its incoming state).
     """
     c = replace(cfg, steps=(cfg.steps // chunk) * chunk, log_every=chunk, log_states=False)
-    return jnp.mean(sim.rollout_fn(network, c, x0, dist, weights=weights, checkpoint=checkpoint, truncate=truncate,
+    # Trajectory.cost is None only for a rollout without weights; this one has them.
+    return jnp.mean(sim.rollout_fn(network, c, x0, dist, weights=weights, checkpoint=checkpoint, truncate=truncate,  # type: ignore[arg-type]
                                      remat_steps=remat_steps).cost)
 
 
-def rollout_cost(theta, boxes, network, cfg, x0, dist, weights, chunk=50, truncate=0, checkpoint=True, remat_steps=True):
+def rollout_cost(theta: Sequence[Theta], boxes: Sequence[GainBox], network: Network, cfg: SimConfig, x0: State, dist: Dists,
+                 weights: sim.CostWeights, chunk: int = 50, truncate: int = 0, checkpoint: bool = True,
+                 remat_steps: bool = True) -> jax.Array:
     """``gains_cost`` of the network under the gains (and designed edge weights) of θ."""
     return gains_cost(network_from_theta(network, theta, boxes), cfg, x0, dist, weights, chunk, truncate, checkpoint, remat_steps)
 
 
-def resolve_dt(network, cfg, x0, dist=None, max_halvings=4, tol=1e-2, progress=None):
+def resolve_dt(network: Network, cfg: SimConfig, x0: State, dist: Dists = None, max_halvings: int = 4, tol: float = 1e-2,
+               progress: Progress | None = None) -> tuple[int | None, list[dict[str, Any]]]:
     """The fewest halvings h ≤ max_halvings of cfg.dt after which a rollout agrees with one at half the step.
 
     Agreement: no seed diverges and the logged sync and tracking errors differ by at most ``tol``

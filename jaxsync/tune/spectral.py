@@ -14,27 +14,36 @@ of W) and is checked and recorded at every iterate otherwise.
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import jax
 import jax.numpy as jnp
 
 from jaxsync.graphs import split_spectrum
 from jaxsync.tune.box import gains_from_theta
 
+if TYPE_CHECKING:
+    from collections.abc import Sequence
 
-def spectra(W, k1, k2):
+    from jaxsync.tune.box import GainBox, Theta
+
+
+def spectra(W: jax.Array, k1: jax.Array, k2: jax.Array) -> tuple[jax.Array, jax.Array]:
     """D1 (S, n) and D2 (S, n, p − 1) of every graph of a schedule W (S, p, p) (graphs.split_spectrum)."""
     return jax.vmap(split_spectrum, in_axes=(0, None, None))(W, k1, k2)
 
 
-def softmin(x, tau):
-    """Smooth minimum −τ log Σ exp(−x/τ) over every entry of x: min x − τ log N ≤ softmin ≤ min x."""
+def softmin(x: jax.Array, tau: float | jax.Array) -> jax.Array:
+    """Smooth minimum −τ log Σ exp(−x/τ) over every entry of x: min x − τ log N ≤ softmin ≤ min x (a scalar)."""
     x = jnp.ravel(x)
     return -tau * jax.nn.logsumexp(-x / tau)
 
 
-def spectral_objective(theta, boxes, Ws, temperature=0.01):
-    """Σ over groups of softmin(D2) / softmax(D1) (to be maximized); θ, boxes, Ws are per-group tuples."""
-    total = 0.0
+def spectral_objective(theta: Sequence[Theta], boxes: Sequence[GainBox], Ws: Sequence[jax.Array],
+                       temperature: float | jax.Array = 0.01) -> float | jax.Array:
+    """Σ over groups of softmin(D2) / softmax(D1) (a scalar array; 0.0 for no groups), to be maximized; θ, boxes,
+    Ws (S, p, p) are per-group tuples."""
+    total: float | jax.Array = 0.0
     for th, box, W in zip(theta, boxes, Ws):
         k1, k2, _, Wt = gains_from_theta(th, box, W, temperature)
         D1, D2 = spectra(Wt, k1, k2)

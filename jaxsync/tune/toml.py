@@ -4,12 +4,19 @@ from __future__ import annotations
 import copy
 import math
 import unicodedata
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import tomli_w
 
 from jaxsync.errors import JaxsyncError
 from jaxsync.tune.box import gains_from_theta, written_weights
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+    from jaxsync.sim import Network
+    from jaxsync.tune.box import GainBox, Theta
 
 
 def _plain(v, where):
@@ -50,14 +57,15 @@ def _comment_lines(text):
     return [f"# {_comment_text(x)}".rstrip() for x in str(text).splitlines()]
 
 
-def to_toml(d, header=""):
+def to_toml(d: dict[str, Any], header: str = "") -> str:
     """A scenario dict as TOML text (UTF-8 as written: Λ stays Λ); ``header`` becomes leading # comments."""
     text = tomli_w.dumps(_plain(d, ""))
     lines = _comment_lines(header) if header else []
     return ("\n".join(lines) + "\n\n" if lines else "") + text
 
 
-def tuned_spec(spec, network, theta, boxes, name=None, description=None, keep_lam=False):
+def tuned_spec(spec: dict[str, Any], network: Network, theta: Sequence[Theta], boxes: Sequence[GainBox], name: str | None = None,
+               description: str | None = None, keep_lam: bool = False) -> dict[str, Any]:
     """A copy of the scenario dict with every group's gains (and designed edges) replaced by θ's.
 
     ``name`` and ``description`` replace the scenario's own (a tuned scenario is not the paper's);
