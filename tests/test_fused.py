@@ -1,0 +1,140 @@
+"""The time-fused Pallas backend (sim.fused) against the engine, on the CPU through Pallas's interpret mode.
+
+``interpret=True`` runs the kernel as an XLA program (a loop over the grid of seed tiles, the
+kernel body traced from the same Python as on the GPU), so these tests check the kernel's
+arithmetic — the law, the robots' split programs, both integrators, the logs, the divergence
+check, the padding of a batch that is not a multiple of the tile — against ``sim.rollout``.
+What they cannot check is Triton's own lowering and compilation (benchmarks/fused_bench.py
+checks fused against the engine on the GPU itself).
+
+Tolerance: the two differ by rounding only (the order of the coupling sum and of the error
+reductions; XLA's fusion), so every array is compared normwise, max |fused − engine| ≤
+TOL_EPS · eps · max(max |engine|, 1).  Measured on this suite's runs (50 steps, the suite's XLA
+flags): at most 1.6 eps (float64, two-link RK4 q̇ log), 1.2 eps in float32; TOL_EPS = 32 leaves
+room for a few ulps' growth over the steps, not for a different law (a wrong gain, stage or sign
+is off by orders of magnitude more).
+"""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from benchmarks import workloads as W
+from jaxsync import scenario as S
+from jaxsync import sim
+from jaxsync._tree import replace
+from jaxsync.sim import fused
+
+TOL_EPS = 32
+T, LOG_EVERY = 50, 10
+
+
+def _close(a, b, what):
+    a, b = np.asarray(a), np.asarray(b)
+    assert a.shape == b.shape and a.dtype == b.dtype, (what, a.shape, b.shape, a.dtype, b.dtype)
+    eps = np.finfo(b.dtype).eps
+    err = np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1.0)
+    assert err <= TOL_EPS * eps, f"{what}: max |fused − engine| = {err / eps:.1f} eps × max |engine| (allowed {TOL_EPS})"
+
+
+def _check(net, cfg, x0, block, k0=0, params="registers", lead="kernel"):
+    ref = sim.rollout(net, cfg, x0, k0=k0)
+    out = fused.rollout_jit(net, cfg, x0, k0, interpret=True, block=block, params=params, lead=lead)
+    assert jax.tree_util.tree_structure(out) == jax.tree_util.tree_structure(ref)
+    np.testing.assert_array_equal(np.asarray(out.t), np.asarray(ref.t))
+    np.testing.assert_array_equal(np.asarray(out.diverged_at), np.asarray(ref.diverged_at))
+    _close(out.sync_error, ref.sync_error, "sync_error")
+    _close(out.tracking_error, ref.tracking_error, "tracking_error")
+    for g in range(len(net.groups)):
+        _close(out.final.q[g], ref.final.q[g], f"final.q[{g}]")
+        _close(out.final.qd[g], ref.final.qd[g], f"final.qd[{g}]")
+        if cfg.log_states:
+            _close(out.q[g], ref.q[g], f"q[{g}]")
+            _close(out.qd[g], ref.qd[g], f"qd[{g}]")
+    assert out.extras == {} and out.cost is None
+    return out, ref
+
+
+# Each row compiles an engine and a kernel program (interpret mode compiles slowly), so the rows
+# spread the cases over the workloads instead of taking their product: both integrators and dtypes
+# on each workload, states logged or not, B = 20 over tiles of 16 (padded), 8 in one tile of 16,
+# and the kernel's variants (parameters reloaded at their use, the reference read from a table).
+CASES = [
+    ("two-link-ring", "semi-implicit-euler", "float32", 20, 16, True, "registers", "kernel"),
+    ("two-link-ring", "rk4", "float32", 8, 16, False, "registers", "table"),
+    ("two-link-ring", "rk4", "float64", 20, 16, True, "registers", "kernel"),
+    ("four-robot", "rk4", "float64", 20, 16, False, "registers", "kernel"),
+    ("four-robot", "semi-implicit-euler", "float64", 8, 16, True, "reload", "kernel"),
+    ("four-robot", "rk4", "float32", 20, 16, True, "reload", "table"),
+]
+
+
+@pytest.mark.parametrize("name,integrator,dtype,B,block,log_states,params,lead", CASES)
+def test_fused_equals_the_engine(name, integrator, dtype, B, block, log_states, params, lead):
+    sc, cfg = W.build(name, B, T, dtype, integrator, log_every=LOG_EVERY, log_states=log_states)
+    assert fused.applies(sc.network, cfg) is None
+    out, _ = _check(sc.network, cfg, sc.x0, block, params=params, lead=lead)
+    assert out.sync_error.shape == (B, T // LOG_EVERY + 1) and out.final.q[0].shape == sc.x0.q[0].shape
+
+
+def test_several_groups_and_a_continued_run():
+    """Two groups (two-link ring and a point-mass chain of 5) under one reference, from step k0 ≠ 0."""
+    a, cfg = W.build("two-link-ring", 12, T, "float64", "semi-implicit-euler", log_every=LOG_EVERY, log_states=True)
+    b = S.build(S.load("inline-chain", ["sim.seeds=12", 'sim.dtype="float64"']))
+    net = replace(a.network, groups=(a.network.groups[0], replace(b.network.groups[0], name="chain")))
+    x0 = sim.State(q=(a.x0.q[0], b.x0.q[0]), qd=(a.x0.qd[0], b.x0.qd[0]))
+    assert fused.applies(net, cfg) is None
+    _check(net, cfg, x0, 16, k0=37, lead="table")
+
+
+def test_a_diverging_seed_is_flagged_at_the_same_log_point():
+    """Seed 0 starts beyond the divergence bound, seed 2 below it and blows up in the first window:
+    diverged_at as the engine's (0 and 1); the healthy seeds as the engine's, the others NaN alike."""
+    sc, cfg = W.build("two-link-ring", 4, 20, "float64", "semi-implicit-euler", log_every=10, log_states=False)
+    q = sc.x0.q[0].at[0, 1, 0].set(2e6).at[2, 1, 0].set(5e5)
+    x0 = replace(sc.x0, q=(q,))
+    ref = sim.rollout(sc.network, cfg, x0)
+    out = fused.rollout(sc.network, cfg, x0, interpret=True, block=16)
+    assert np.asarray(out.diverged_at).tolist() == np.asarray(ref.diverged_at).tolist() == [0, -1, 1, -1]
+    for a, b in ((out.final.q[0], ref.final.q[0]), (out.final.qd[0], ref.final.qd[0]), (out.sync_error, ref.sync_error)):
+        np.testing.assert_array_equal(np.isnan(np.asarray(a)), np.isnan(np.asarray(b)))
+        _close(a[1::2], b[1::2], "healthy seeds")
+
+
+def _mask(network):
+    return jax.tree_util.tree_map(lambda _: False, network)
+
+
+def test_applies_names_what_it_does_not_cover():
+    build = lambda name, *sets: S.build(S.load(name, ["sim.seeds=2", *sets]))
+    assert fused.applies(build("delayed-pair").network, build("delayed-pair").cfg) == "extensions"
+    mjcf = build("four-robot-mjx", 'robot.backend="tree"')
+    assert fused.applies(mjcf.network, mjcf.cfg).startswith("MJCF robot")
+    sw = build("switching-ring")
+    assert fused.applies(sw.network, sw.cfg) == "switching topology"
+    dist = build("disturbed-ring")
+    assert fused.applies(dist.network, dist.cfg, dist=dist.dist) == "disturbances"
+    sc = build("four-robot")
+    weights = sim.CostWeights(*(jnp.asarray(1.0, sc.dtype) for _ in range(3)))
+    assert fused.applies(sc.network, sc.cfg, weights=weights) == "cost weights"
+    m = _mask(sc.network)
+    g = m.groups[0]
+    gains = replace(m, groups=(replace(g, gains=replace(g.gains, k1=True)),))
+    assert fused.applies(sc.network, sc.cfg, batched=gains) == "per-rollout gains"
+    params = replace(m, groups=(replace(g, robots=replace(g.robots, m0=True)),))
+    assert fused.applies(sc.network, sc.cfg, batched=params) == "per-rollout robot parameters"
+    assert fused.applies(sc.network, sc.cfg, batched=m) is None  # an all-False mask is no batching
+    for ok in ("four-robot", "heterogeneous-ring", "inline-chain", "no-reference"):
+        assert fused.applies(build(ok).network, build(ok).cfg) is None, ok
+    with pytest.raises(ValueError, match="does not apply: extensions"):
+        d = build("delayed-pair")
+        fused.rollout(d.network, d.cfg, d.x0, interpret=True)
+
+
+def test_gradients_are_the_engines():
+    """The kernel has no reverse mode; fused.rollout's derivatives are the engine's (custom_jvp)."""
+    sc, cfg = W.build("two-link-ring", 4, 20, "float64", "semi-implicit-euler", log_every=10, log_states=False)
+    loss = lambda f: lambda q: jnp.sum(f(sc.network, cfg, replace(sc.x0, q=(q,))).final.q[0] ** 2)
+    g_fused = jax.jit(jax.grad(loss(lambda n, c, x: fused.rollout(n, c, x, interpret=True, block=16))))(sc.x0.q[0])
+    g_engine = jax.jit(jax.grad(loss(sim.rollout_fn)))(sc.x0.q[0])
+    np.testing.assert_allclose(np.asarray(g_fused), np.asarray(g_engine), rtol=1e-12, atol=1e-12)
