@@ -27,14 +27,32 @@ from jaxsync.robots import _batched as R
 Array = jax.Array
 
 
+# Up to this many robots a shared W couples by p² scalar × slab multiply-adds, written out; above
+# it by one matmul.  Written out, the sum fuses into the step's one large elementwise fusion: on
+# XLA:CPU the matmul needs s materialized and transposed to (n·B, p) around a separate dot
+# kernel, and the step ran 1.29–1.34× slower (two-link ring, B = 16384, one core;
+# benchmarks/README, "Near the hardware limit").  Above it the written-out sum grows the program
+# as p².
+COUPLE_UNROLL_MAX = 16
+
+
 def couple(W: Array, s: Array) -> Array:
     """Σ_j W_ij s_j for every robot i: W (p, p) or (p, p, B), s (n, p, B) → (n, p, B).
 
-    One (p × p)·(p × nB) matmul for a shared W (measured faster on CPU than a fused
-    multiply-sum, whose reduction XLA hands to a separate kernel); per-rollout W multiply-sum.
+    A shared W: written out as Σ_j W_ij s_j (j in order) for p ≤ COUPLE_UNROLL_MAX, else one
+    (p × p)·(p × nB) matmul; per-rollout W: a multiply-sum over j.
     """
     if W.ndim == 2:
-        return jnp.einsum("ij,njb->nib", W, s)
+        p = W.shape[0]
+        if p > COUPLE_UNROLL_MAX:
+            return jnp.einsum("ij,njb->nib", W, s)
+        rows = []
+        for i in range(p):
+            acc = W[i, 0] * s[:, 0]
+            for j in range(1, p):
+                acc = acc + W[i, j] * s[:, j]
+            rows.append(acc)
+        return jnp.stack(rows, axis=1)
     return jnp.sum(W[None] * s[:, None], axis=2)
 
 
