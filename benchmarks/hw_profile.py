@@ -25,7 +25,9 @@ Profile (one more process per workload, pinned the same way):
   steps, its body's kernels (fusions, custom calls, dots, copies, nested loops), the bytes each
   reads and writes (from the HLO shapes), so the memory traffic per step;
 * per-kernel times from ``jax.profiler`` (XLA:CPU's thunk executor records one event per kernel)
-  on a rollout of ``--profile-steps`` steps: the top kernels by time per step;
+  on a rollout of ``--profile-steps`` steps: every kernel's time per step, the top ones with what
+  the HLO says of them, and the time by category (LAPACK calls, matmuls, fusions holding sin/cos,
+  fusions feeding a matmul, copies, other fusions);
 * the state's bytes per step (q, q̇ read and written), a streaming rate at the step's working-set
   size, and the time of the step's transcendentals alone (sin/cos of as many values, one core);
 * the hardware limit: the single core's peak FLOP/s from /proc/cpuinfo (AVX-512: 16 float32 lanes,
@@ -33,7 +35,8 @@ Profile (one more process per workload, pinned the same way):
   limit robot-steps/s = peak / FLOPs per robot-step (XLA counts a sin or cos as one
   transcendental and no FLOPs, so this limit leaves them out; the trig time is reported beside it).
 
-Writes one JSON with every number, the load averages around each process and the versions.
+Writes one JSON with every number, the load averages around each process, the versions and the
+tree measured (commit and uncommitted files, or ``--note`` when run from a copy of the tree).
 """
 from __future__ import annotations
 
@@ -94,6 +97,16 @@ def gpu_peak(kind):
             return dict(device_kind=kind, peak_flops_f32=v["f32"], peak_flops_f64=v["f64"],
                         formula="NVIDIA data sheet, SXM part, non-tensor-core FP32/FP64 FMA throughput (assumed)")
     return dict(device_kind=kind, peak_flops_f32=None, peak_flops_f64=None, formula="unknown device: no peak assumed")
+
+
+def tree_state():
+    """The commit of the tree measured and its uncommitted files (read-only git), or None outside a checkout."""
+    try:
+        run = lambda *a: subprocess.run(["git", "-C", str(ROOT), *a], capture_output=True, text=True, timeout=30, check=True).stdout
+        return dict(root=str(ROOT), commit=run("rev-parse", "HEAD").strip(),
+                    uncommitted=[ln for ln in run("status", "--porcelain", "--", "jaxsync", "benchmarks").splitlines() if ln])
+    except (OSError, subprocess.SubprocessError):
+        return dict(root=str(ROOT), commit=None, uncommitted=None)
 
 
 def versions():
@@ -216,7 +229,38 @@ def body_kernels(comps, body):
             rec["trip_count"] = _trip(ins["attrs"])
             rec["body"] = body_kernels(comps, nb) if nb in comps else []
         out.append(rec)
+
+    def producer(name):  # through free bitcasts
+        ins = by_name.get(name)
+        while ins is not None and ins["op"] == "bitcast" and ins["operands"]:
+            ins = by_name.get(ins["operands"][0])
+        return None if ins is None else ins["name"]
+
+    feeds_dot = set()
+    for rec, ins in zip(out, [i for i in comps[body] if i["op"] not in _FREE]):
+        if rec["op"] == "dot" or rec.get("kind", "").endswith("(library)"):
+            feeds_dot.update(producer(o) for o in ins["operands"])
+    for rec in out:
+        rec["category"] = _category(rec, rec["name"] in feeds_dot)
     return out
+
+
+def _category(rec, feeds_dot):
+    """Where a kernel's time goes, coarsely: LAPACK call, matmul, sin/cos, layout for a matmul, copy, other elementwise."""
+    if rec["op"] == "custom-call":
+        return "LAPACK / library call"
+    if rec["op"] == "dot" or rec.get("kind", "").endswith("(library)"):
+        return "matmul (coupling W s or M v)"
+    if rec["op"] == "while":
+        return "nested loop"
+    te = rec.get("transcendental_elems", {})
+    if te.get("sine") or te.get("cosine"):
+        return "fusion with sin/cos"
+    if feeds_dot:
+        return "fusion feeding a matmul (layout)"
+    if rec["op"] == "copy":
+        return "copy"
+    return "other fusion" if rec["op"] == "fusion" else rec["op"]
 
 
 def _elems_of(k):
@@ -312,6 +356,8 @@ def _setup(device, core):
     import jax
 
     jax.config.update("jax_enable_x64", True)  # float64 workload; float32 ones pass dtypes explicitly
+    if device == "gpu" and jax.default_backend() != "gpu":
+        raise RuntimeError(f"--device gpu, but JAX's backend is {jax.default_backend()!r} (no GPU visible)")
     return jax
 
 
@@ -367,7 +413,8 @@ def _kernel_info(k):
     """What the HLO says of a profiled kernel (op, kind, bytes, ops inside), for the top-kernels table."""
     if k is None:
         return {}
-    return {kk: k[kk] for kk in ("op", "kind", "target", "out_bytes", "in_bytes", "n_ops", "transcendental_elems", "divides") if kk in k}
+    return {kk: k[kk] for kk in ("op", "kind", "category", "target", "out_bytes", "in_bytes", "n_ops", "transcendental_elems", "divides")
+            if kk in k}
 
 
 def _cost(compiled):
@@ -452,10 +499,15 @@ def worker_profile(spec):
             prof[kind] = dict(error="no trace written")
             continue
         total = sum(v["us_per_step"] for v in kt.values())
-        top = sorted(kt.items(), key=lambda kv: -kv[1]["us_per_step"])[:12]
+        ranked = sorted(kt.items(), key=lambda kv: -kv[1]["us_per_step"])
+        cats = collections.Counter()
+        for k, v in ranked:
+            cats[info[k]["category"] if k in info else "outside the step loop"] += v["us_per_step"]
         prof[kind] = dict(steps=Tp, untraced_us_per_step=wall / Tp * 1e6, kernels_us_per_step=total, n_kernel_names=len(kt),
+                          by_category={c: dict(us_per_step=v, share=v / total if total else None) for c, v in cats.most_common()},
                           top=[dict(name=k, us_per_step=v["us_per_step"], share=v["us_per_step"] / total if total else None,
-                                    events=v["events"], **_kernel_info(info.get(k))) for k, v in top])
+                                    events=v["events"], **_kernel_info(info.get(k))) for k, v in ranked[:12]],
+                          all={k: round(v["us_per_step"], 3) for k, v in ranked})
     out["kernel_times"] = prof
 
     # -- the machine at this working set: streaming rate, and the transcendentals alone
@@ -476,8 +528,8 @@ def worker_profile(spec):
         jax.block_until_ready(sfn(x))
         ts.append(time.perf_counter() - t0)
     bw = 2 * m * item * Tf / min(ts)
-    n_tr = loops["engine"].get("sin_cos_per_robot_step") or ec["transcendentals"] / (Bp * p)  # the engine's sin + cos per robot-step
-    reps = max(1, int(round(n_tr / 2)))  # one sin and one cos of B·p values per repetition
+    n_tr = loops["engine"].get("sin_cos_per_robot_step", ec["transcendentals"] / (Bp * p))  # the engine's sin + cos per robot-step
+    reps = int(round(n_tr / 2))  # one sin and one cos of B·p values per repetition (0: the step has no sin/cos ops)
 
     def trig(y):
         def body(c, _):
@@ -486,17 +538,19 @@ def worker_profile(spec):
             return c, None
         return jax.lax.scan(body, y, None, length=Tf)[0]
 
-    y = jnp.linspace(-3.0, 3.0, rs, dtype=dt_)
-    tfn = jax.jit(trig).lower(y).compile()
-    jax.block_until_ready(tfn(y))
-    tt = []
-    for _ in range(3):
-        t0 = time.perf_counter()
+    tt = [None]
+    if reps:
+        y = jnp.linspace(-3.0, 3.0, rs, dtype=dt_)
+        tfn = jax.jit(trig).lower(y).compile()
         jax.block_until_ready(tfn(y))
-        tt.append(time.perf_counter() - t0)
+        tt = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            jax.block_until_ready(tfn(y))
+            tt.append(time.perf_counter() - t0)
     out["machine"] = dict(
         stream_working_set_bytes=2 * m * item, stream_bytes_per_s=bw,
-        trig_per_robot_step=2 * reps, trig_s_per_robot_step=min(tt) / (Tf * rs),
+        trig_per_robot_step=2 * reps, trig_s_per_robot_step=min(tt) / (Tf * rs) if reps else None,
         note="stream: x <- 0.999 x + 1e-3 over m values (read + write ≈ one engine step's bytes accessed), scanned Tf times; "
              "trig: sin and cos of B·p values, as many per robot-step as the engine's transcendentals, scanned Tf times")
     out["device"] = str(jax.devices()[0])
@@ -537,6 +591,7 @@ def main(argv=None):
     ap.add_argument("--profile-steps", type=int, default=100, help="steps of the profiled (jax.profiler) rollout")
     ap.add_argument("--hlo-dir", default=None, help="also write the rollouts' optimized HLO text here")
     ap.add_argument("--only", default=None, help="comma-separated workload indices (0: ring Euler, 1: ring RK4, 2: four-robot)")
+    ap.add_argument("--note", default="", help="free text stored in the JSON (e.g. which tree the engine came from)")
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
     if a.quick:
@@ -554,7 +609,7 @@ def main(argv=None):
         wls.append(dict(workload=name, dtype=dtype, integrator=integ, B=B, T=T))
     core = a.core if a.device == "cpu" else None
     res = dict(argv=sys.argv[1:] if argv is None else list(argv), device=a.device, quick=a.quick, rounds=a.rounds, repeats=a.repeats,
-               pinned_core=core, versions=versions(), loadavg_start=os.getloadavg(), nproc=os.cpu_count(),
+               pinned_core=core, versions=versions(), tree=tree_state(), note=a.note, loadavg_start=os.getloadavg(), nproc=os.cpu_count(),
                peak=cpu_peak() if a.device == "cpu" else None, started=time.strftime("%Y-%m-%d %H:%M:%S"), rows=[])
     common = dict(device=a.device, core=core)
 
@@ -568,7 +623,7 @@ def main(argv=None):
             rec = _run_worker("time", dict(w, **common, round=rnd, repeats=a.repeats), a.device)
             rec["round"] = rnd
             timing[key].append(rec)
-            rs = w["B"] * 4 * w["T"]
+            rs = w["B"] * 4 * w["T"]  # both workloads have p = 4 robots
             _log(f"{w['workload']:14s} {w['dtype']} {w['integrator']:19s} B={w['B']} T={w['T']} round {rnd}: "
                  f"engine {rs / rec['engine']['run_s']:.3e}  bare {rs / rec['bare']['run_s']:.3e} robot-steps/s  "
                  f"(engine/bare {rec['bare']['run_s'] / rec['engine']['run_s']:.2f}x, cpu/wall {rec['engine']['cpu_over_wall']:.2f}/"
@@ -583,6 +638,7 @@ def main(argv=None):
         rs = w["B"] * p * w["T"]
         e_s = statistics.median(r["engine"]["run_s"] for r in recs)
         b_s = statistics.median(r["bare"]["run_s"] for r in recs)
+        cpu_rate = lambda kind: statistics.median(rs / statistics.median(r[kind]["cpu_s_all"]) for r in recs)
         if a.device == "gpu":
             peak_info = gpu_peak(prof.get("device_kind", ""))
         else:
@@ -596,6 +652,8 @@ def main(argv=None):
                    bare=dict(run_s=b_s, robot_steps_per_s=rs / b_s, run_s_rounds=[r["bare"]["run_s"] for r in recs],
                              compile_s=[r["bare"]["compile_s"] for r in recs]),
                    engine_over_bare=b_s / e_s, peak_flops=peak, peak=peak_info,
+                   robot_steps_per_cpu_s=dict(engine=cpu_rate("engine"), bare=cpu_rate("bare")),
+                   cpu_over_wall=dict(engine=[r["engine"]["cpu_over_wall"] for r in recs], bare=[r["bare"]["cpu_over_wall"] for r in recs]),
                    loadavg=[r["loadavg_after"] for r in recs], max_abs_diff_q=max(r["max_abs_diff_q"] for r in recs),
                    profile=prof)
         if peak:
@@ -632,13 +690,19 @@ def main(argv=None):
 
 
 def table(res):
-    L = ["| workload | engine robot-steps/s | bare robot-steps/s | engine / bare | limit (peak FLOPs) | engine / limit | bare / limit |",
-         "|---|---:|---:|---:|---:|---:|---:|"]
+    nan = float("nan")
+    pct = lambda x, d: "–" if x is None or x != x else f"{100 * x:.{d}f} %"
+    num = lambda x: "–" if x is None or x != x else f"{x:.3g}"
+    L = ["| workload | engine robot-steps/s | bare robot-steps/s | engine / bare | limit (peak FLOPs) | engine / limit | bare / limit "
+         "| limit with measured sin/cos | engine / that |",
+         "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in res["rows"]:
         lim = r.get("limit", {})
+        trig = lim.get("with_measured_trig", {})
         L.append(f"| {r['workload']} {r['dtype']} {r['integrator']} B={r['B']} T={r['T']} | {r['engine']['robot_steps_per_s']:.3g} | "
-                 f"{r['bare']['robot_steps_per_s']:.3g} | {r['engine_over_bare']:.1f}× | {lim.get('robot_steps_per_s', float('nan')):.3g} | "
-                 f"{100 * lim.get('engine_fraction', float('nan')):.1f} % | {100 * lim.get('bare_fraction', float('nan')):.2f} % |")
+                 f"{r['bare']['robot_steps_per_s']:.3g} | {r['engine_over_bare']:.1f}× | {num(lim.get('robot_steps_per_s', nan))} | "
+                 f"{pct(lim.get('engine_fraction', nan), 1)} | {pct(lim.get('bare_fraction', nan), 2)} | "
+                 f"{num(trig.get('robot_steps_per_s', nan))} | {pct(trig.get('engine_fraction', nan), 0)} |")
     return "\n".join(L)
 
 

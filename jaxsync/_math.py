@@ -7,27 +7,88 @@ and recomputed by, every one of them — sin and cos included.  The four-robot R
 runtime 1.0 (a division is never duplicated) stores each once: 2.4× the throughput, same values.
 robots/tree.py applies the same device per layer of its tree (``_once``).
 
-``sincos`` exists for differentiation.  JAX's derivative rules for ``sin`` and ``cos`` issue a
-fresh ``cos``/``sin`` of the same argument, so a rollout gradient evaluated every
+``sincos`` exists for differentiation and for speed.  JAX's derivative rules for ``sin`` and
+``cos`` issue a fresh ``cos``/``sin`` of the same argument, so a rollout gradient evaluated every
 transcendental of the forward step again (measured: 72 sin/cos in the HLO of one RK4 step's
 gradient against the 8 of the step, 124 after XLA's fusion duplicated some of them).  Here the
 pair is one primitive whose tangent reuses the primal outputs, d(cos x, sin x) = (−sin x, cos x) dx.
+And XLA:CPU lowers ``sin``/``cos`` to a math-library call per element (``llvm.sin.v8f32`` in
+the step's LLVM IR), which took most of the two-link step's time; the pair here is one shared
+range reduction and two polynomials, plain multiply-adds that vectorize inside the step's
+fusion: x = k·π/2 + r with |r| ≤ π/4 (Cody–Waite: π/2 split into three parts whose first two
+hold few enough bits that k times them is exact for |k| < 2¹² in float32, 2²⁰ in float64), then
+the Taylor series of sin r and cos r — the coefficients (−1)ⁱ/(2i+1)! and (−1)ⁱ/(2i)! exactly —
+to the term whose successor is below the dtype's rounding on |r| ≤ π/4 (float32: r⁹ and r¹⁰;
+float64: r¹⁷ and r¹⁸), and the quadrant k mod 4 picks ±sin r or ±cos r.  Within 2 units of the
+last place of the dtype for |x| up to 6000 rad (float32) or 10⁶ (float64) (tests/test_core.py
+checks it against NumPy); NaN and ±inf give NaN.
 """
 from __future__ import annotations
 
+import math
+from fractions import Fraction
 from typing import TYPE_CHECKING
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
 
 
+def _split(bits: int, dtype: type) -> tuple[float, float, float]:
+    """π/2 = c1 + c2 + c3 (to far beyond the dtype's precision) with c1, c2 of ``bits`` significant bits."""
+    half_pi = Fraction(_PI_DIGITS) / 2
+    parts, rest = [], half_pi
+    for _ in range(2):
+        c = float(rest)
+        m, e = math.frexp(c)
+        c = math.ldexp(math.floor(m * 2 ** bits) / 2 ** bits, e)  # truncated to ``bits`` bits
+        parts.append(c)
+        rest -= Fraction(c)
+    parts.append(float(rest))
+    return tuple(float(dtype(c)) for c in parts)  # type: ignore[return-value]
+
+
+# π to 50 decimals (a mathematical constant; any table of π gives these digits).
+_PI_DIGITS = "3.14159265358979323846264338327950288419716939937510"
+_REDUCE = {4: _split(12, np.float32), 8: _split(33, np.float64)}  # by itemsize
+_TERMS = {4: 5, 8: 9}  # sin: r … r^(2·terms − 1); cos: 1 … r^(2·terms)
+
+
+def _horner(r2: jax.Array, coeffs: list[float]) -> jax.Array:
+    acc = jnp.full_like(r2, coeffs[-1])
+    for c in reversed(coeffs[:-1]):
+        acc = acc * r2 + c
+    return acc
+
+
+def _sincos(x: jax.Array) -> tuple[jax.Array, jax.Array]:
+    size = jnp.dtype(x.dtype).itemsize
+    if size not in _REDUCE:  # other dtypes (float16, bfloat16): the library's functions
+        return jnp.cos(x), jnp.sin(x)
+    c1, c2, c3 = _REDUCE[size]
+    terms = _TERMS[size]
+    k = jnp.round(x * (2.0 / math.pi))
+    r = ((x - k * c1) - k * c2) - k * c3  # |r| ≤ π/4 (+ rounding)
+    r2 = r * r
+    sin_r = r * _horner(r2, [(-1) ** i / math.factorial(2 * i + 1) for i in range(terms)])
+    cos_r = _horner(r2, [(-1) ** i / math.factorial(2 * i) for i in range(terms + 1)])
+    quad = k - 4.0 * jnp.floor(k * 0.25)  # k mod 4, as a float: 0, 1, 2 or 3
+    swap = (quad == 1.0) | (quad == 3.0)
+    sin_x = jnp.where(swap, cos_r, sin_r)
+    cos_x = jnp.where(swap, sin_r, cos_r)
+    sin_x = jnp.where(quad >= 2.0, -sin_x, sin_x)
+    cos_x = jnp.where((quad == 1.0) | (quad == 2.0), -cos_x, cos_x)
+    return cos_x, sin_x
+
+
 @jax.custom_jvp
 def sincos(x: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """(cos x, sin x), each shaped like x, differentiated without re-evaluating either."""
-    return jnp.cos(x), jnp.sin(x)
+    """(cos x, sin x), each shaped like x, differentiated without re-evaluating either
+    (polynomials after one range reduction: see the module docstring)."""
+    return _sincos(x)
 
 
 @sincos.defjvp

@@ -90,7 +90,9 @@ def test_quick_mode_writes_wellformed_records(tmp_path):
         assert np.isclose(r["robot_steps_per_s"], r["robot_steps"] / r["run_s"])
     assert rec["baselines"]["numpy/semi-implicit-euler"]["robot_steps_per_s"] > 0
     lim = rec["limit"]["semi-implicit-euler/float32"]
-    assert lim["flops_per_robot_step"] > 20 and lim["transcendentals_per_robot_step"] >= 2  # sin, cos of q2 at least
+    # sin and cos of q2 are polynomials (jaxsync._math.sincos): FLOPs, not transcendentals; what XLA
+    # still counts as transcendental is the leader's reference, evaluated once per step for all robots
+    assert lim["flops_per_robot_step"] > 40 and lim["transcendentals_per_robot_step"] < 1
     md = (tmp_path / "bench-cpu-quick.md").read_text()
     assert "## Throughput" in md and "## Baselines" in md and "## Targets" in md
     assert (tmp_path / "bench-cpu-quick.png").stat().st_size > 1000

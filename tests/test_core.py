@@ -397,14 +397,15 @@ def test_sincos_derivatives_match_jax_sin_cos():
     np.testing.assert_allclose(f(x), g(x), rtol=1e-14)
     np.testing.assert_allclose(jax.grad(f)(x), jax.grad(g)(x), rtol=1e-13, atol=1e-15)
     np.testing.assert_allclose(jax.hessian(f)(x), jax.hessian(g)(x), rtol=1e-12, atol=1e-14)
-    # and a gradient evaluates no transcendental beyond the forward pair (jnp.sin/cos: two of each)
+    # and a gradient evaluates the pair once: one range reduction (one ``round``), no library
+    # sin/cos at all (the pair is polynomials), where jnp.sin/cos take two of each
     def one_pair(x):
         c, s = sincos(x)
         return jnp.sum(c * s)
 
     ours = str(jax.make_jaxpr(jax.grad(one_pair))(x))
     plain = str(jax.make_jaxpr(jax.grad(lambda x: jnp.sum(jnp.cos(x) * jnp.sin(x))))(x))
-    assert (ours.count(" sin "), ours.count(" cos ")) == (1, 1), ours
+    assert (ours.count(" sin "), ours.count(" cos "), ours.count(" round[")) == (0, 0, 1), ours
     assert (plain.count(" sin "), plain.count(" cos ")) == (2, 2), plain  # what the primitive avoids
 
 
@@ -424,3 +425,29 @@ def test_command_turns_off_fusion_emitters_only_for_mjcf_scenarios(monkeypatch):
     assert os.environ["XLA_FLAGS"] == f"--xla_dump_to=/nowhere {_MJX_XLA_FLAG}"
     _setup_jax(S.load("four-arm-mjx"))  # not added twice
     assert os.environ["XLA_FLAGS"].count("fusion_emitters") == 1
+
+
+@pytest.mark.parametrize("dtype,lim,ulp", [("float32", 6000.0, 2.0 ** -24), ("float64", 1e6, 2.0 ** -53)])
+def test_sincos_polynomials_are_within_two_ulp_of_numpy(dtype, lim, ulp):
+    """_math.sincos (one range reduction, two Taylor polynomials) against NumPy's float64 sin/cos:
+    within 2 units of the dtype's last place of the result, and of 1 where the result is near 0."""
+    if dtype == "float64":
+        jax.config.update("jax_enable_x64", True)
+    from jaxsync import _math
+
+    rng = np.random.default_rng(7)
+    x = np.concatenate([rng.uniform(-lim, lim, 100_000), rng.uniform(-10.0, 10.0, 100_000), np.linspace(-7.0, 7.0, 20_001),
+                        [0.0, -0.0, math.pi / 4, math.pi / 2, math.pi, 3 * math.pi / 2, 1e-30, -1e-30]]).astype(dtype)
+    c, s = jax.jit(_math.sincos)(jnp.asarray(x))
+    xe = x.astype(np.float64)
+    for got, want in ((c, np.cos(xe)), (s, np.sin(xe))):
+        got = np.asarray(got, np.float64)
+        err = np.abs(got - want)
+        assert err.max() <= 2 * (2 * ulp), err.max()  # absolute: 2 ulp of 1
+        big = np.abs(want) > 1e-3
+        assert np.max(err[big] / np.abs(want[big])) <= 2 * (2 * ulp)  # relative: 2 ulp of the result
+    special = np.asarray(jax.jit(_math.sincos)(jnp.asarray([np.nan, np.inf, -np.inf], dtype)))
+    assert np.isnan(special).all()
+    # the tangent reuses the pair: d(cos, sin)/dx = (−sin, cos)
+    g = jax.grad(lambda v: _math.sincos(v)[0] + 2 * _math.sincos(v)[1])(jnp.asarray(0.3, dtype))
+    assert abs(float(g) - (-math.sin(0.3) + 2 * math.cos(0.3))) < 1e-5

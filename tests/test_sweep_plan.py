@@ -339,18 +339,39 @@ def as_shipped(tmp_path_factory):
 @pytest.mark.parametrize("name", [n for n, _, _ in _reference_sweeps()])
 def test_reference_sweeps_give_the_results_of_the_tree_before(as_shipped, name):
     """The shipped sweep (shortened) and sweeps over every kind of axis equal the results.npz that the
-    tree before issue 24 wrote (tests/data/make_reference_sweeps.py): final errors, divergence and the
-    grid columns bit for bit, fitted rates and spectra to 1e-12."""
+    tree before issue 24 wrote (tests/data/make_reference_sweeps.py).
+
+    The grid columns, which rows diverged and the spectra hold as the planner's redesign left them:
+    bit for bit and to 1e-12.  The simulated numbers hold to rounding, since issue 29 changed the
+    step's arithmetic (the coupling written out, sin/cos as polynomials: _math.sincos), which the
+    planner's own comparison held bit for bit: on rows that stay bounded, final errors and fitted
+    rates within ROUNDING[dtype] of each column's largest value (measured worst: 1.6e-4 in float32,
+    on a ring whose sync error decays to the float32 noise floor; 4e-14 in float64), and the step of
+    divergence where a row is stable (an unstable row's blow-up amplifies any rounding, so the log
+    point at which it crosses the bound moves)."""
     ref = np.load(os.path.join(os.path.dirname(__file__), "data", "reference_sweeps.npz"))
     got = np.load(as_shipped / name / "results.npz")
     cols = sorted(k.split("/", 1)[1] for k in ref.files if k.startswith(name + "/"))
     assert cols == sorted(got.files)
+    stable = ~ref[f"{name}/diverged"].astype(bool)
+    tol = ROUNDING["float64" if name.startswith("four-robot") else "float32"]
     for c in cols:
         a, b = ref[f"{name}/{c}"], got[c]
-        if c in ("sync_error_final", "tracking_error_final", "diverged", "diverged_step", "point", "seed") or c.startswith(("gains", "initial", "robot", "disturbance")):
+        if c in ("diverged", "point", "seed") or c.startswith(("gains", "initial", "robot", "disturbance")):
             assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), c
-        else:
+        elif c == "diverged_step":
+            assert a.dtype == b.dtype and np.array_equal(a[stable], b[stable]), c
+        elif c in ("D1", "D2") or not (c.endswith(("_final", "_fit")) or c.startswith(("sync_", "tracking_"))):
             assert _close(a, b), c
+        else:
+            a, b = a[stable], b[stable]
+            assert a.dtype == b.dtype and np.array_equal(np.isnan(a), np.isnan(b)), c
+            fin = np.isfinite(a)
+            scale = np.abs(a[fin]).max() if fin.any() else 0.0
+            assert np.all(np.abs(a[fin] - b[fin]) <= tol * max(scale, 1e-30)), (c, float(np.max(np.abs(a[fin] - b[fin]))), scale)
+
+
+ROUNDING = {"float32": 1e-3, "float64": 1e-11}
 
 
 @pytest.mark.parametrize("scenario, key, values", [
