@@ -106,8 +106,27 @@ def parameters(sc, cfg):
     return dict(robot=params_of(group.robots), W=group.graph.W[0], k1=g.k1, k2=g.k2 * g.mask, lam=g.lam, dt=cfg.dt)
 
 
-def make_step(sc, cfg):
-    """(accel, step) of ONE seed: accel(P, t, q, qd) → q̈ (p, n); step(P, k, q, qd) → (q, qd) after step k."""
+def cramer_solve(M, b):
+    """M⁻¹ b for a batch of 2×2 or 3×3 matrices (..., n, n) by the adjugate over the determinant:
+    the solve a user writes when ``jnp.linalg.solve``'s LAPACK calls turn out slow."""
+    n = M.shape[-1]
+    if n == 2:
+        a, bb, c, d = M[..., 0, 0], M[..., 0, 1], M[..., 1, 0], M[..., 1, 1]
+        det = a * d - bb * c
+        return jnp.stack([d * b[..., 0] - bb * b[..., 1], a * b[..., 1] - c * b[..., 0]], axis=-1) / det[..., None]
+    if n == 3:
+        cols = [M[..., :, i] for i in range(3)]
+        det = jnp.sum(cols[0] * jnp.cross(cols[1], cols[2]), axis=-1)
+        x = [jnp.sum(b * jnp.cross(cols[(i + 1) % 3], cols[(i + 2) % 3]), axis=-1) for i in range(3)]
+        return jnp.stack(x, axis=-1) / det[..., None]
+    return jnp.linalg.solve(M, b[..., None])[..., 0]
+
+
+def make_step(sc, cfg, solve="lapack"):
+    """(accel, step) of ONE seed: accel(P, t, q, qd) → q̈ (p, n); step(P, k, q, qd) → (q, qd) after step k.
+
+    ``solve``: "lapack" (``jnp.linalg.solve``, what a JAX user writes first) or "cramer"
+    (the 2×2 / 3×3 inverse written out: the same baseline with its slowest call replaced)."""
     _, mcg = MODELS[type(sc.network.groups[0].robots).__name__]
     reference = sc.network.reference
     integrator = cfg.integrator
@@ -123,6 +142,8 @@ def make_step(sc, cfg):
         tau = (jnp.einsum("pij,pj->pi", M, qr_dd) + jnp.einsum("pij,pj->pi", C, qr_d) + g
                - P["k1"] * s + u)
         rhs = tau - jnp.einsum("pij,pj->pi", C, qd) - g
+        if solve == "cramer":
+            return cramer_solve(M, rhs)
         return jnp.linalg.solve(M, rhs[..., None])[..., 0]
 
     def step(P, k, q, qd):
@@ -146,9 +167,9 @@ def make_step(sc, cfg):
     return accel, step
 
 
-def make_rollout(sc, cfg):
+def make_rollout(sc, cfg, solve="lapack"):
     """rollout(P, q0, qd0) of a batch (B, p, n): final (q, qd) and the final (sync, tracking) errors (B,)."""
-    _, step = make_step(sc, cfg)
+    _, step = make_step(sc, cfg, solve)
     reference = sc.network.reference
     T = int(cfg.steps)
 
@@ -170,9 +191,9 @@ class BareRollout:
     """fn(q0, qd0) → (q, qd, sync_error, tracking_error); ``jitted(params, q0, qd0)`` underneath
     (``lower``/``compile`` it for HLO and cost analysis), ``params`` the arrays it reads."""
 
-    def __init__(self, sc, cfg):
+    def __init__(self, sc, cfg, solve="lapack"):
         self.params = parameters(sc, cfg)
-        self.jitted = jax.jit(make_rollout(sc, cfg))
+        self.jitted = jax.jit(make_rollout(sc, cfg, solve))
 
     def __call__(self, q0, qd0):
         return self.jitted(self.params, q0, qd0)
@@ -181,12 +202,68 @@ class BareRollout:
         return self.jitted.lower(self.params, q0, qd0)
 
 
-def bare_rollout_fn(sc, cfg):
-    """The jitted bare rollout of ``sc`` (one group, plain law) for ``cfg.steps`` steps; see module docstring."""
-    return BareRollout(sc, cfg)
+def bare_rollout_fn(sc, cfg, solve="lapack"):
+    """The jitted bare rollout of ``sc`` (one group, plain law) for ``cfg.steps`` steps; see module docstring
+    (``solve``: make_step's)."""
+    return BareRollout(sc, cfg, solve)
 
 
 def bare_step_fn(sc, cfg):
     """(jitted one step of the batch, params): step(params, k, q, qd) on (B, p, n), for cost analysis."""
     _, step = make_step(sc, cfg)
     return jax.jit(jax.vmap(step, in_axes=(None, None, 0, 0))), parameters(sc, cfg)
+
+
+def _compare(args):
+    """Engine, bare (LAPACK solve) and bare (Cramer solve) on one pinned core, interleaved, in one process."""
+    import json
+    import statistics
+    import time
+
+    from benchmarks import workloads as W
+    from jaxsync import sim
+
+    rows = []
+    for name, dtype, integ, B, T in [("two-link-ring", "float32", "semi-implicit-euler", 16384, 1000),
+                                     ("two-link-ring", "float32", "rk4", 16384, 1000),
+                                     ("four-robot", "float64", "rk4", 2048, 500)]:
+        if args.quick:
+            B, T = B // 16, T // 10
+        sc, cfg = W.build(name, B, T, dtype, integ)
+        progs = {"engine": (sim.rollout, (sc.network, cfg, sc.x0))}
+        for solve in ("lapack", "cramer"):
+            b = bare_rollout_fn(sc, cfg, solve)
+            progs[f"bare-{solve}"] = (b.jitted, (b.params, sc.x0.q[0], sc.x0.qd[0]))
+        times = {k: [] for k in progs}
+        for f, a in progs.values():
+            jax.block_until_ready(f(*a))
+        for _ in range(args.repeats):
+            for k, (f, a) in progs.items():
+                t0 = time.perf_counter()
+                jax.block_until_ready(f(*a))
+                times[k].append(time.perf_counter() - t0)
+        rs = B * sc.network.groups[0].p * T
+        rate = {k: rs / statistics.median(v) for k, v in times.items()}
+        row = dict(workload=name, dtype=dtype, integrator=integ, B=B, T=T, robot_steps_per_s=rate, run_s=times,
+                   engine_over=dict((k, rate["engine"] / v) for k, v in rate.items() if k != "engine"))
+        print(f"{name} {dtype} {integ}: " + "  ".join(f"{k} {v:.3g}" for k, v in rate.items())
+              + "  engine/" + "  engine/".join(f"{k} {v:.2f}x" for k, v in row["engine_over"].items()), flush=True)
+        rows.append(row)
+    if args.out:
+        with open(args.out, "w") as fh:
+            json.dump(dict(rows=rows, core=args.core, loadavg=os.getloadavg(), versions=dict(jax=jax.__version__)), fh, indent=1)
+
+
+if __name__ == "__main__":
+    import argparse
+    import os
+
+    ap = argparse.ArgumentParser(description="engine vs the bare baseline with either solve, one pinned core, one process")
+    ap.add_argument("--core", type=int, default=0)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--out")
+    a = ap.parse_args()
+    os.sched_setaffinity(0, {a.core})
+    jax.config.update("jax_enable_x64", True)  # four-robot runs in float64; float32 runs pass their dtype
+    _compare(a)

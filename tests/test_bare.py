@@ -13,12 +13,13 @@ from jaxsync import sim
 B, T = 5, 60  # B not a multiple of the engine's padding: the engine pads, the bare loop does not
 
 
+@pytest.mark.parametrize("solve", ["lapack", "cramer"])
 @pytest.mark.parametrize("integrator", ["semi-implicit-euler", "rk4"])
 @pytest.mark.parametrize("name", ["two-link-ring", "four-robot"])
-def test_bare_rollout_is_the_engine_rollout(name, integrator):
+def test_bare_rollout_is_the_engine_rollout(name, integrator, solve):
     sc, cfg = W.build(name, B, T, "float64", integrator)
     tr = sim.rollout(sc.network, cfg, sc.x0, sc.dist)
-    q, qd, e_sync, e_track = bare.bare_rollout_fn(sc, cfg)(sc.x0.q[0], sc.x0.qd[0])
+    q, qd, e_sync, e_track = bare.bare_rollout_fn(sc, cfg, solve)(sc.x0.q[0], sc.x0.qd[0])
     assert q.shape == qd.shape == sc.x0.q[0].shape and e_sync.shape == e_track.shape == (B,)
     q_e, qd_e = np.asarray(tr.final.q[0]), np.asarray(tr.final.qd[0])
     np.testing.assert_allclose(np.asarray(q), q_e, rtol=0, atol=1e-12)  # measured: ≤ 3e-16
