@@ -1,7 +1,7 @@
 """This tree's rollout against another commit's, same workloads, one pinned core, interleaved (issue 29).
 
     git worktree add /tmp/then 74c1ef3        # e.g. the tree before issue 29's engine work
-    python -m benchmarks.then_now --then /tmp/then [--rounds 2] [--out benchmarks/results/then-now-cpu.json]
+    python -m benchmarks.then_now --then /tmp/then [--now TREE] [--rounds 2] [--out benchmarks/results/then-now-cpu.json]
 
 Each measurement is a fresh process pinned to ``--core`` (os.sched_setaffinity before JAX starts)
 with PYTHONPATH set to one tree; it builds the workload through that tree's public API
@@ -49,12 +49,13 @@ print(json.dumps(dict(run_s=statistics.median(ts), runs=ts, first_s=first, cpu=o
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--then", required=True, help="checkout of the other commit")
+    ap.add_argument("--now", default=str(ROOT), help="the tree to time as 'now' (default: this one)")
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--core", type=int, default=1)
     ap.add_argument("--out")
     a = ap.parse_args(argv)
-    trees = {"now": str(ROOT), "then": str(pathlib.Path(a.then).resolve())}
+    trees = {"now": str(pathlib.Path(a.now).resolve()), "then": str(pathlib.Path(a.then).resolve())}
     rows = []
     for name, dtype, integ, B, T in WORKLOADS:
         rec = {k: [] for k in trees}
