@@ -519,15 +519,18 @@ def worker_profile(spec):
     def stream(x):
         return jax.lax.scan(lambda c, _: (c * jnp.asarray(0.999, dt_) + jnp.asarray(1e-3, dt_), None), x, None, length=Tf)[0]
 
-    x = jnp.linspace(-1.0, 1.0, m, dtype=dt_)
-    sfn = jax.jit(stream).lower(x).compile()
-    jax.block_until_ready(sfn(x))
-    ts = []
-    for _ in range(3):
-        t0 = time.perf_counter()
-        jax.block_until_ready(sfn(x))
-        ts.append(time.perf_counter() - t0)
-    bw = 2 * m * item * Tf / min(ts)
+    def best_of_3(fn, arg):
+        """The fastest of 3 timed runs of fn(arg), compiled and warmed first."""
+        exe = jax.jit(fn).lower(arg).compile()
+        jax.block_until_ready(exe(arg))
+        runs = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            jax.block_until_ready(exe(arg))
+            runs.append(time.perf_counter() - t0)
+        return min(runs)
+
+    bw = 2 * m * item * Tf / best_of_3(stream, jnp.linspace(-1.0, 1.0, m, dtype=dt_))
     n_tr = loops["engine"].get("sin_cos_per_robot_step", ec["transcendentals"] / (Bp * p))  # the engine's sin + cos per robot-step
     reps = int(round(n_tr / 2))  # one sin and one cos of B·p values per repetition (0: the step has no sin/cos ops)
 
@@ -538,19 +541,10 @@ def worker_profile(spec):
             return c, None
         return jax.lax.scan(body, y, None, length=Tf)[0]
 
-    tt = [None]
-    if reps:
-        y = jnp.linspace(-3.0, 3.0, rs, dtype=dt_)
-        tfn = jax.jit(trig).lower(y).compile()
-        jax.block_until_ready(tfn(y))
-        tt = []
-        for _ in range(3):
-            t0 = time.perf_counter()
-            jax.block_until_ready(tfn(y))
-            tt.append(time.perf_counter() - t0)
+    t_trig = best_of_3(trig, jnp.linspace(-3.0, 3.0, rs, dtype=dt_)) if reps else None
     out["machine"] = dict(
         stream_working_set_bytes=2 * m * item, stream_bytes_per_s=bw,
-        trig_per_robot_step=2 * reps, trig_s_per_robot_step=min(tt) / (Tf * rs) if reps else None,
+        trig_per_robot_step=2 * reps, trig_s_per_robot_step=t_trig / (Tf * rs) if reps else None,
         note="stream: x <- 0.999 x + 1e-3 over m values (read + write ≈ one engine step's bytes accessed), scanned Tf times; "
              "trig: sin and cos of B·p values, as many per robot-step as the engine's transcendentals, scanned Tf times")
     out["device"] = str(jax.devices()[0])
