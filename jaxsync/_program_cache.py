@@ -129,9 +129,9 @@ def _key(fn, static_b, specs):
     flags = tuple((f, str(getattr(jax.config, f, None))) for f in (
         "jax_enable_x64", "jax_default_matmul_precision", "jax_numpy_dtype_promotion", "jax_numpy_rank_promotion",
         "jax_default_prng_impl", "jax_threefry_partitionable", "jax_disable_jit"))
-    engine = sys.modules.get("jaxsync.sim.engine")  # the stage layout it traces (a module setting)
+    engine = sys.modules.get("jaxsync.sim.engine")  # the stage layout and seed tiles it traces (module settings)
     fused = sys.modules.get("jaxsync.sim.fused")  # whether GPU rollouts may take the fused kernel
-    stages = repr((getattr(engine, "RK4_STAGES_AS_SCAN", None), getattr(fused, "ENABLED", None)))
+    stages = repr((getattr(engine, "RK4_STAGES_AS_SCAN", None), getattr(engine, "SEED_TILE_BYTES", None), getattr(fused, "ENABLED", None)))
     h = hashlib.sha256()
     for part in (f"{_FORMAT}", f"{fn.__module__}.{fn.__qualname__}", _source_hash(), repr(_versions()),
                  f"{dev.platform}/{dev.device_kind}", repr(flags), stages,

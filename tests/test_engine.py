@@ -45,8 +45,93 @@ def test_a_seed_is_bit_identical_whatever_the_batch(name):
     for g in range(len(full.q)):
         np.testing.assert_array_equal(np.asarray(one.q[g][0]), np.asarray(full.q[g][1]))
     np.testing.assert_array_equal(np.asarray(one.sync_error[0]), np.asarray(full.sync_error[1]))
+    np.testing.assert_array_equal(np.asarray(one.tracking_error[0]), np.asarray(full.tracking_error[1]))
     for k in full.extras:
         np.testing.assert_array_equal(np.asarray(one.extras[k][0]), np.asarray(full.extras[k][1]))
+
+
+def _tiled_rollout(sc, tile_seeds, monkeypatch, x0=None, dist="same", network=None, batched=None):
+    """sim's rollout of ``sc`` with seed tiles of ``tile_seeds`` seeds (0: untiled), traced afresh and compiled as shipped."""
+    from jaxsync.sim import engine as E
+    from shipped import compile_as_shipped
+
+    network = sc.network if network is None else network
+    per_seed = max(g.p * g.dof for g in network.groups) * sc.cfg.dt.dtype.itemsize
+    monkeypatch.setattr(E, "SEED_TILE_BYTES", tile_seeds * per_seed)
+    x0 = sc.x0 if x0 is None else x0
+    dist = sc.dist if dist == "same" else dist
+    fn = jax.jit(lambda net, x0, dist: E.rollout(net, sc.cfg, x0, dist, batched=batched))  # a new function: a new trace
+    return compile_as_shipped(fn, network, x0, dist)(network, x0, dist)
+
+
+def _assert_same_trajectory(a, b):
+    la, lb = jax.tree_util.tree_leaves_with_path(a), jax.tree_util.tree_leaves(b)
+    assert len(la) == len(lb)
+    for (path, x), y in zip(la, lb):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y), err_msg=jax.tree_util.keystr(path))
+
+
+# Seed tiles (engine.SEED_TILE_BYTES) run only on batches larger than a tile — thousands of seeds
+# on the shipped settings; here a tile is set to 32 seeds so that 70 seeds run as 3 tiles (the last
+# padded).  The default run takes one scenario of each kind of state (plain, held buffers,
+# integrated estimates, three groups with followers) and the float32 two-link ring at 2048 seeds in
+# tiles of 512, where XLA's own reductions in the error logs differed in the last bit between the
+# tiled and the untiled program (what engine._ordered_sum is for); -m slow the others.
+_TILED = [("four-robot", 70, 32), ("delayed-pair", 70, 32), ("adaptive-pair", 70, 32), ("ten-robot-concurrent:euler", 70, 32),
+          ("heterogeneous-ring", 2048, 512),
+          *[pytest.param(n, 70, 32, marks=pytest.mark.slow) for n in ("heterogeneous-ring", "inhibition", "switching-ring",
+                                                                     "disturbed-ring", "pd-pair", "partial-pair", "no-reference")]]
+
+
+@pytest.mark.parametrize("name,seeds,tile", _TILED)
+def test_a_seed_is_bit_identical_whatever_the_seed_tiles(name, seeds, tile, monkeypatch):
+    """Every log, the final state and the divergence index: a batch in tiles equal to one untiled batch, bit for bit."""
+    from jaxsync.sim import engine as E
+
+    sc = _sc(name, seeds=seeds, duration=0.5)
+    assert E.seed_tiles(sc.network, sc.cfg, seeds) == (1, seeds)  # the shipped tile holds these seeds
+    one = _tiled_rollout(sc, 0, monkeypatch)
+    tiled = _tiled_rollout(sc, tile, monkeypatch)
+    assert E.seed_tiles(sc.network, sc.cfg, seeds) == (-(-seeds // tile), tile)
+    _assert_same_trajectory(tiled, one)
+
+
+@pytest.mark.parametrize("name", ["four-robot", "heterogeneous-ring"])  # rows and broadcast coupling (laws.couple)
+def test_seed_tiles_carry_per_rollout_gains(name, monkeypatch):
+    """A sweep's batched leaves are split with the seeds: per-rollout k1 and W in 3 tiles equal one batch."""
+    sc = _sc(name, seeds=70, duration=0.5)
+    g0 = sc.network.groups[0]
+    f = jnp.linspace(0.5, 1.5, 70, dtype=sc.dtype)
+    k1 = g0.gains.k1 * f[:, None]  # (B, n)
+    W = g0.graph.W * f[::-1, None, None, None]  # (B, 1, p, p)
+    net_b = replace(sc.network, groups=(replace(g0, gains=replace(g0.gains, k1=k1), graph=dataclasses.replace(g0.graph, W=W)),))
+    mask = jax.tree_util.tree_map(lambda _: False, sc.network)
+    mg = mask.groups[0]
+    mask = replace(mask, groups=(replace(mg, gains=replace(mg.gains, k1=True), graph=dataclasses.replace(mg.graph, W=True)),))
+    one = _tiled_rollout(sc, 0, monkeypatch, network=net_b, batched=mask)
+    tiled = _tiled_rollout(sc, 32, monkeypatch, network=net_b, batched=mask)
+    _assert_same_trajectory(tiled, one)
+
+
+def test_gradient_through_seed_tiles_equals_untiled(monkeypatch):
+    """d(mean final sync error)/d(k2) with 3 tiles equals the untiled gradient to rounding."""
+    from jaxsync.sim import engine as E
+
+    sc = _sc("four-robot", seeds=70, duration=0.5)
+
+    def loss(k2):
+        g0 = sc.network.groups[0]
+        net = replace(sc.network, groups=(replace(g0, gains=replace(g0.gains, k2=k2)),))
+        return jnp.mean(E.rollout(net, sc.cfg, sc.x0, sc.dist).sync_error[:, -1])
+
+    k2 = sc.network.groups[0].gains.k2
+    grads = []
+    for tile in (0, 32):
+        per_seed = sc.network.groups[0].p * sc.network.groups[0].dof * 8
+        monkeypatch.setattr(E, "SEED_TILE_BYTES", tile * per_seed)
+        grads.append(np.asarray(jax.jit(jax.grad(lambda k: loss(k)))(k2)))
+    assert np.all(np.isfinite(grads[0])) and np.abs(grads[0]).max() > 0
+    np.testing.assert_allclose(grads[1], grads[0], rtol=1e-10, atol=0)
 
 
 @pytest.mark.parametrize("name", ["four-robot", "adaptive-pair", "inhibition"])

@@ -28,32 +28,45 @@ Array = jax.Array
 
 
 # Up to this many robots a shared W couples by p² scalar × slab multiply-adds, written out; above
-# it by one matmul.  Written out, the sum fuses into the step's one large elementwise fusion: on
-# XLA:CPU the matmul needs s materialized and transposed to (n·B, p) around a separate dot
-# kernel, and the step ran 1.29–1.34× slower (two-link ring, B = 16384, one core;
-# benchmarks/README, "Near the hardware limit").  Above it the written-out sum grows the program
-# as p².
+# it by one matmul.  Written out, the sum fuses into the step's elementwise fusions: on XLA:CPU the
+# matmul needs s materialized and transposed to (n·B, p) around a separate dot kernel, and the
+# step ran 1.29–1.34× slower (two-link ring, B = 16384, one core; benchmarks/README, "Near the
+# hardware limit").  Above it the written-out sum grows the program as p².
 COUPLE_UNROLL_MAX = 16
+
+# Up to this many joints the written-out sum is p broadcast multiply-adds, W's column j against
+# robot j's slab, over the whole (n, p, B) block: no per-robot rows to stack, so XLA fuses it into
+# the law's one fusion (a closed-form solve, n ≤ 2).  Stacked rows (a concatenate) were a kernel
+# of their own that rebuilt every robot's s per row: the two-link ring ran 1.37× (RK4) and 1.14×
+# (Euler) slower with them.  With an unrolled Cholesky (n ≥ 3) the solve spans several fusions and
+# XLA recomputes the broadcast sum in each: there the rows stay (four-robot 1.25× slower with
+# broadcasts).  One core, each against the shipped settings in the same run (benchmarks/README,
+# "Seed tiles and the broadcast coupling").
+COUPLE_BROADCAST_MAX_DOF = 2
 
 
 def couple(W: Array, s: Array) -> Array:
-    """Σ_j W_ij s_j for every robot i: W (p, p) or (p, p, B), s (n, p, B) → (n, p, B).
+    """Σ_j W_ij s_j for every robot i: W (p, p) or per rollout (p, p, B), s (n, p, B) → (n, p, B).
 
-    A shared W: written out as Σ_j W_ij s_j (j in order) for p ≤ COUPLE_UNROLL_MAX, else one
-    (p × p)·(p × nB) matmul; per-rollout W: a multiply-sum over j.
+    For p ≤ COUPLE_UNROLL_MAX written out, j in order: as p broadcast multiply-adds over the block
+    for n ≤ COUPLE_BROADCAST_MAX_DOF, else one row per robot; above it one (p × p)·(p × nB) matmul.
     """
-    if W.ndim == 2:
-        p = W.shape[0]
-        if p > COUPLE_UNROLL_MAX:
-            return jnp.einsum("ij,njb->nib", W, s)
-        rows = []
-        for i in range(p):
-            acc = W[i, 0] * s[:, 0]
-            for j in range(1, p):
-                acc = acc + W[i, j] * s[:, j]
-            rows.append(acc)
-        return jnp.stack(rows, axis=1)
-    return jnp.sum(W[None] * s[:, None], axis=2)
+    p = W.shape[0]
+    if p > COUPLE_UNROLL_MAX:
+        return jnp.einsum("ij,njb->nib" if W.ndim == 2 else "ijb,njb->nib", W, s)
+    if s.shape[0] <= COUPLE_BROADCAST_MAX_DOF:
+        col = (lambda j: W[None, :, j:j + 1]) if W.ndim == 2 else (lambda j: W[None, :, j])  # (1, p, 1) or (1, p, B)
+        acc = col(0) * s[:, 0:1]
+        for j in range(1, p):
+            acc = acc + col(j) * s[:, j:j + 1]
+        return acc
+    rows = []
+    for i in range(p):
+        acc = W[i, 0] * s[:, 0]
+        for j in range(1, p):
+            acc = acc + W[i, j] * s[:, j]
+        rows.append(acc)
+    return jnp.stack(rows, axis=1)
 
 
 @pytree_dataclass

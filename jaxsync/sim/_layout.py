@@ -4,7 +4,7 @@ A vmapped per-seed program stores every array as (B, p, n): the few joints are t
 each ``q[1]`` is a stride-n gather and every stacked matrix is materialized between fusions.
 The engine instead holds a group's state joint-major, (n, p, B): ``q[i]`` is a contiguous
 (p, B) slab, robot models evaluate on whole slabs (robots._batched), the closed loop is solved
-entry-wise and the coupling is one (p × p)·(p × nB) matmul.  This module converts between the
+entry-wise and the coupling is Σ_j W_ij s_j on whole slabs (control.laws.couple).  This module converts between the
 user's layout (leading seed axis) and the engine's, for states, controller states, disturbances
 and the network's parameters.
 

@@ -4,11 +4,13 @@ State of the whole batch, joint-major (sim._layout): per group q, q̇ (n, p, B) 
 states of the group's parts: control._part).  Each step first advances the parts' held states
 (``on_step``: a delay buffer's new sample), then the integrator (sim.integrate) evaluates, per
 stage, the leader's reference once (shared by every robot and seed), every group's closed loop
-(control.laws.group_accel: the coupling as one matmul W @ s, the robots on whole slabs, the
-parts' hooks) and, for a cost, the per-step cost at the step's start.  The engine loops over
-each group's parts and knows none of them by name.  Time is one ``lax.scan``; logs are decimated by a nested scan (the inner
-one runs ``log_every`` steps and emits nothing), so memory grows with the number of log points
-only.  One fused XLA program, no host callbacks.
+(control.laws.group_accel: the coupling Σ_j W_ij s_j, the robots on whole slabs, the parts'
+hooks) and, for a cost, the per-step cost at the step's start.  The engine loops over each
+group's parts and knows none of them by name.  Time is one ``lax.scan``; logs are decimated by a
+nested scan (the inner one runs ``log_every`` steps and emits nothing), so memory grows with the
+number of log points only.  On the CPU a large batch runs as seed tiles, one whole rollout per
+tile (SEED_TILE_BYTES), so that a tile's state stays in cache.  One fused XLA program, no host
+callbacks.
 """
 from __future__ import annotations
 
@@ -47,9 +49,35 @@ def _lead(network, t):
     return tuple(x[:, None, None] for x in network.reference(t))
 
 
+# The error logs' sums over joints, robots and groups are written out in a fixed order (a chain of
+# adds over slabs) up to this many terms: XLA:CPU's reduction kernels vectorize differently with
+# the batch and the seed tile (a last-bit difference in the tracking error between B = 1024 and
+# 4096 before), elementwise chains do not, so a seed's logs are bit-identical whatever the batch.
+_ORDERED_SUM_MAX = 256
+
+
+def _ordered_sum(xs):
+    """x_0 + x_1 + … in that order (same-shape arrays)."""
+    acc = xs[0]
+    for x in xs[1:]:
+        acc = acc + x
+    return acc
+
+
 def _sq(x):
-    """Σ x² over joints and robots: (n, p, B) → (B,)."""
-    return jnp.sum(x * x, axis=(0, 1))
+    """Σ x² over joints and robots: (n, p, B) → (B,), in a fixed order (see _ORDERED_SUM_MAX)."""
+    n, p = x.shape[:2]
+    if n * p > _ORDERED_SUM_MAX:
+        return jnp.sum(x * x, axis=(0, 1))
+    return _ordered_sum([x[i, j] * x[i, j] for i in range(n) for j in range(p)])
+
+
+def _robot_mean(x):
+    """The mean over robots, (n, p, B) → (n, 1, B), in a fixed order."""
+    p = x.shape[1]
+    if x.shape[0] * p > _ORDERED_SUM_MAX:
+        return jnp.mean(x, axis=1, keepdims=True)
+    return _ordered_sum([x[:, j:j + 1] for j in range(p)]) / p
 
 
 def derivatives(net: Network, t: Array, c: float, q: tuple, qd: tuple, ctrl: tuple, dist: Optional[tuple],
@@ -66,7 +94,7 @@ def derivatives(net: Network, t: Array, c: float, q: tuple, qd: tuple, ctrl: tup
         qdds.append(qdd)
         dots.append(dot)
         if weights is not None:
-            dev = q[g] - jnp.mean(q[g], axis=1, keepdims=True)
+            dev = q[g] - _robot_mean(q[g])
             cg = weights.sync * _sq(dev) + weights.track * _sq(q[g] - ref[0]) + weights.effort * _sq(tau)
             cost = cg if cost is None else cost + cg
     return tuple(qdds), tuple(dots), cost
@@ -141,22 +169,21 @@ def _errors(net, t, q, ctrl, log_states):
     for g, group in enumerate(net.groups):
         parts = laws.parts_of(group)
         rq = next((r for r in (p.tracked(q, t) for p in parts) if r is not None), q_lead)
-        dev = q[g] - jnp.mean(q[g], axis=1, keepdims=True)
+        dev = q[g] - _robot_mean(q[g])
         sync.append(_sq(dev))
-        e = jnp.mean(q[g] - rq, axis=1)  # the [1]-mode √p·mean(q − q_d)
-        track.append(q[g].shape[1] * jnp.sum(e * e, axis=0))
+        e = _robot_mean(q[g] - rq)  # the [1]-mode √p·mean(q − q_d), (n, 1, B)
+        track.append(q[g].shape[1] * _sq(e))
         if q[g].shape[0] == q_lead.shape[0]:
             lead.append(_sqrt0(_sq(q[g] - q_lead)))
         else:
             lead.append(jnp.full(q[g].shape[2:], jnp.nan, q[g].dtype))
         for p in parts:
             extras.update(p.extras(g, ctrl[g].states.get(p.key), rq, log_states))
-    sync, track = jnp.stack(sync), jnp.stack(track)  # (G, B)
-    e_sync, e_track = _sqrt0(jnp.sum(sync, axis=0)), _sqrt0(jnp.sum(track, axis=0))
+    e_sync, e_track = _sqrt0(_ordered_sum(sync)), _sqrt0(_ordered_sum(track))
     if not has_extensions(net):
         return e_sync, e_track, {}
-    extras["sync_error_groups"] = jnp.transpose(_sqrt0(sync))
-    extras["tracking_error_groups"] = jnp.transpose(_sqrt0(track))
+    extras["sync_error_groups"] = jnp.transpose(_sqrt0(jnp.stack(sync)))  # (G, B) → (B, G)
+    extras["tracking_error_groups"] = jnp.transpose(_sqrt0(jnp.stack(track)))
     extras["leader_error_groups"] = jnp.transpose(jnp.stack(lead))
     return e_sync, e_track, extras
 
@@ -181,6 +208,29 @@ def _check_inputs(network, cfg, x0, dist, B):
         raise ValueError(f"cfg.steps = {cfg.steps} must be a multiple of cfg.log_every = {cfg.log_every}")
 
 
+# Seed tiles, on the CPU only (a GPU wants the whole batch in flight): a batch whose largest group
+# state, (n, p, B) per group, exceeds SEED_TILE_BYTES per slab runs as tiles of about that size,
+# each a whole rollout.  64 KB: a stage's ~13 slabs in flight (RK4) stay within a core's L2
+# (2 MB here).  Against one tile, one core, same run (benchmarks/README, "Seed tiles and the
+# broadcast coupling"): two-link ring float32 B = 16384 RK4 1.31×, Euler 1.13× faster;
+# four-robot float64 B = 2048 (4 tiles of 512) 1.13×.  A seed's trajectory and logs are
+# bit-identical whatever the tiling (tests/test_engine.py).  0 turns tiling off.  Part of the
+# program cache's key.
+SEED_TILE_BYTES = 64 * 1024
+
+
+def seed_tiles(network: Network, cfg: SimConfig, B: int) -> tuple[int, int]:
+    """(number of tiles, seeds per tile) for a batch of B seeds; (1, B) when untiled."""
+    if SEED_TILE_BYTES <= 0 or jax.default_backend() != "cpu":
+        return 1, B
+    per_seed = max(g.p * g.dof for g in network.groups) * cfg.dt.dtype.itemsize
+    width = max(L.PAD, SEED_TILE_BYTES // per_seed // L.PAD * L.PAD)
+    n_tiles = -(-B // width)
+    if n_tiles <= 1:
+        return 1, B
+    return n_tiles, L.padded(-(-B // n_tiles))
+
+
 def rollout(network: Network, cfg: SimConfig, x0: State, dist: Optional[tuple] = None, k0: ArrayLike = 0, batched: Any = None,
             weights: Optional[CostWeights] = None, checkpoint: bool = False, truncate: int = 0, remat_steps: bool = True) -> Trajectory:
     """Simulate a batch of seeds from step index ``k0`` (time k0·dt); the one rollout every caller uses.
@@ -201,6 +251,33 @@ def rollout(network: Network, cfg: SimConfig, x0: State, dist: Optional[tuple] =
     Returns a Trajectory with q, qd (B, T, p, n) per group, errors (B, T).
     Jitted as ``sim.rollout``; this is the traceable function.
     """
+    B = x0.q[0].shape[0]
+    n_tiles, width = seed_tiles(network, cfg, B)
+    if n_tiles == 1:
+        return _rollout(network, cfg, x0, dist, k0, batched, weights, checkpoint, truncate, remat_steps)
+    # Seed tiles (CPU): the batch as n_tiles rollouts of `width` seeds, one after another (lax.map),
+    # each from its first step to its last, so a tile's state stays in the core's cache throughout.
+    # Every per-seed input (the states, the disturbances, the network's per-rollout leaves) is
+    # padded to n_tiles·width with copies of the last seed and split; the logs are joined back.
+    total = n_tiles * width
+    split = lambda x: L.pad(jnp.asarray(x), total).reshape((n_tiles, width) + jnp.shape(x)[1:])
+    leaves, treedef = jax.tree_util.tree_flatten(network)
+    marks = [False] * len(leaves) if batched is None else jax.tree_util.tree_leaves(batched)
+    per_seed = [split(x) for x, b in zip(leaves, marks) if b]
+
+    def one_tile(args):
+        net_leaves, x, d = args
+        it = iter(net_leaves)
+        net = jax.tree_util.tree_unflatten(treedef, [next(it) if b else x_ for x_, b in zip(leaves, marks)])
+        return _rollout(net, cfg, x, d, k0, batched, weights, checkpoint, truncate, remat_steps)
+
+    tr = jax.lax.map(one_tile, (per_seed, jax.tree_util.tree_map(split, x0), jax.tree_util.tree_map(split, dist)))
+    join = lambda a: a.reshape((total,) + a.shape[2:])[:B]
+    return dataclasses.replace(jax.tree_util.tree_map(join, dataclasses.replace(tr, t=None)), t=tr.t[0])
+
+
+def _rollout(network, cfg, x0, dist, k0, batched, weights, checkpoint, truncate, remat_steps):
+    """``rollout`` of one batch (one tile), untiled."""
     dtype = cfg.dt.dtype
     k0 = jnp.asarray(k0, jnp.int32)
     t_of = lambda k: (k0 + k).astype(dtype) * cfg.dt  # from the step index: no drift in float32
