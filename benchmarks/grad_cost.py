@@ -11,6 +11,8 @@ On a shipped scenario (``--scenario``, default four-robot) as shipped (RK4; its 
 * ``grad_plain``: value and gradient without checkpoints;
 * ``grad_truncated``: checkpointed, gradient cut every ``--truncate`` steps;
 * ``grad_forward_mode``: the gradient by forward mode (``jax.jacfwd``, one tangent per entry of θ);
+* ``grad_forward_lanes``: value and gradient by forward mode with the tangents on the seed axis
+  (``tune.rollout_value_and_grad``: one rollout of K·B lanes, K the entries of θ);
 
 and reports ratios to ``cost_forward`` (the forward pass of the same cost).  The memory the
 compiled gradient needs (XLA's temp-buffer size, ``memory_analysis()``) is read for the
@@ -90,6 +92,8 @@ def main(argv=()):
     }
     # forward mode: one tangent per entry of θ, no residuals stored, no checkpoints needed
     fns["grad_forward_mode"] = (jax.jit(jax.jacfwd(lambda th: cost(th, cfg, False, 0))), (th,))
+    # forward mode with the tangents on the seed axis (what jaxsync tune runs without --truncate)
+    fns["grad_forward_lanes"] = (jax.jit(lambda th: T.rollout_value_and_grad(th, boxes, net, cfg, sc.x0, sc.dist, w, args.chunk)), (th,))
     if not args.skip_plain:
         fns["grad_plain"] = (jax.jit(jax.value_and_grad(lambda th: cost(th, cfg, False, 0))), (th,))
     res, compiled = {}, {}

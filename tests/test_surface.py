@@ -36,9 +36,9 @@ SURFACE = {
     ],
     "jaxsync.scenario": ["Scenario", "build", "list_scenarios", "load", "sample", "validate", "warnings"],
     "jaxsync.tune": [
-        "CostWeights", "GainBox", "design_spectral", "gains_cost", "gains_from_theta", "make_box", "make_optimizer",
-        "make_step", "network_from_theta", "optimize", "rollout_cost", "run", "spectra", "spectral_objective",
-        "theta_from_gains", "to_toml", "tuned_spec",
+        "CostWeights", "GainBox", "design_spectral", "forward_lanes_gap", "gains_cost", "gains_from_theta", "make_box",
+        "make_optimizer", "make_step", "network_from_theta", "optimize", "rollout_cost", "rollout_value_and_grad", "run",
+        "spectra", "spectral_objective", "theta_from_gains", "to_toml", "tuned_spec",
     ],
     "jaxsync.sweep": ["Plan", "SweepSpec", "load", "parse", "plan", "run"],
     "jaxsync.robots": ["AbstractRobot", "CartDoublePendulum", "PointMass", "TwoLinkArm", "christoffel_coriolis", "stack"],

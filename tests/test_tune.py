@@ -125,6 +125,28 @@ def _two_link(tmp_path, duration=0.4, seeds=2):
     return S.build(S.load(str(path)))
 
 
+@pytest.mark.parametrize("name,edges", [("two-link", False), ("four-robot", False), ("adaptive-pair", False), ("four-robot", True)])
+def test_forward_lanes_gradient_equals_reverse_mode(name, edges, tmp_path):
+    """rollout_value_and_grad (forward mode, tangents on the seed axis) against jax.value_and_grad of
+    rollout_cost (reverse, checkpointed): the cost equal, the gradient to rounding, and not zero."""
+    if name == "two-link":
+        sc = _two_link(tmp_path)
+    else:
+        sc = S.build(S.load(name, ["sim.seeds=3", "sim.duration=0.25", 'sim.dtype="float64"']))
+    net = sc.network
+    boxes = tuple(T.make_box(g.graph.W, g.dof, tune_edges=edges, dtype=F64) for g in net.groups)
+    th = tuple(T.theta_from_gains(g.gains.k1, g.gains.k2, g.gains.lam, b, g.graph.W) for g, b in zip(net.groups, boxes))
+    w = T.CostWeights(*(jnp.asarray(v, F64) for v in (1.0, 1.0, 1e-3)))
+    chunk = 10
+    assert T.forward_lanes_gap(net, boxes) is None
+    v_rev, g_rev = jax.jit(jax.value_and_grad(lambda t: T.rollout_cost(t, boxes, net, sc.cfg, sc.x0, sc.dist, w, chunk, 0, True)))(th)
+    v_fwd, g_fwd = jax.jit(lambda t: T.rollout_value_and_grad(t, boxes, net, sc.cfg, sc.x0, sc.dist, w, chunk))(th)
+    np.testing.assert_allclose(float(v_fwd), float(v_rev), rtol=1e-13)
+    a, b = np.asarray(_flat(g_fwd)[0]), np.asarray(_flat(g_rev)[0])
+    assert np.abs(b).max() > 1e-6
+    np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12 * np.abs(b).max())
+
+
 def test_rollout_gradient_matches_central_differences(tmp_path, production_stages):
     """Heterogeneous two-link arms with disturbances, 40 RK4 steps in 4 checkpointed chunks, 2 seeds
     (RK4's stages unrolled, as the library ships them; the other gradient tests run them as a scan)."""

@@ -26,7 +26,7 @@ from jaxsync.figures import tune_history
 from jaxsync.graphs import split_spectrum_float64
 from jaxsync.tune.box import gains_from_theta, make_box, theorem_gap, theta_from_gains
 from jaxsync.tune.optimize import LR_DECAY, optimize, temperature_schedule
-from jaxsync.tune.rollout import CostWeights, gains_cost, resolve_dt, rollout_cost
+from jaxsync.tune.rollout import CostWeights, forward_lanes_gap, gains_cost, resolve_dt, rollout_cost, rollout_value_and_grad
 from jaxsync.tune.spectral import spectral_objective
 from jaxsync.tune.toml import to_toml, tuned_spec
 
@@ -176,7 +176,12 @@ def _design(spec, writer, objective, source, rollout, steps, lr, d1_min, k_max, 
         d_tr, d_te = (None, None) if sc.dist is None else (split(sc.dist, slice(0, B)), split(sc.dist, slice(B, None)))
         trunc = truncate
         loss = lambda th, x, d: rollout_cost(th, boxes, net, cfg, x, d, weights, chunk, trunc, True)
-        theta, hist = optimize(loss, theta0, (x_tr, d_tr), boxes, Ws, steps, lr, clip, bar, sign=1.0)
+        # The gradient: forward mode with the tangents on the seed axis where it applies (the whole
+        # horizon, no truncation), else reverse mode with checkpoints (benchmarks/README, "Rollout
+        # gradient vs forward").
+        lanes = trunc == 0 and forward_lanes_gap(net, boxes) is None
+        vg = (lambda th, x, d: rollout_value_and_grad(th, boxes, net, cfg, x, d, weights, chunk)) if lanes else None
+        theta, hist = optimize(loss, theta0, (x_tr, d_tr), boxes, Ws, steps, lr, clip, bar, sign=1.0, value_and_grad=vg)
         bar.phase(f"comparing the tuned gains with the scenario's on {held_out} held-out seeds")
         # Compare with the scenario's own gains exactly (the paper's for four-robot), not their image in the box.
         evaluate = jax.jit(lambda th, x, d: rollout_cost(th, boxes, net, cfg, x, d, weights, chunk, 0, False))
@@ -186,6 +191,7 @@ def _design(spec, writer, objective, source, rollout, steps, lr, d1_min, k_max, 
             cost_train_scenario=float(evaluate_own(x_tr, d_tr)), cost_train_tuned=float(evaluate(theta, x_tr, d_tr)),
             cost_held_out_scenario=float(evaluate_own(x_te, d_te)), cost_held_out_tuned=float(evaluate(theta, x_te, d_te)),
             weights=dict(sync=w_sync, track=w_track, effort=w_effort), chunk=chunk, truncate=trunc, clip=clip,
+            gradient="forward mode, tangents on the seed axis" if lanes else "reverse mode, checkpointed",
         )
         # Step-halving check: stiff gains can leave the integrator's stability region (RK4 on the
         # four-robot scenario at dt = 5 ms is within a few percent of it at the paper's gains), and a

@@ -29,15 +29,19 @@ if TYPE_CHECKING:
 
 
 def make_step(loss_fn: Callable[..., jax.Array | float], optimizer: optax.GradientTransformation,
-              project: Callable[[Any], Any] | None = None) -> Callable[..., tuple[Any, Any, jax.Array, jax.Array]]:
+              project: Callable[[Any], Any] | None = None,
+              value_and_grad: Callable[..., tuple[jax.Array, Any]] | None = None) -> Callable[..., tuple[Any, Any, jax.Array, jax.Array]]:
     """A jitted optimizer step (θ, opt_state, *data) → (θ', opt_state', loss, grad_norm).
 
     ``loss_fn(θ, *data)`` is minimized; every input is an array pytree, so a step traces once.
     ``project``: applied to θ' after the update (projected gain boxes: box.project).
+    ``value_and_grad(θ, *data)`` → (loss, gradient in θ): how to differentiate it (default
+    ``jax.value_and_grad(loss_fn)``; the rollout objective's forward mode: rollout.rollout_value_and_grad).
     """
+    vg = jax.value_and_grad(loss_fn) if value_and_grad is None else value_and_grad
 
     def step(theta, opt_state, *data):
-        loss, g = jax.value_and_grad(loss_fn)(theta, *data)
+        loss, g = vg(theta, *data)
         with jax.numpy_dtype_promotion("standard"):  # optax mixes its int32 step count with floats
             updates, opt_state = optimizer.update(g, opt_state, theta)
         theta = optax.apply_updates(theta, updates)
@@ -87,8 +91,8 @@ def _record(arrays):
 
 def optimize(loss_fn: Callable[..., jax.Array | float], theta0: tuple[Theta, ...], data: tuple, boxes: Sequence[GainBox],
              Ws: Sequence[jax.Array], steps: int = 200, lr: float = 0.05, clip: float = 1.0, progress: Progress | None = None,
-             sign: float = 1.0, lr_end: float | None = None, schedule: Sequence[float] | np.ndarray | None = None
-             ) -> tuple[Any, list[dict[str, Any]]]:
+             sign: float = 1.0, lr_end: float | None = None, schedule: Sequence[float] | np.ndarray | None = None,
+             value_and_grad: Callable[..., tuple[jax.Array, Any]] | None = None) -> tuple[Any, list[dict[str, Any]]]:
     """Run ``steps`` optimizer steps of loss_fn(θ, *data); returns (θ_final, history list).
 
     ``theta0``: per group θ (box.gains_from_theta), θ_final alike; ``data``: loss_fn's arguments after
@@ -97,9 +101,10 @@ def optimize(loss_fn: Callable[..., jax.Array | float], theta0: tuple[Theta, ...
     is the start.  ``lr_end``: decay the rate
     to it (make_optimizer); ``schedule`` (steps + 1 values): step k evaluates loss_fn(θ, *data, schedule[k])
     (the spectral design's temperature), recorded as ``schedule`` in its history entry.
+    ``value_and_grad``: make_step's.
     """
     opt = make_optimizer(lr, clip, lr_end, steps)
-    step = make_step(loss_fn, opt, (lambda th: project(th, boxes)) if any(b.projected for b in boxes) else None)
+    step = make_step(loss_fn, opt, (lambda th: project(th, boxes)) if any(b.projected for b in boxes) else None, value_and_grad)
     final_loss = jax.jit(loss_fn)
     if schedule is not None:
         values = [jnp.asarray(v) for v in np.asarray(schedule, np.float64)]

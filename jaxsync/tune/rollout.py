@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.flatten_util import ravel_pytree
 
 from jaxsync import sim
 from jaxsync._tree import replace
@@ -58,6 +59,57 @@ def rollout_cost(theta: Sequence[Theta], boxes: Sequence[GainBox], network: Netw
                  remat_steps: bool = True) -> jax.Array:
     """``gains_cost`` of the network under the gains (and designed edge weights) of θ."""
     return gains_cost(network_from_theta(network, theta, boxes), cfg, x0, dist, weights, chunk, truncate, checkpoint, remat_steps)
+
+
+def forward_lanes_gap(network: Network, boxes: Sequence[GainBox]) -> str | None:
+    """None if ``rollout_value_and_grad`` applies to this network and boxes, else why not (then use reverse mode)."""
+    for group, box in zip(network.groups, boxes):
+        if box.edges and group.graph.t_switch:
+            return "designed edge weights of a switching graph (per-rollout weights of a switching graph are not placed)"
+    return None
+
+
+def rollout_value_and_grad(theta: Sequence[Theta], boxes: Sequence[GainBox], network: Network, cfg: SimConfig, x0: State,
+                           dist: Dists, weights: sim.CostWeights, chunk: int = 50) -> tuple[jax.Array, Any]:
+    """(``rollout_cost``, its gradient in θ) by forward mode with the tangents on the seed axis.
+
+    One rollout of K·B lanes, K the number of entries of θ and B the seeds: lane (k, b) runs seed b
+    under the gains of θ with the tangent ∂(gains)/∂θ_k, so that jax.jvp carries each tangent in the
+    same fused, vectorized kernels as its primal (the gains are per-rollout leaves, sim._layout);
+    dJ/dθ_k is the mean of the output tangents over lane k's seeds.  No residuals are stored (no
+    checkpoints needed) and the result equals reverse mode's to rounding (tests/test_tune.py).
+    Against ``jax.jacfwd`` (the tangents as a leading axis of every array) and reverse mode with
+    checkpoints: benchmarks/README, "Rollout gradient vs forward".
+    """
+    flat, unravel = ravel_pytree(tuple(theta))
+    K, B = flat.shape[0], x0.q[0].shape[0]
+
+    def leaves_of(f):
+        net = network_from_theta(network, unravel(f), boxes)
+        return tuple((g.gains.k1, g.gains.k2, g.gains.lam) + ((g.graph.W,) if box.edges else ())
+                     for g, box in zip(net.groups, boxes))
+
+    g0 = leaves_of(flat)
+    dg = jax.vmap(lambda e: jax.jvp(leaves_of, (flat,), (e,))[1])(jnp.eye(K, dtype=flat.dtype))  # leaves (K, ...)
+    primal = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (K * B,) + a.shape), g0)
+    tangent = jax.tree_util.tree_map(lambda d: jnp.repeat(d, B, axis=0), dg)
+    lanes = lambda a: jnp.concatenate([a] * K, axis=0)
+    x0_l, dist_l = jax.tree_util.tree_map(lanes, x0), jax.tree_util.tree_map(lanes, dist)
+    mask = jax.tree_util.tree_map(lambda _: False, network)
+    mask = replace(mask, groups=tuple(
+        replace(m, gains=replace(m.gains, k1=True, k2=True, lam=True), **({"graph": replace(m.graph, W=True)} if box.edges else {}))
+        for m, box in zip(mask.groups, boxes)))
+    c = replace(cfg, steps=(cfg.steps // chunk) * chunk, log_every=chunk, log_states=False)
+
+    def per_lane(leaves):
+        groups = []
+        for g, box, lv in zip(network.groups, boxes, leaves):
+            g = replace(g, gains=replace(g.gains, k1=lv[0], k2=lv[1], lam=lv[2]))
+            groups.append(replace(g, graph=replace(g.graph, W=lv[3])) if box.edges else g)
+        return sim.rollout_fn(replace(network, groups=tuple(groups)), c, x0_l, dist_l, weights=weights, batched=mask).cost
+
+    cost, dcost = jax.jvp(per_lane, (primal,), (tangent,))
+    return jnp.mean(cost[:B]), unravel(jnp.mean(dcost.reshape(K, B), axis=1))
 
 
 def resolve_dt(network: Network, cfg: SimConfig, x0: State, dist: Dists = None, max_halvings: int = 4, tol: float = 1e-2,
