@@ -6,7 +6,9 @@ the engine runs.  Time is a scan over chunks of ``chunk`` steps; each chunk is
 ``jax.checkpoint``-ed, so reverse mode stores one state per chunk and recomputes the steps inside
 it (memory grows with horizon / chunk states, not with the per-step residuals), each step again
 from its incoming state (sim.rollout's ``remat_steps``); ``truncate``
-steps cuts the gradient through the state (truncated back-propagation).
+steps cuts the gradient through the state (truncated back-propagation).  ``rollout_value_and_grad``
+gives the gradient by forward mode instead, the tangents on the seed axis (what ``jaxsync tune``
+runs without truncation).
 
 Neither objective knows the integrator: gains with a large separation are stiff (the fastest
 s-mode decays at about λmax(L)/λmin(M)), so ``jaxsync tune`` checks the written scenario with
