@@ -40,8 +40,9 @@ class Part:
         per-rollout (B, n) vector to (n, 1, 1) or (n, 1, B)."""
         return self
 
-    def per_rollout(self, mask: Any) -> Optional[str]:
-        """None if every per-rollout leaf marked in ``mask`` can be placed, else what cannot."""
+    def per_rollout(self) -> Optional[str]:
+        """Called on the part's mask (this part with a bool per leaf, True: a leading per-rollout
+        axis): None if every marked leaf can be placed, else what cannot."""
         return None
 
     def refined(self, factor: int) -> "Part":

@@ -55,8 +55,8 @@ class Follow(Part):
     key = "follow"
     integrated = True  # the filter state (none with qdd = "exact")
 
-    def per_rollout(self, mask: Any) -> Optional[str]:
-        return "per-rollout follower maps" if any(jax.tree_util.tree_leaves(mask)) else None
+    def per_rollout(self) -> Optional[str]:
+        return "per-rollout follower maps" if any(jax.tree_util.tree_leaves(self)) else None
 
     def f(self, q: Array, t: Array) -> Array:
         """The pre-conditioning map: sender states q (m, *batch) → (n, *batch), elementwise over batch."""

@@ -38,8 +38,8 @@ class Delay(Part):
 
     key = "delay"
 
-    def per_rollout(self, mask: Any) -> Optional[str]:
-        return "per-rollout delays" if any(jax.tree_util.tree_leaves(mask)) else None
+    def per_rollout(self) -> Optional[str]:
+        return "per-rollout delays" if any(jax.tree_util.tree_leaves(self)) else None
 
     def refined(self, factor: int) -> "Delay":
         return refined(self, factor)

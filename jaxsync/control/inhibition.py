@@ -31,8 +31,8 @@ class Inhibition(Part):
     def place(self, mask: Any, col: Callable[[Array, bool], Array]) -> "Inhibition":
         return Inhibition(H=self.H, k=col(self.k, mask.k))
 
-    def per_rollout(self, mask: Any) -> Optional[str]:
-        return "per-rollout inhibition links" if mask.H else None
+    def per_rollout(self) -> Optional[str]:
+        return "per-rollout inhibition links" if self.H else None
 
     def adjust(self, u: Array, s: Array) -> Array:
         return u - self.k * couple(self.H, s)

@@ -104,7 +104,7 @@ def unsupported(batched: Any) -> str | None:
         if bg.graph.t_switch:
             return "per-rollout switching times"
         for mask in () if bg.ext is None else bg.ext.parts:  # the mask's parts are the parts' own classes
-            why = mask.per_rollout(mask)
+            why = mask.per_rollout()
             if why is not None:
                 return why
     return None
