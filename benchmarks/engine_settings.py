@@ -26,32 +26,10 @@ import statistics
 import subprocess
 import sys
 
-from benchmarks.then_now import ROOT, WORKLOADS
+from benchmarks.then_now import _WORKER, ROOT, WORKLOADS  # its worker takes the settings and saves the final state
 
 VARIANTS = {"shipped": {}, "untiled": {"SEED_TILE_BYTES": 0},
             "rows": {"COUPLE_BROADCAST_MAX_DOF": 0}, "broadcast-3": {"COUPLE_BROADCAST_MAX_DOF": 3}}
-
-_WORKER = r"""
-import os, sys, json, time, statistics
-os.sched_setaffinity(0, {int(sys.argv[1])})
-import jax
-jax.config.update("jax_enable_x64", True)
-import numpy as np
-from benchmarks import workloads as W
-from jaxsync import sim
-from jaxsync.control import laws
-from jaxsync.sim import engine
-for k, v in json.loads(sys.argv[2]).items():
-    setattr(engine if hasattr(engine, k) else laws, k, v)
-name, dtype, integ, B, T, repeats = sys.argv[3], sys.argv[4], sys.argv[5], int(sys.argv[6]), int(sys.argv[7]), int(sys.argv[8])
-sc, cfg = W.build(name, B, T, dtype, integ)
-t0 = time.perf_counter(); jax.block_until_ready(sim.rollout(sc.network, cfg, sc.x0)); first = time.perf_counter() - t0
-ts = []
-for _ in range(repeats):
-    t0 = time.perf_counter(); tr = jax.block_until_ready(sim.rollout(sc.network, cfg, sc.x0)); ts.append(time.perf_counter() - t0)
-np.save(sys.argv[9], np.asarray(tr.final.q[0]))
-print(json.dumps(dict(run_s=statistics.median(ts), runs=ts, first_s=first)))
-"""
 
 
 def main(argv=None):
@@ -72,8 +50,8 @@ def main(argv=None):
             for r in range(a.rounds):
                 for k in (list(VARIANTS) if r % 2 == 0 else list(VARIANTS)[::-1]):
                     env = dict(os.environ, PYTHONPATH=str(ROOT), JAXSYNC_CACHE_DIR="off")
-                    out = subprocess.run([sys.executable, "-c", _WORKER, str(a.core), json.dumps(VARIANTS[k]), name, dtype, integ,
-                                          str(B), str(T), str(a.repeats), f"{tmp}/{k}.npy"],
+                    out = subprocess.run([sys.executable, "-c", _WORKER, str(a.core), str(ROOT / "benchmarks" / "workloads.py"), name,
+                                          dtype, integ, str(B), str(T), str(a.repeats), json.dumps(VARIANTS[k]), f"{tmp}/{k}.npy"],
                                          env=env, capture_output=True, text=True, check=True, cwd="/")
                     rec[k].append(json.loads(out.stdout.strip().splitlines()[-1]))
             fig = {k: B * 4 * T / statistics.median(x["run_s"] for x in v) for k, v in rec.items()}

@@ -35,12 +35,19 @@ spec = importlib.util.spec_from_file_location("workloads", sys.argv[2])
 W = importlib.util.module_from_spec(spec); spec.loader.exec_module(W)
 from jaxsync import sim
 name, dtype, integ, B, T, repeats = sys.argv[3], sys.argv[4], sys.argv[5], int(sys.argv[6]), int(sys.argv[7]), int(sys.argv[8])
+if len(sys.argv) > 9:  # module settings {name: value} of jaxsync.sim.engine or jaxsync.control.laws (engine_settings.py)
+    from jaxsync.control import laws
+    from jaxsync.sim import engine
+    for k, v in json.loads(sys.argv[9]).items():
+        setattr(engine if hasattr(engine, k) else laws, k, v)
 sc, cfg = W.build(name, B, T, dtype, integ)
 t0 = time.perf_counter(); jax.block_until_ready(sim.rollout(sc.network, cfg, sc.x0)); first = time.perf_counter() - t0
 ts = []
 for _ in range(repeats):
     t0 = time.perf_counter(); tr = jax.block_until_ready(sim.rollout(sc.network, cfg, sc.x0)); ts.append(time.perf_counter() - t0)
 import numpy as np
+if len(sys.argv) > 10:  # the final state of group 0, for comparing variants
+    np.save(sys.argv[10], np.asarray(tr.final.q[0]))
 print(json.dumps(dict(run_s=statistics.median(ts), runs=ts, first_s=first, cpu=os.times().user + os.times().system,
                       final_q0=float(np.asarray(tr.final.q[0]).ravel()[0]))))
 """

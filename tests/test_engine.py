@@ -61,6 +61,14 @@ def _tiled_rollout(sc, tile_seeds, monkeypatch, x0=None, dist="same", network=No
     x0 = sc.x0 if x0 is None else x0
     dist = sc.dist if dist == "same" else dist
     fn = jax.jit(lambda net, x0, dist: E.rollout(net, sc.cfg, x0, dist, batched=batched))  # a new function: a new trace
+    # Tiled, the program runs the tiles as one more loop (lax.map) around the untiled program's loops.
+    # (traced through a plain function: jax.jit's trace cache does not see the module constant)
+    trace = lambda: str(jax.make_jaxpr(lambda *a: E.rollout(a[0], sc.cfg, a[1], a[2], batched=batched))(network, x0, dist))
+    monkeypatch.setattr(E, "SEED_TILE_BYTES", 0)
+    plain = trace().count("scan[")
+    monkeypatch.setattr(E, "SEED_TILE_BYTES", tile_seeds * per_seed)
+    loops = trace().count("scan[")
+    assert loops == plain + (tile_seeds > 0), f"{loops} loops with tiles of {tile_seeds} seeds, {plain} untiled"
     return compile_as_shipped(fn, network, x0, dist)(network, x0, dist)
 
 
@@ -125,11 +133,13 @@ def test_gradient_through_seed_tiles_equals_untiled(monkeypatch):
         return jnp.mean(E.rollout(net, sc.cfg, sc.x0, sc.dist).sync_error[:, -1])
 
     k2 = sc.network.groups[0].gains.k2
-    grads = []
+    grads, scans = [], []
     for tile in (0, 32):
         per_seed = sc.network.groups[0].p * sc.network.groups[0].dof * 8
         monkeypatch.setattr(E, "SEED_TILE_BYTES", tile * per_seed)
         grads.append(np.asarray(jax.jit(jax.grad(lambda k: loss(k)))(k2)))
+        scans.append(str(jax.make_jaxpr(jax.grad(lambda k: loss(k)))(k2)).count("scan["))
+    assert scans[1] > scans[0]  # the tiles' loop (and its transpose) are in the tiled gradient
     assert np.all(np.isfinite(grads[0])) and np.abs(grads[0]).max() > 0
     np.testing.assert_allclose(grads[1], grads[0], rtol=1e-10, atol=0)
 
