@@ -99,12 +99,29 @@ def _sincos_jvp(primals: tuple[jax.Array], tangents: tuple[jax.Array]
     return (c, s), (-s * dx, c * dx)
 
 
+@jax.custom_jvp
+def by_one(x: jax.Array, one: jax.Array) -> jax.Array:
+    """``x / one`` for a runtime ``one`` = 1.0 (``stored``): the value computed once and read by each
+    consumer.  Its derivative is the identity, written out: d(x / one) = dx exactly, and
+    differentiating the division instead puts a division by one and a term ``x · d(one) / one²``
+    that XLA cannot fold (x · 0 is not 0 for every float) into every tangent and cotangent
+    (measured: the four-robot rollout gradient 1.7× faster in reverse mode, 1.1× in forward mode,
+    benchmarks/README, "Rollout gradient vs forward")."""
+    return x / one
+
+
+@by_one.defjvp
+def _by_one_jvp(primals: tuple[jax.Array, jax.Array], tangents: tuple[jax.Array, jax.Array]) -> tuple[jax.Array, jax.Array]:
+    (x, one), (dx, _) = primals, tangents
+    return x / one, dx
+
+
 def stored(values: Sequence[jax.Array], anchor: jax.Array) -> tuple[jax.Array, ...]:
     """``values`` (slabs shaped like ``anchor``, a state slab) each divided by a runtime 1.0:
     computed once and read by every consumer, not recomputed in each (see the module docstring).
 
-    x / 1 = x exactly, in value and derivative; ``anchor · 0 + 1`` is not folded (x · 0 is not 0
-    for every float), so XLA cannot remove the division.
+    x / 1 = x exactly, in value and derivative (``by_one``); ``anchor · 0 + 1`` is not folded
+    (x · 0 is not 0 for every float), so XLA cannot remove the division.
     """
     one = anchor * 0.0 + 1.0
-    return tuple(v / one for v in values)
+    return tuple(by_one(v, one) for v in values)

@@ -101,6 +101,19 @@ def test_a_diverging_seed_is_flagged_at_the_same_log_point():
         _close(a[1::2], b[1::2], "healthy seeds")
 
 
+def test_the_stored_divisions_are_dropped(monkeypatch):
+    """The kernel drops _math.stored's division by a runtime one (its module docstring's one
+    liberty; _math.by_one's custom-JVP call is inlined by the time the kernel's program is split):
+    the cart-double-pendulum (whose sin/cos are stored) has it dropped."""
+    dropped = []
+    is_stored = fused._is_stored
+    monkeypatch.setattr(fused, "_is_stored", lambda eqn, producer: dropped.append(eqn) or True if is_stored(eqn, producer) else False)
+    sc, cfg = W.build("four-robot", 4, 2, "float64", "rk4", log_every=2, log_states=False)  # a shape traced nowhere else
+    jax.make_jaxpr(lambda x0: fused.rollout_jit(sc.network, cfg, x0, 0, interpret=True, block=16))(sc.x0)
+    assert dropped, "no stored division was dropped in the cart's kernel"
+    assert {e.primitive.name for e in dropped} == {"div"}
+
+
 def _mask(network):
     return jax.tree_util.tree_map(lambda _: False, network)
 

@@ -57,7 +57,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from jaxsync._math import sincos
+from jaxsync._math import by_one, sincos
 from jaxsync._tree import pytree_dataclass, replace, static_field
 from jaxsync.errors import JaxsyncError
 from jaxsync.robots.base import JointMajorRobot
@@ -360,7 +360,7 @@ def _once(tree, one):
     shape = jnp.shape(one)
 
     def f(x):
-        return x / one if x is not None and not isinstance(x, float) and jnp.shape(x) == shape else x
+        return by_one(x, one) if x is not None and not isinstance(x, float) and jnp.shape(x) == shape else x
 
     return jax.tree_util.tree_map(f, tree, is_leaf=lambda x: x is None)
 
