@@ -28,11 +28,10 @@ def heterogeneous(group: Group) -> bool:
 
 
 def _d1(group: Group) -> np.ndarray:
-    """D1 per joint for every graph of the group's schedule, (S, n)."""
-    W = np.asarray(group.graph.W, np.float64)
-    k1 = jnp.asarray(np.asarray(group.gains.k1, np.float64))
-    k2 = jnp.asarray(np.asarray(group.gains.k2 * group.gains.mask, np.float64))
-    return np.stack([np.asarray(graphs.split_spectrum(jnp.asarray(w), k1, k2)[0]) for w in W])
+    """D1 per joint for every graph of the group's schedule, (S, n), in NumPy float64 (eager JAX
+    compiled each of its operations: 0.9 s of the four-robot command)."""
+    k2 = np.asarray(group.gains.k2, np.float64) * np.asarray(group.gains.mask, np.float64)
+    return graphs.split_spectrum_float64(np.asarray(group.graph.W, np.float64), group.gains.k1, k2)[0]
 
 
 def warnings(scenario: Scenario) -> list[str]:
