@@ -254,6 +254,23 @@ def test_draws_by_index_are_the_seeds_of_sample(tmp_path):
                 assert a[r].tobytes() == np.asarray(b)[0].tobytes()
 
 
+def test_a_seeds_draws_are_the_same_whatever_the_batch_and_its_padding(monkeypatch):
+    """sample_at pads the seed indices to a multiple of DRAW_PAD (one program for every batch up to
+    it): batches below, at and beyond a multiple draw each seed's bits as the program of exactly
+    that batch does (DRAW_PAD = 1: no padding), disturbances included."""
+    from jaxsync.scenario import _build
+    sc = S.build(S.load("disturbed-ring", ["sim.seeds=2"]), draw=False)
+    leaves = lambda n: [np.asarray(a) for a in jax.tree_util.tree_leaves(S.sample(sc.network, *sc.sampling, n, 5, sc.dtype))]
+    assert _build.DRAW_PAD > 1
+    padded = {n: leaves(n) for n in (1, 31, 32, 33)}
+    monkeypatch.setattr(_build, "DRAW_PAD", 1)
+    for n, got in padded.items():
+        want = leaves(n)
+        assert len(got) == len(want) == 5 and all(a.shape[0] == n for a in got)  # q, q̇; the disturbance's amplitude, ω, phase
+        for a, b in zip(got, want):
+            assert a.tobytes() == b.tobytes(), n
+
+
 # ----------------------------------------------------------------------------- folder work per chunk
 
 

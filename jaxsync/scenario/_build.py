@@ -308,7 +308,12 @@ def sample_at(network: Network, inits: Sequence[Init], dists: Sequence[DistSpec]
     groups = tuple((g.p, g.dof) for g in network.groups)
     dtype = jnp.dtype(dtype)
     bounds = tuple(None if d is None else jnp.asarray([float(d[1]), float(d[2])], dtype) for d in dists)
-    draws = _draws(jnp.asarray(idx, jnp.int32), jax.random.PRNGKey(seed), bounds, groups=groups, dtype=dtype)
+    # The indices padded to a multiple of DRAW_PAD (repeats of the last; their draws are dropped): one
+    # program serves every batch size up to it (a tune's training + held-out seeds, then its check's
+    # few), and a seed's draws are its own whatever is drawn beside it.
+    padded = np.concatenate([idx, np.full(-seeds % DRAW_PAD, idx[-1] if seeds else 0, idx.dtype)])
+    draws = _draws(jnp.asarray(padded, jnp.int32), jax.random.PRNGKey(seed), bounds, groups=groups, dtype=dtype)
+    draws = jax.tree_util.tree_map(lambda a: a[:seeds], draws)
     ds: list[Disturbance | None]
     qs, qds, ds = [], [], []
     for (p, n), init, dist, (uq, uv, om, ph) in zip(groups, inits, dists, draws):
@@ -321,6 +326,9 @@ def sample_at(network: Network, inits: Sequence[Init], dists: Sequence[DistSpec]
         else:
             ds.append(Disturbance(amp=jnp.broadcast_to(jnp.asarray(dist[0], dtype), (seeds, p, n)), omega=om, phase=ph))
     return State(q=tuple(qs), qd=tuple(qds)), (tuple(ds) if any(x is not None for x in ds) else None)
+
+
+DRAW_PAD = 32  # seed indices per program of ``_draws`` (a multiple of it)
 
 
 @functools.partial(jax.jit, static_argnames=("groups", "dtype"))

@@ -24,9 +24,10 @@ from jaxsync._tree import replace
 from jaxsync.errors import JaxsyncError
 from jaxsync.figures import tune_history
 from jaxsync.graphs import split_spectrum_float64
-from jaxsync.tune.box import gains_from_theta, make_box, theorem_gap, theta_from_gains
+from jaxsync.tune.box import gains_from_theta, make_box, network_from_theta, theorem_gap, theta_from_gains
 from jaxsync.tune.optimize import LR_DECAY, optimize, temperature_schedule
-from jaxsync.tune.rollout import CostWeights, forward_lanes_gap, gains_cost, resolve_dt, rollout_cost, rollout_value_and_grad
+from jaxsync.tune.rollout import (CostWeights, forward_lanes_gap, gain_leaves, resolve_dt, rollout_cost, rollout_value_and_grad,
+                                  seed_costs, with_gains)
 from jaxsync.tune.spectral import spectral_objective
 from jaxsync.tune.toml import to_toml, tuned_spec
 
@@ -181,15 +182,26 @@ def _design(spec, writer, objective, source, rollout, steps, lr, d1_min, k_max, 
         # gradient vs forward").
         lanes = trunc == 0 and forward_lanes_gap(net, boxes) is None
         vg = (lambda th, x, d: rollout_value_and_grad(th, boxes, net, cfg, x, d, weights, chunk)) if lanes else None
-        theta, hist = optimize(loss, theta0, (x_tr, d_tr), boxes, Ws, steps, lr, clip, bar, sign=1.0, value_and_grad=vg)
+        # One program evaluates every comparison: each seed's cost (the training and the held-out
+        # seeds in one batch: a seed's cost is the same whatever runs beside it) under gains given
+        # as arguments, the scenario's own exactly (the paper's for four-robot, not their image in
+        # the box) or the design's.  It also gives the final iterate's training cost.
+        costs = jax.jit(lambda leaves, x, d: seed_costs(with_gains(net, leaves, boxes), cfg, x, d, weights, chunk))
+        designed = jax.jit(lambda th: gain_leaves(network_from_theta(net, th, boxes), boxes))
+        seen: dict[str, np.ndarray] = {}
+
+        def final_value(th):
+            seen["tuned"] = np.asarray(costs(designed(th), sc.x0, sc.dist), np.float64)
+            return float(np.mean(seen["tuned"][:B]))
+
+        theta, hist = optimize(loss, theta0, (x_tr, d_tr), boxes, Ws, steps, lr, clip, bar, sign=1.0, value_and_grad=vg,
+                               final_value=final_value)
         bar.phase(f"comparing the tuned gains with the scenario's on {held_out} held-out seeds")
-        # Compare with the scenario's own gains exactly (the paper's for four-robot), not their image in the box.
-        evaluate = jax.jit(lambda th, x, d: rollout_cost(th, boxes, net, cfg, x, d, weights, chunk, 0, False))
-        evaluate_own = jax.jit(lambda x, d: gains_cost(net, cfg, x, d, weights, chunk))
+        own, tuned_costs = np.asarray(costs(gain_leaves(net, boxes), sc.x0, sc.dist), np.float64), seen["tuned"]
         extra = dict(
             train_seeds=B, held_out_seeds=held_out, horizon_s=float(cfg.steps * float(cfg.dt)), steps_per_rollout=cfg.steps,
-            cost_train_scenario=float(evaluate_own(x_tr, d_tr)), cost_train_tuned=float(evaluate(theta, x_tr, d_tr)),
-            cost_held_out_scenario=float(evaluate_own(x_te, d_te)), cost_held_out_tuned=float(evaluate(theta, x_te, d_te)),
+            cost_train_scenario=float(np.mean(own[:B])), cost_train_tuned=float(np.mean(tuned_costs[:B])),
+            cost_held_out_scenario=float(np.mean(own[B:])), cost_held_out_tuned=float(np.mean(tuned_costs[B:])),
             weights=dict(sync=w_sync, track=w_track, effort=w_effort), chunk=chunk, truncate=trunc, clip=clip,
             gradient="forward mode, tangents on the seed axis" if lanes else "reverse mode, checkpointed",
         )

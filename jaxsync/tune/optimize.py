@@ -92,7 +92,8 @@ def _record(arrays):
 def optimize(loss_fn: Callable[..., jax.Array | float], theta0: tuple[Theta, ...], data: tuple, boxes: Sequence[GainBox],
              Ws: Sequence[jax.Array], steps: int = 200, lr: float = 0.05, clip: float = 1.0, progress: Progress | None = None,
              sign: float = 1.0, lr_end: float | None = None, schedule: Sequence[float] | np.ndarray | None = None,
-             value_and_grad: Callable[..., tuple[jax.Array, Any]] | None = None) -> tuple[Any, list[dict[str, Any]]]:
+             value_and_grad: Callable[..., tuple[jax.Array, Any]] | None = None,
+             final_value: Callable[[Any], float] | None = None) -> tuple[Any, list[dict[str, Any]]]:
     """Run ``steps`` optimizer steps of loss_fn(θ, *data); returns (θ_final, history list).
 
     ``theta0``: per group θ (box.gains_from_theta), θ_final alike; ``data``: loss_fn's arguments after
@@ -101,11 +102,13 @@ def optimize(loss_fn: Callable[..., jax.Array | float], theta0: tuple[Theta, ...
     is the start.  ``lr_end``: decay the rate
     to it (make_optimizer); ``schedule`` (steps + 1 values): step k evaluates loss_fn(θ, *data, schedule[k])
     (the spectral design's temperature), recorded as ``schedule`` in its history entry.
-    ``value_and_grad``: make_step's.
+    ``value_and_grad``: make_step's.  ``final_value(θ)``: the loss of the final iterate (default
+    loss_fn(θ_final, *data) jitted; the rollout design passes the program it evaluates the held-out
+    seeds with, so that no further program is compiled).
     """
     opt = make_optimizer(lr, clip, lr_end, steps)
     step = make_step(loss_fn, opt, (lambda th: project(th, boxes)) if any(b.projected for b in boxes) else None, value_and_grad)
-    final_loss = jax.jit(loss_fn)
+    final_loss = jax.jit(loss_fn) if final_value is None else (lambda th, *_: final_value(th))
     if schedule is not None:
         values = [jnp.asarray(v) for v in np.asarray(schedule, np.float64)]
         extra = lambda it: (values[it].astype(jax.tree_util.tree_leaves(theta0)[0].dtype),)

@@ -40,6 +40,29 @@ if TYPE_CHECKING:
 CostWeights = sim.CostWeights  # sync ‖V_syncᵀq‖², tracking ‖q − [1]q_d‖², effort ‖τ‖² weights
 
 
+def seed_costs(network: Network, cfg: SimConfig, x0: State, dist: Dists, weights: sim.CostWeights, chunk: int = 50) -> jax.Array:
+    """Each seed's cost (B,): what ``gains_cost`` averages, without a gradient.  A seed's cost is
+    the same whatever other seeds run beside it (the engine's batch invariance), so one call can
+    evaluate the training and the held-out seeds together."""
+    c = replace(cfg, steps=(cfg.steps // chunk) * chunk, log_every=chunk, log_states=False)
+    return sim.rollout_fn(network, c, x0, dist, weights=weights).cost  # type: ignore[return-value]  # weights given
+
+
+def gain_leaves(network: Network, boxes: Sequence[GainBox]) -> tuple[tuple[jax.Array, ...], ...]:
+    """Per group, the leaves a design sets: (k1, k2, Λ) and, where its box designs edge weights, W."""
+    return tuple((g.gains.k1, g.gains.k2, g.gains.lam) + ((g.graph.W,) if box.edges else ())
+                 for g, box in zip(network.groups, boxes))
+
+
+def with_gains(network: Network, leaves: Sequence[Sequence[jax.Array]], boxes: Sequence[GainBox]) -> Network:
+    """The network with each group's ``gain_leaves`` replaced by ``leaves``."""
+    groups = []
+    for g, box, lv in zip(network.groups, boxes, leaves):
+        g = replace(g, gains=replace(g.gains, k1=lv[0], k2=lv[1], lam=lv[2]))
+        groups.append(replace(g, graph=replace(g.graph, W=lv[3])) if box.edges else g)
+    return replace(network, groups=tuple(groups))
+
+
 def gains_cost(network: Network, cfg: SimConfig, x0: State, dist: Dists, weights: sim.CostWeights, chunk: int = 50,
                truncate: int = 0, checkpoint: bool = False, remat_steps: bool = True) -> jax.Array:
     """Monte-Carlo cost (a scalar): the mean over the seeds of x0 (leading axis B) of the time-averaged
@@ -87,9 +110,7 @@ def rollout_value_and_grad(theta: Sequence[Theta], boxes: Sequence[GainBox], net
     K, B = flat.shape[0], x0.q[0].shape[0]
 
     def leaves_of(f):
-        net = network_from_theta(network, unravel(f), boxes)
-        return tuple((g.gains.k1, g.gains.k2, g.gains.lam) + ((g.graph.W,) if box.edges else ())
-                     for g, box in zip(net.groups, boxes))
+        return gain_leaves(network_from_theta(network, unravel(f), boxes), boxes)
 
     g0 = leaves_of(flat)
     dg = jax.vmap(lambda e: jax.jvp(leaves_of, (flat,), (e,))[1])(jnp.eye(K, dtype=flat.dtype))  # leaves (K, ...)
@@ -104,11 +125,7 @@ def rollout_value_and_grad(theta: Sequence[Theta], boxes: Sequence[GainBox], net
     c = replace(cfg, steps=(cfg.steps // chunk) * chunk, log_every=chunk, log_states=False)
 
     def per_lane(leaves):
-        groups = []
-        for g, box, lv in zip(network.groups, boxes, leaves):
-            g = replace(g, gains=replace(g.gains, k1=lv[0], k2=lv[1], lam=lv[2]))
-            groups.append(replace(g, graph=replace(g.graph, W=lv[3])) if box.edges else g)
-        return sim.rollout_fn(replace(network, groups=tuple(groups)), c, x0_l, dist_l, weights=weights, batched=mask).cost
+        return sim.rollout_fn(with_gains(network, leaves, boxes), c, x0_l, dist_l, weights=weights, batched=mask).cost
 
     cost, dcost = jax.jvp(per_lane, (primal,), (tangent,))
     return jnp.mean(cost[:B]), unravel(jnp.mean(dcost.reshape(K, B), axis=1))
