@@ -13,6 +13,8 @@ On a shipped scenario (``--scenario``, default four-robot) as shipped (RK4; its 
 * ``grad_forward_mode``: the gradient by forward mode (``jax.jacfwd``, one tangent per entry of θ);
 * ``grad_forward_lanes``: value and gradient by forward mode with the tangents on the seed axis
   (``tune.rollout_value_and_grad``: one rollout of K·B lanes, K the entries of θ);
+* ``cost_forward_KB_seeds``: the forward cost of K·B seeds, the lanes the previous row runs (what
+  a JVP costs beside its primal at the same width);
 
 and reports ratios to ``cost_forward`` (the forward pass of the same cost).  The memory the
 compiled gradient needs (XLA's temp-buffer size, ``memory_analysis()``) is read for the
@@ -94,6 +96,11 @@ def main(argv=()):
     fns["grad_forward_mode"] = (jax.jit(jax.jacfwd(lambda th: cost(th, cfg, False, 0))), (th,))
     # forward mode with the tangents on the seed axis (what jaxsync tune runs without --truncate)
     fns["grad_forward_lanes"] = (jax.jit(lambda th: T.rollout_value_and_grad(th, boxes, net, cfg, sc.x0, sc.dist, w, args.chunk)), (th,))
+    # the forward cost at the lanes' width: K·B seeds of the same scenario
+    from jax.flatten_util import ravel_pytree
+    K = int(ravel_pytree(th)[0].shape[0])
+    sc_kb = S.build(S.load(args.scenario, [f"sim.seeds={K * args.seeds}", f"sim.duration={args.horizon}"] + list(args.set or [])))
+    fns["cost_forward_KB_seeds"] = (jax.jit(lambda th: T.rollout_cost(th, boxes, net, cfg, sc_kb.x0, sc_kb.dist, w, args.chunk, 0, False)), (th,))
     if not args.skip_plain:
         fns["grad_plain"] = (jax.jit(jax.value_and_grad(lambda th: cost(th, cfg, False, 0))), (th,))
     res, compiled = {}, {}
@@ -120,7 +127,7 @@ def main(argv=()):
             memory[f"H={h:g}s,checkpoint={ck},remat_steps={rs}"] = None if m is None else int(m.temp_size_in_bytes)
     out = dict(
         benchmark="grad_cost", scenario=args.scenario, dt=float(cfg.dt), overrides=list(args.set or []), dtype=str(jnp.dtype(dtype)), seeds=args.seeds, horizon_s=args.horizon,
-        steps=cfg.steps, chunk=args.chunk, truncate=args.truncate, results=res, ratios=ratios,
+        steps=cfg.steps, chunk=args.chunk, truncate=args.truncate, theta_entries=K, results=res, ratios=ratios,
         grad_temp_bytes=memory, device=str(jax.devices()[0]), platform=platform.platform(),
         jax=jax.__version__, python=platform.python_version(),
         loadavg_before=[round(x, 2) for x in load0], loadavg_after=[round(x, 2) for x in os.getloadavg()],
