@@ -262,7 +262,9 @@ def test_a_seeds_draws_are_the_same_whatever_the_batch_and_its_padding(monkeypat
     sc = S.build(S.load("disturbed-ring", ["sim.seeds=2"]), draw=False)
     leaves = lambda n: [np.asarray(a) for a in jax.tree_util.tree_leaves(S.sample(sc.network, *sc.sampling, n, 5, sc.dtype))]
     assert _build.DRAW_PAD > 1
+    _build._draws.clear_cache()
     padded = {n: leaves(n) for n in (1, 31, 32, 33)}
+    assert _build._draws._cache_size() == 2  # 1 and 31 seeds share 32 indices' program, 32 too; 33 takes 64
     monkeypatch.setattr(_build, "DRAW_PAD", 1)
     for n, got in padded.items():
         want = leaves(n)

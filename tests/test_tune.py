@@ -125,6 +125,30 @@ def _two_link(tmp_path, duration=0.4, seeds=2):
     return S.build(S.load(str(path)))
 
 
+def test_seed_costs_of_one_batch_are_each_subsets_own(tmp_path):
+    """What lets `jaxsync tune` evaluate the training and held-out seeds in one program: each seed's
+    cost (tune.rollout.seed_costs) of the whole batch equals, bit for bit, that seed's cost in a
+    batch of its subset alone, and under gains passed as arguments (with_gains of gain_leaves)
+    it equals the network's own; the subset's mean is gains_cost's to rounding."""
+    from jaxsync.tune.rollout import gain_leaves, seed_costs, with_gains
+    sc = _two_link(tmp_path, seeds=6)
+    net, box = sc.network, T.make_box(sc.network.groups[0].graph.W, 2, dtype=F64)
+    w = T.CostWeights(*(jnp.asarray(v, F64) for v in (1.0, 1.0, 1e-3)))
+    sub = lambda tree, sl: jax.tree_util.tree_map(lambda x: x[sl], tree)
+    whole = np.asarray(jax.jit(lambda x, d: seed_costs(net, sc.cfg, x, d, w, 10))(sc.x0, sc.dist))
+    costs = jax.jit(lambda lv, x, d: seed_costs(with_gains(net, lv, (box,)), sc.cfg, x, d, w, 10))
+    as_args = np.asarray(costs(gain_leaves(net, (box,)), sc.x0, sc.dist))
+    assert whole.shape == (6,) and np.all(np.isfinite(whole)) and np.ptp(whole) > 0
+    assert as_args.tobytes() == whole.tobytes()
+    k1, k2, lam = gain_leaves(net, (box,))[0]
+    assert np.all(np.asarray(costs(((2.0 * k1, k2, lam),), sc.x0, sc.dist)) != whole)  # the leaves are used
+    for sl in (slice(0, 2), slice(2, 6)):
+        part = np.asarray(costs(gain_leaves(net, (box,)), sub(sc.x0, sl), sub(sc.dist, sl)))
+        assert part.tobytes() == whole[sl].tobytes()
+        mean = float(jax.jit(lambda x, d: T.gains_cost(net, sc.cfg, x, d, w, 10))(sub(sc.x0, sl), sub(sc.dist, sl)))
+        assert abs(np.mean(whole[sl]) - mean) <= 1e-14 * abs(mean)
+
+
 @pytest.mark.parametrize("name,edges", [("two-link", False), ("four-robot", False), ("adaptive-pair", False), ("four-robot", True)])
 def test_forward_lanes_gradient_equals_reverse_mode(name, edges, tmp_path):
     """rollout_value_and_grad (forward mode, tangents on the seed axis) against jax.value_and_grad of

@@ -40,11 +40,16 @@ if TYPE_CHECKING:
 CostWeights = sim.CostWeights  # sync ‖V_syncᵀq‖², tracking ‖q − [1]q_d‖², effort ‖τ‖² weights
 
 
+def _cost_cfg(cfg: SimConfig, chunk: int) -> SimConfig:
+    """The objective's rollout: the whole chunks of ``chunk`` steps, logged once per chunk, no states."""
+    return replace(cfg, steps=(cfg.steps // chunk) * chunk, log_every=chunk, log_states=False)
+
+
 def seed_costs(network: Network, cfg: SimConfig, x0: State, dist: Dists, weights: sim.CostWeights, chunk: int = 50) -> jax.Array:
     """Each seed's cost (B,): what ``gains_cost`` averages, without a gradient.  A seed's cost is
     the same whatever other seeds run beside it (the engine's batch invariance), so one call can
     evaluate the training and the held-out seeds together."""
-    c = replace(cfg, steps=(cfg.steps // chunk) * chunk, log_every=chunk, log_states=False)
+    c = _cost_cfg(cfg, chunk)
     return sim.rollout_fn(network, c, x0, dist, weights=weights).cost  # type: ignore[return-value]  # weights given
 
 
@@ -73,7 +78,7 @@ def gains_cost(network: Network, cfg: SimConfig, x0: State, dist: Dists, weights
     stops the gradient through the state every ``truncate`` steps; ``remat_steps``: sim.rollout's
     (reverse mode recomputes each step's internals from its incoming state).
     """
-    c = replace(cfg, steps=(cfg.steps // chunk) * chunk, log_every=chunk, log_states=False)
+    c = _cost_cfg(cfg, chunk)
     # Trajectory.cost is None only for a rollout without weights; this one has them.
     return jnp.mean(sim.rollout_fn(network, c, x0, dist, weights=weights, checkpoint=checkpoint, truncate=truncate,  # type: ignore[arg-type]
                                      remat_steps=remat_steps).cost)
@@ -122,7 +127,7 @@ def rollout_value_and_grad(theta: Sequence[Theta], boxes: Sequence[GainBox], net
     mask = replace(mask, groups=tuple(
         replace(m, gains=replace(m.gains, k1=True, k2=True, lam=True), **({"graph": replace(m.graph, W=True)} if box.edges else {}))
         for m, box in zip(mask.groups, boxes)))
-    c = replace(cfg, steps=(cfg.steps // chunk) * chunk, log_every=chunk, log_states=False)
+    c = _cost_cfg(cfg, chunk)
 
     def per_lane(leaves):
         return sim.rollout_fn(with_gains(network, leaves, boxes), c, x0_l, dist_l, weights=weights, batched=mask).cost
