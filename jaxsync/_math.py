@@ -100,12 +100,30 @@ def _sincos_jvp(primals: tuple[jax.Array], tangents: tuple[jax.Array]
 
 
 @jax.custom_jvp
+def sincos_stored_in_derivatives(x: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``sincos(x)``, stored (``stored``) only in a derivative's program: there every fusion reads
+    the pair instead of recomputing the polynomials, while the forward program stays the plain
+    ``sincos``.  For models whose forward step is faster without storing (the two-link arm:
+    storing cost a kernel per RK4 stage, 1.2–1.7× at 8 seeds; its seed-axis gradient ran 3.6×
+    faster with the pair stored; benchmarks/README, "Rollout gradient vs forward")."""
+    return sincos(x)
+
+
+@sincos_stored_in_derivatives.defjvp
+def _sincos_stored_jvp(primals: tuple[jax.Array], tangents: tuple[jax.Array]
+                       ) -> tuple[tuple[jax.Array, jax.Array], tuple[jax.Array, jax.Array]]:
+    (x,), (dx,) = primals, tangents
+    c, s = stored(sincos(x), x)
+    return (c, s), (-s * dx, c * dx)  # from the stored pair: reading it is the point
+
+
+@jax.custom_jvp
 def by_one(x: jax.Array, one: jax.Array) -> jax.Array:
     """``x / one`` for a runtime ``one`` = 1.0 (``stored``): the value computed once and read by each
     consumer.  Its derivative is the identity, written out: d(x / one) = dx exactly, and
     differentiating the division instead puts a division by one and a term ``x · d(one) / one²``
     that XLA cannot fold (x · 0 is not 0 for every float) into every tangent and cotangent
-    (measured: the four-robot rollout gradient 1.7× faster in reverse mode, 1.1× in forward mode,
+    (measured: the four-robot rollout gradient 1.54× faster in reverse mode, forward mode unchanged;
     benchmarks/README, "Rollout gradient vs forward")."""
     return x / one
 

@@ -14,34 +14,17 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING
 
-import jax
 import jax.numpy as jnp
 
-from jaxsync._math import sincos, stored
+from jaxsync._math import sincos_stored_in_derivatives
 from jaxsync._tree import pytree_dataclass, replace
 from jaxsync.robots.base import JointMajorRobot
 
 if TYPE_CHECKING:
+    import jax
     from jax.typing import ArrayLike, DTypeLike
 
 SLOTINE_LI = dict(m1=1.0, l1=1.0, me=2.0, delta_e=math.radians(30.0), I1=0.12, lc1=0.5, Ie=0.25, lce=0.6)
-
-
-@jax.custom_jvp
-def _trig(q2: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """(cos q2, sin q2); under differentiation stored once (_math.stored), so that every fusion of
-    the derivative's program reads them instead of recomputing the polynomials.  The forward
-    program is untouched (storing there costs a kernel per stage: two-link RK4 at 8 seeds ran
-    1.2-1.7x slower); the seed-axis forward-mode gradient runs 3.6x faster
-    (benchmarks/README, "Rollout gradient vs forward")."""
-    return sincos(q2)
-
-
-@_trig.defjvp
-def _trig_jvp(primals: tuple[jax.Array], tangents: tuple[jax.Array]) -> tuple[tuple[jax.Array, jax.Array], tuple[jax.Array, jax.Array]]:
-    (q2,), (dq,) = primals, tangents
-    c, s = stored(sincos(q2), q2)
-    return (c, s), (-s * dq, c * dq)
 
 
 @pytree_dataclass
@@ -79,13 +62,13 @@ class TwoLinkArm(JointMajorRobot):
 
     def mass_entries(self, q: jax.Array) -> list[list[jax.Array]]:
         a1, a2, a3, a4 = self.parameters()
-        c2, s2 = _trig(q[1])
+        c2, s2 = sincos_stored_in_derivatives(q[1])  # stored in derivatives only (_math)
         m12 = a2 + a3 * c2 + a4 * s2
         return [[a1 + 2 * a3 * c2 + 2 * a4 * s2, m12], [m12, jnp.broadcast_to(a2, m12.shape)]]
 
     def coriolis_entries(self, q: jax.Array, qd: jax.Array, v: jax.Array) -> list[jax.Array]:
         _, _, a3, a4 = self.parameters()
-        c2, s2 = _trig(q[1])
+        c2, s2 = sincos_stored_in_derivatives(q[1])  # stored in derivatives only (_math)
         h = a3 * s2 - a4 * c2
         return [-h * (qd[1] * v[0] + (qd[0] + qd[1]) * v[1]), h * qd[0] * v[0]]
 
@@ -94,7 +77,7 @@ class TwoLinkArm(JointMajorRobot):
 
     def regressor_entries(self, q: jax.Array, qd: jax.Array, v: jax.Array, a: jax.Array) -> list[list[jax.Array]]:
         """Y with M(q) a + C(q, q̇) v = Y (a1, a2, a3, a4)ᵀ (Slotine & Li, eq. 9.23 form), as [[Y_ik]]."""
-        c2, s2 = _trig(q[1])
+        c2, s2 = sincos_stored_in_derivatives(q[1])  # stored in derivatives only (_math)
         w1 = qd[1] * v[0] + (qd[0] + qd[1]) * v[1]
         b = 2 * a[0] + a[1]
         z = jnp.zeros_like(a[0] * c2)
