@@ -9,7 +9,8 @@ compiles), the sweep and its baseline alternating over ``--rounds``:
   grid point a chunk.  Sweep: rows × robots × steps of the chunks after the first over the time
   from the first chunk's save to the last's (log/computed.log); run: its own robot-steps/s
   (summary.json: the rollout, compile excluded).  Target: ≥ 0.9.
-* **command** — a G × S sweep (32 × 32 grid × 64 seeds of the two-link ring, 0.5 s) as a whole
+* **command** — a G × S sweep (32 × 32 grid × 64 seeds of the two-link ring, 0.5 s; ``--command-seeds``,
+  ``--command-chunks``) as a whole
   command against one ``jaxsync run`` of G·S seeds of the same network, wall clock of each
   process (start-up, planning or building, compiles, rollouts, metrics, writing).  Target ≤ 1.25.
 * **scaling** — sweeps of 4·10³ … 10⁶ rows (two-link ring, 0.1 s, chunk 16384, one process):
@@ -114,13 +115,13 @@ def steady(tmp, rounds, seeds=2048):
     return rows
 
 
-def command(tmp, rounds, grid=32, seeds=64):
+def command(tmp, rounds, grid=32, seeds=64, variants=((4096, True), (4096, False), (64, True))):
     sc = _scenario(tmp, "two-link-ring", seeds, 500, "semi-implicit-euler", "float32", duration=0.5)
     axes = {"gains.k1": {"start": 2.0, "stop": 10.0, "num": grid}, "gains.k2": {"start": 0.5, "stop": 3.0, "num": grid}}
     rows = []
     for r in range(rounds):
-        # chunk 4096 with and without figures; chunk 64 (a sweep file's default) with figures
-        for chunk, figures in ((4096, True), (4096, False), (64, True)):
+        # by default chunk 4096 with and without figures; chunk 64 (a sweep file's default) with figures
+        for chunk, figures in variants:
             sw = _sweep_file(tmp, f"command-{chunk}", sc, seeds, chunk, axes)
             flag = [] if figures else ["--no-figures"]
             ws, ms = _command(["sweep", str(sw), "--out", str(tmp / f"c-s-{r}-{chunk}-{figures}"), "--processes", "1", *flag], tmp)
@@ -161,6 +162,9 @@ def main(argv=None):
     ap.add_argument("--only", default="steady,command,scaling")
     ap.add_argument("--out", default=None, help="write the JSON here too")
     ap.add_argument("--seeds", type=int, default=2048, help="seeds a grid point (= rows a chunk) of the steady rows")
+    ap.add_argument("--command-seeds", type=int, default=64, help="seeds a grid point of the command rows (issue 36: 256 on a GPU)")
+    ap.add_argument("--command-chunks", default="4096:figures,4096,64:figures",
+                    help="the command rows' variants: CHUNK or CHUNK:figures, comma-separated")
     ap.add_argument("--old", default=None, help="a checkout of the tree before issue 24 (git worktree add /tmp/old 3d6e827): "
                                                 "its sweeps run beside this tree's")
     args = ap.parse_args(argv)
@@ -176,7 +180,8 @@ def main(argv=None):
     if "steady" in parts:
         result["steady"] = steady(tmp, args.rounds, args.seeds)
     if "command" in parts:
-        result["command"] = command(tmp, args.rounds)
+        variants = [(int(v.split(":")[0]), v.endswith(":figures")) for v in args.command_chunks.split(",")]
+        result["command"] = command(tmp, args.rounds, seeds=args.command_seeds, variants=variants)
     if "scaling" in parts:
         result["scaling"] = scaling(tmp)
     result["loadavg_after"] = os.getloadavg()
