@@ -1,7 +1,7 @@
 """The time-fused Pallas kernel (jaxsync.sim.fused) against today's engine, measured in one process.
 
-    PYTHONPATH=. python -m benchmarks.fused_bench [--B 262144] [--T 1000] [--configs 128x4,256x4:table,...]
-                                                  [--repeats 5] [--out benchmarks/results/fused-gpu.json]
+    PYTHONPATH=. python -m benchmarks.fused_bench [--B 262144] [--T 1000] [--configs 128x4,256x4:table:loop,...]
+                                                  [--workloads four-robot] [--repeats 5] [--out benchmarks/results/fused-gpu.json]
 
 Rows (issue 29, item 3; targets on one H100): the two-link ring of four arms, float32, semi-implicit
 Euler (target ≥ 5e10 robot-steps/s; the engine 1.74e10 at B = 262144) and RK4 (≥ 1.5e10; the engine
@@ -67,24 +67,26 @@ def _fused_fn(conf, interpret):
 
     from jaxsync.sim import fused
 
-    block, num_warps, params, lead = conf
+    block, num_warps, params, lead, rk4 = conf
     return jax.jit(lambda net, cfg, x0: fused.rollout(net, cfg, x0, interpret=interpret, block=block, num_warps=num_warps,
-                                                      params=params, lead=lead))
+                                                      params=params, lead=lead, rk4=rk4))
 
 
 def _parse(item):
-    """'BLOCKxWARPS[:reload][:table]' → (block, num_warps or None, params, lead)."""
+    """'BLOCKxWARPS[:reload][:table][:loop]' → (block, num_warps or None, params, lead, rk4)."""
     head, *flags = item.strip().lower().split(":")
     blk, nw = head.split("x")
-    bad = set(flags) - {"reload", "table"}
+    bad = set(flags) - {"reload", "table", "loop"}
     if bad:
-        raise SystemExit(f"--configs: unknown flag(s) {sorted(bad)} in {item!r} (reload, table)")
-    return int(blk), int(nw) or None, "reload" if "reload" in flags else "registers", "table" if "table" in flags else "kernel"
+        raise SystemExit(f"--configs: unknown flag(s) {sorted(bad)} in {item!r} (reload, table, loop)")
+    return (int(blk), int(nw) or None, "reload" if "reload" in flags else "registers", "table" if "table" in flags else "kernel",
+            "loop" if "loop" in flags else "unrolled")
 
 
 def _name(conf):
-    blk, nw, params, lead = conf
-    return f"{blk}x{nw or 'd'}" + (":reload" if params == "reload" else "") + (":table" if lead == "table" else "")
+    blk, nw, params, lead, rk4 = conf
+    return (f"{blk}x{nw or 'd'}" + (":reload" if params == "reload" else "") + (":table" if lead == "table" else "")
+            + (":loop" if rk4 == "loop" else ""))
 
 
 def _diff(out, ref):
@@ -116,7 +118,7 @@ def _timed(fn, args):
     return time.perf_counter() - t0, out
 
 
-def run(B, T, configs, repeats, interpret, log=print):
+def run(B, T, configs, repeats, interpret, log=print, only=None):
     import jax
 
     from benchmarks import workloads as W
@@ -124,6 +126,8 @@ def run(B, T, configs, repeats, interpret, log=print):
 
     rows = []
     for name, integrator, dtype, target in WORKLOADS:
+        if only and f"{name}:{integrator}:{dtype}" not in only and name not in only:
+            continue
         sc, cfg = W.build(name, B, T, dtype, integrator)
         why = fused.applies(sc.network, cfg)
         steps = W.robot_steps(sc, cfg)
@@ -146,7 +150,7 @@ def run(B, T, configs, repeats, interpret, log=print):
                 msg = f"{type(err).__name__}: {str(err).splitlines()[0][:300] if str(err) else ''}"
                 log(f"  {kind} {conf}: FAILED to lower/compile/run: {msg}")
                 row["fused"].append(dict(config=_name(conf), block=conf[0], num_warps=conf[1], params=conf[2], lead=conf[3],
-                                         error=msg))
+                                         rk4=conf[4], error=msg))
                 continue
             first[(kind, conf)] = (c, out)
             live.append((kind, conf, fn))
@@ -162,7 +166,7 @@ def run(B, T, configs, repeats, interpret, log=print):
                 row["engine"] = rec
                 log(f"  engine                  {steps / s:10.3g} robot-steps/s  ({s * 1e3:8.2f} ms; first call {rec['first_call_s']:.1f} s)")
                 continue
-            rec.update(config=_name(conf), block=conf[0], num_warps=conf[1], params=conf[2], lead=conf[3])
+            rec.update(config=_name(conf), block=conf[0], num_warps=conf[1], params=conf[2], lead=conf[3], rk4=conf[4])
             if ref is not None:
                 rec["check"] = _diff(first[(kind, conf)][1], ref)
                 rec["speedup"] = row["engine"]["run_s"] / s if row["engine"] else None
@@ -184,10 +188,12 @@ def main(argv=None):
     ap.add_argument("--B", type=int, default=None, help="seeds (default 262144 on a GPU, 64 on the CPU)")
     ap.add_argument("--T", type=int, default=None, help="steps (default 1000 on a GPU, 20 on the CPU)")
     ap.add_argument("--configs", default=None,
-                    help="fused kernel configs, comma-separated 'BLOCKxWARPS[:reload][:table]' (WARPS 0: Triton's "
+                    help="fused kernel configs, comma-separated 'BLOCKxWARPS[:reload][:table][:loop]' (:loop: RK4 as one loop over its stages; WARPS 0: Triton's "
                          "default; reload: params='reload'; table: lead='table'; default "
                          f"{DEFAULT_GPU_CONFIGS} on a GPU, 16x0,32x0:reload:table on the CPU)")
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--workloads", default=None, help="only these workloads, comma-separated NAME or NAME:INTEGRATOR:DTYPE "
+                                                      "(e.g. four-robot:rk4:float64)")
     ap.add_argument("--out", default=None, help="JSON file to write (default on a GPU benchmarks/results/fused-gpu.json; "
                                                  "on the CPU none unless given)")
     a = ap.parse_args(argv)
@@ -203,7 +209,7 @@ def main(argv=None):
     if not gpu:
         print("NO GPU: the fused kernel runs with interpret=True (Pallas's CPU interpreter) at a tiny size — "
               "a SMOKE TEST of this script; the timings below mean nothing.")
-    rows = run(B, T, configs, a.repeats, interpret=not gpu)
+    rows = run(B, T, configs, a.repeats, interpret=not gpu, only=a.workloads.split(",") if a.workloads else None)
     if a.out is None and not gpu:
         print("\nsmoke test: no --out given, nothing written")
         return
