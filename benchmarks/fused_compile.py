@@ -52,8 +52,7 @@ def main(argv=None):
         for item in a.configs.split(","):
             if ":loop" in item and integ != "rk4":
                 continue
-            block, warps, params, lead = _parse(item.replace(":loop", ""))
-            rk4 = "loop" if ":loop" in item else "unrolled"
+            block, warps, params, lead, rk4 = _parse(item)  # fused_bench's syntax, ":loop" included
             f = jax.jit(lambda net, c, x0, b=block, w=warps, p=params, ld=lead, r=rk4: fused.rollout(
                 net, c, x0, interpret=not gpu, block=b, num_warps=w, params=p, lead=ld, rk4=r))
             t0 = time.perf_counter()

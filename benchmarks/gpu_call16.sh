@@ -8,6 +8,7 @@
 #                      engine and the fused kernel alone (Euler: commands fused and kept; RK4: the loop kernel)
 #   read.*             benchmarks/read_probe: the host's read of device arrays, each way JAX offers
 #   fused-four.*       benchmarks/fused_bench: the four cart-double-pendulums, RK4 float32/float64, the loop kernel
+# V: A's verify/, then B's sweep-command.* (the second call of the session, after A's run_cost failed)
 # B:
 #   sweep-command.*    item 6: a 32x32 grid x 256 seeds sweep of the ring against one run of 262144 seeds
 #   mjx-{tree,mjx}.*   item 5: four-arm-mjx at 16384 seeds, 2 s, tree and MJX backends (summary.json)
@@ -18,9 +19,18 @@ PART=${PART:-A}
 { nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv 2>&1
   python3 -c "import jax, jaxlib; print('jax', jax.__version__, 'jaxlib', jaxlib.__version__, jax.devices())" 2>&1
   git log -1 --format='tree %h %s' 2>/dev/null; } > $OUT/gpu.txt; cat $OUT/gpu.txt
-if [ $PART = A ]; then
-  echo "== read"; timeout 60 python3 -m benchmarks.read_probe --mb 16,185 --out $OUT/read.json > $OUT/read.log 2>&1; echo "rc $?" >> $OUT/read.log; cat $OUT/read.log
+if [ $PART = A ] || [ $PART = V ]; then
+  if [ $PART = A ]; then
+    echo "== read"; timeout 60 python3 -m benchmarks.read_probe --mb 16,185 --out $OUT/read.json > $OUT/read.log 2>&1; echo "rc $?" >> $OUT/read.log; cat $OUT/read.log
+  fi
   mkdir -p $OUT/verify; OUT=$OUT/verify EULER_S=${EULER_S:-120} RK4_S=${RK4_S:-70} bash benchmarks/gpu_verify36.sh
+fi
+if [ $PART = V ]; then  # V: verify, then the sweep command (B's first half)
+  echo "== sweep command ($(( $(date +%s) - T0 )) s in)"
+  timeout ${SWEEP_S:-200} python3 -m benchmarks.sweep_speed --rounds 1 --only command --command-seeds 256 \
+      --command-chunks 262144,16384 --out $OUT/sweep-command.json > $OUT/sweep-command.log 2>&1
+  echo "rc $?" >> $OUT/sweep-command.log; grep -E '^\{"grid|rc ' $OUT/sweep-command.log
+elif [ $PART = A ]; then
   echo "== fused four-robot ($(( $(date +%s) - T0 )) s in)"
   timeout ${FOUR_S:-200} python3 -m benchmarks.fused_bench --workloads four-robot --configs 128x4:table:loop,256x4:table:loop \
       --repeats 3 --out $OUT/fused-four.json > $OUT/fused-four.log 2>&1

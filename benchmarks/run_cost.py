@@ -131,8 +131,7 @@ def main(argv=None):
     fused.ENABLED = was
     kernels = {}
     for item in [x for x in a.fused.split(",") if x.strip()] if gpu else []:
-        block, warps, params, lead = _parse(item.replace(":loop", ""))
-        rk4 = "loop" if ":loop" in item else "unrolled"
+        block, warps, params, lead, rk4 = _parse(item)  # fused_bench's syntax, ":loop" included
         f = jax.jit(lambda net, cfg, x0, b=block, w=warps, p=params, ld=lead, r=rk4: fused.rollout(
             net, cfg, x0, block=b, num_warps=w, params=p, lead=ld, rk4=r))
         t0 = time.perf_counter()
