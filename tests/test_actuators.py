@@ -198,12 +198,21 @@ def _terms(r, q, qd, v):
     return r.mass(q), r.gravity(q), r.coriolis(q, qd, v), r.coriolis(q, qd, qd)
 
 
-def _closed_form_reference(sc, limit):
+def _cart(limit, seeds=2, steps=150):
+    """Three cart-double-pendulums (gravity acts: g(q) ≠ 0 in both of the law's bias terms) with motor limits."""
+    d = _two_link(limit, seeds=seeds, steps=steps)
+    d["sim"]["dt"], d["sim"]["duration"] = 0.004, steps * 0.004
+    d["reference"] = {"q": ["0.2*sin(t)", "0.3*sin(0.7*t)", "0.2*cos(t)"]}
+    d["robot"] = {"model": "cart-double-pendulum", "count": 3, "scale": [1.0, 1.2, 0.8], "torque_limit": limit}
+    d["initial"] = {"q_spread": 0.4, "qd_spread": 0.4}
+    return d
+
+
+def _closed_form_reference(sc, limit, k1=20.0, k2=5.0, lam=4.0):
     """Per seed, RK4 on the robots' own mass / coriolis / gravity (one robot at a time, numpy glue)."""
     g0 = sc.network.groups[0]
     robots = [jax.tree_util.tree_map(lambda x: x[i], g0.robots) for i in range(g0.p)]
     W = np.asarray(g0.graph.at(jnp.asarray(0.0)))
-    k1, k2, lam = 20.0, 5.0, 4.0
     lim = np.asarray(limit, np.float64)
     ref = sc.network.reference
     dt = float(sc.cfg.dt)
@@ -238,18 +247,56 @@ def _closed_form_reference(sc, limit):
     return np.stack(out)
 
 
-def test_closed_form_rollout_with_limits_matches_a_hand_written_loop():
-    limit = [15.0, 4.0]
-    sc = S.build(_two_link(limit, seeds=2, steps=150))
+@pytest.mark.parametrize("model, limit, joint", [("two-link", [15.0, 4.0], 1), ("cart-double-pendulum", [60.0, 20.0, 8.0], 2)])
+def test_closed_form_rollout_with_limits_matches_a_hand_written_loop(model, limit, joint):
+    sc = S.build(_two_link(limit, seeds=2, steps=150) if model == "two-link" else _cart(limit))
     tr = sim.rollout(sc.network, sc.cfg, sc.x0)
     ref = _closed_form_reference(sc, limit)
     err = np.max(np.abs(np.asarray(tr.q[0]) - ref))
     assert err < 1e-10, f"max |q − q_ref| = {err:.3g}"
     a = tr.actuation[0]
     n_sat = np.asarray(a["saturated_steps"])
-    assert n_sat[:, :, 1].sum() > 0, "the elbow must saturate for the check to mean anything"
-    assert np.all(np.asarray(a["tau_peak"])[..., 1].max() > 4.0)
+    assert n_sat[:, :, joint].sum() > 0, f"joint {joint} must saturate for the check to mean anything"
+    assert np.all(np.asarray(a["tau_peak"])[..., joint].max() > limit[joint])
     assert np.all(np.asarray(a["saturated_any_steps"]) >= n_sat.max(axis=(1, 2)))
+
+
+@pytest.mark.parametrize("model", ["two-link", "cart-double-pendulum"])
+def test_closed_form_mass_bias_in_one_pass_equals_the_separate_terms(model):
+    """mass_bias_entries (one evaluation of the trigonometry, what the saturated law takes) against the model's
+    own mass, coriolis and gravity entries, on random states."""
+    from jaxsync.robots import MODELS
+
+    r = MODELS[model].create(jnp.float64)
+    n = r.dof
+    key = jax.random.split(jax.random.PRNGKey(3), 3)
+    q, qd, v = (jax.random.normal(k, (n, 1, 16), jnp.float64) for k in key)
+    M, b_v, b_q = r.mass_bias_entries(q, qd, v)
+    M0, g = r.mass_entries(q), r.gravity_entries(q)
+    c_v, c_q = r.coriolis_entries(q, qd, v), r.coriolis_entries(q, qd, qd)
+    for i in range(n):
+        for j in range(n):
+            np.testing.assert_array_equal(np.broadcast_to(M[i][j], (1, 16)), np.broadcast_to(M0[i][j], (1, 16)))
+        np.testing.assert_allclose(b_v[i], c_v[i] + g[i], rtol=1e-15, atol=1e-15)
+        np.testing.assert_allclose(b_q[i], c_q[i] + g[i], rtol=1e-15, atol=1e-15)
+    assert any(float(np.max(np.abs(x))) > 0 for x in g + c_v), "the bias terms must not all vanish for the check to mean anything"
+
+
+def test_step_check_linearizes_the_law_unsaturated():
+    """The time-step check of a limited network is the check of the same network without limits (the motors'
+    largest slope: the loop's stiffest), even where the samples saturate."""
+    from jaxsync.sim import stability
+
+    limit = [2.0, 0.5]  # saturates at the seeds' initial states
+    sc1 = S.build(_two_link(limit, seeds=4, steps=100))
+    sc0 = S.build(_two_link(None, seeds=4, steps=100))
+    c1 = stability.step_check(sc1.network, sc1.cfg, sc1.x0)
+    c0 = stability.step_check(sc0.network, sc0.cfg, sc0.x0)
+    assert c1["checked"] and c0["checked"]
+    for k in ("stable", "dt_stable", "fastest_mode"):
+        assert c1[k] == c0[k], (k, c1[k], c0[k])
+    assert stability.unsaturated(sc1.network).groups[0].actuators is None
+    assert sc1.network.groups[0].actuators is not None  # the network itself keeps its limits
 
 
 def test_saturation_counts_match_a_recount_from_the_logged_states():

@@ -71,8 +71,24 @@ class CartDoublePendulum(JointMajorRobot):
         return c1, s1, c2, s2, c1 * c2 - s1 * s2, s1 * c2 + c1 * s2
 
     def mass_entries(self, q: jax.Array) -> list[list[jax.Array]]:
-        b1, b2, b3, j22, j33 = self._consts()
-        c1, _, c2, _, c12, _ = self._trig(q)
+        return self._mass(self._consts(), self._trig(q))
+
+    def coriolis_entries(self, q: jax.Array, qd: jax.Array, v: jax.Array) -> list[jax.Array]:
+        return self._coriolis(self._consts(), self._trig(q), qd, v)
+
+    def gravity_entries(self, q: jax.Array) -> list[jax.Array]:
+        return self._gravity(self._consts(), self._trig(q))
+
+    def mass_bias_entries(self, q: jax.Array, qd: jax.Array, v: jax.Array) -> tuple[list[list[jax.Array]], list[jax.Array], list[jax.Array]]:
+        """(M(q), C(q, q̇) v + g(q), C(q, q̇) q̇ + g(q)) from one evaluation of the trigonometry: what the law
+        through saturating motors needs (control.laws._saturated_sync), without tracing θ's sincos four times."""
+        k, trig = self._consts(), self._trig(q)
+        g, cv, cq = self._gravity(k, trig), self._coriolis(k, trig, qd, v), self._coriolis(k, trig, qd, qd)
+        return self._mass(k, trig), [a + b for a, b in zip(cv, g)], [a + b for a, b in zip(cq, g)]
+
+    def _mass(self, k: tuple, trig: tuple) -> list[list[jax.Array]]:
+        b1, b2, b3, j22, j33 = k
+        c1, _, c2, _, c12, _ = trig
         m11 = jnp.broadcast_to(self.m0 + self.m1 + self.m2, c1.shape)
         m12 = b1 * c1 + b2 * c12
         m13 = b2 * c12
@@ -80,9 +96,10 @@ class CartDoublePendulum(JointMajorRobot):
         m23 = j33 + b3 * c2
         return [[m11, m12, m13], [m12, m22, m23], [m13, m23, jnp.broadcast_to(j33, c1.shape)]]
 
-    def coriolis_entries(self, q: jax.Array, qd: jax.Array, v: jax.Array) -> list[jax.Array]:
-        b1, b2, b3, _, _ = self._consts()
-        _, s1, _, s2, _, s12 = self._trig(q)
+    @staticmethod
+    def _coriolis(k: tuple, trig: tuple, qd: jax.Array, v: jax.Array) -> list[jax.Array]:
+        b1, b2, b3, _, _ = k
+        _, s1, _, s2, _, s12 = trig
         A = b1 * s1
         B = b2 * s12
         Cc = b3 * s2
@@ -94,9 +111,9 @@ class CartDoublePendulum(JointMajorRobot):
             Cc * qd[1] * v[1],
         ]
 
-    def gravity_entries(self, q: jax.Array) -> list[jax.Array]:
-        b1, b2, _, _, _ = self._consts()
-        _, s1, _, _, _, s12 = self._trig(q)
+    def _gravity(self, k: tuple, trig: tuple) -> list[jax.Array]:
+        b1, b2, _, _, _ = k
+        _, s1, _, _, _, s12 = trig
         s12 = b2 * s12
         return [jnp.zeros_like(s12), -self.grav * (b1 * s1 + s12), -self.grav * s12]
 

@@ -61,19 +61,33 @@ class TwoLinkArm(JointMajorRobot):
         return jnp.stack(jnp.broadcast_arrays(a1, a2, a3, a4))
 
     def mass_entries(self, q: jax.Array) -> list[list[jax.Array]]:
-        a1, a2, a3, a4 = self.parameters()
-        c2, s2 = sincos_stored_in_derivatives(q[1])  # stored in derivatives only (_math)
-        m12 = a2 + a3 * c2 + a4 * s2
-        return [[a1 + 2 * a3 * c2 + 2 * a4 * s2, m12], [m12, jnp.broadcast_to(a2, m12.shape)]]
+        return self._mass(self.parameters(), sincos_stored_in_derivatives(q[1]))  # stored in derivatives only (_math)
 
     def coriolis_entries(self, q: jax.Array, qd: jax.Array, v: jax.Array) -> list[jax.Array]:
-        _, _, a3, a4 = self.parameters()
-        c2, s2 = sincos_stored_in_derivatives(q[1])  # stored in derivatives only (_math)
-        h = a3 * s2 - a4 * c2
-        return [-h * (qd[1] * v[0] + (qd[0] + qd[1]) * v[1]), h * qd[0] * v[0]]
+        return self._coriolis(self.parameters(), sincos_stored_in_derivatives(q[1]), qd, v)
 
     def gravity_entries(self, q: jax.Array) -> list[jax.Array]:
         return [jnp.zeros_like(q[0]), jnp.zeros_like(q[1])]
+
+    def mass_bias_entries(self, q: jax.Array, qd: jax.Array, v: jax.Array) -> tuple[list[list[jax.Array]], list[jax.Array], list[jax.Array]]:
+        """(M(q), C(q, q̇) v + g(q), C(q, q̇) q̇ + g(q)) from one cos/sin of q2 (g = 0: the arm moves in a
+        horizontal plane): what the law through saturating motors needs (control.laws._saturated_sync)."""
+        a, trig = self.parameters(), sincos_stored_in_derivatives(q[1])
+        return self._mass(a, trig), self._coriolis(a, trig, qd, v), self._coriolis(a, trig, qd, qd)
+
+    @staticmethod
+    def _mass(a: jax.Array, trig: tuple) -> list[list[jax.Array]]:
+        a1, a2, a3, a4 = a
+        c2, s2 = trig
+        m12 = a2 + a3 * c2 + a4 * s2
+        return [[a1 + 2 * a3 * c2 + 2 * a4 * s2, m12], [m12, jnp.broadcast_to(a2, m12.shape)]]
+
+    @staticmethod
+    def _coriolis(a: jax.Array, trig: tuple, qd: jax.Array, v: jax.Array) -> list[jax.Array]:
+        _, _, a3, a4 = a
+        c2, s2 = trig
+        h = a3 * s2 - a4 * c2
+        return [-h * (qd[1] * v[0] + (qd[0] + qd[1]) * v[1]), h * qd[0] * v[0]]
 
     def regressor_entries(self, q: jax.Array, qd: jax.Array, v: jax.Array, a: jax.Array) -> list[list[jax.Array]]:
         """Y with M(q) a + C(q, q̇) v = Y (a1, a2, a3, a4)ᵀ (Slotine & Li, eq. 9.23 form), as [[Y_ik]]."""

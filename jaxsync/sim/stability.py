@@ -17,7 +17,10 @@ is the dynamics, not the integrator).  ``dt_stable`` is the largest such h at ev
 found by bisection (the step's stability interval along each ray hμ is taken to be [0, h*],
 true of RK4's region and of the semi-implicit Euler's on damped modes).  The check is local: it
 speaks for the states sampled, not for every state a run visits; the run's own divergence test
-(analysis.envelope_violations, the bound on |q|) covers the rest.  Networks of more than
+(analysis.envelope_violations, the bound on |q|) covers the rest.  Torque limits: the closed loop is
+linearized with the motors unsaturated (``unsaturated``): the saturation's largest slope (1: clip inside
+its range, tanh at τ = 0), the loop's full feedback gain and so its stiffest; a saturated joint only
+lowers that gain.  Networks of more than
 ``MAX_STATE`` states are not checked (an eigenproblem of that size per sample; said in the result).
 """
 from __future__ import annotations
@@ -51,6 +54,14 @@ def _unflat(y, like):
         out.append(y[k:k + x.size].reshape(x.shape))
         k += x.size
     return tuple(out)
+
+
+def unsaturated(network: Network) -> Network:
+    """The network with every group's torque limits removed (Group.actuators None): the law's own τ applied,
+    as the motors apply it wherever it lies inside their range (the saturation's slope 1)."""
+    if all(getattr(g, "actuators", None) is None for g in network.groups):
+        return network
+    return dataclasses.replace(network, groups=tuple(dataclasses.replace(g, actuators=None) for g in network.groups))
 
 
 def _jacobians(network: Network, ts: jax.Array, q: tuple, qd: tuple) -> jax.Array:
@@ -219,6 +230,7 @@ def step_check(network: Network, cfg: SimConfig, x0: State) -> dict[str, Any]:
     n_state = 2 * sum(g.p * g.dof for g in network.groups)
     if n_state > MAX_STATE:
         return {"checked": False, "note": f"not checked: {n_state} states exceed the check's {MAX_STATE}"}
+    network = unsaturated(network)  # torque limits: the loop at its full gain (module docstring)
     ts, q, qd = samples(network, cfg, x0)
     if _slow_to_compile(network):
         M = _program_cache.program(_masses, (network, q))(network, q)
@@ -255,6 +267,7 @@ def _points_jacobians(treedef, mask, n_ref, const, var, seed_q, seed_qd, ts_ref)
     def one(var_leaves, sq, sqd):
         it_c, it_v = iter(const), iter(var_leaves)
         network, _ = jax.tree_util.tree_unflatten(treedef, [next(it_v) if m else next(it_c) for m in mask])
+        network = unsaturated(network)  # torque limits: the loop at its full gain (module docstring)
         k = sq[0].shape[0]
         ts = jnp.concatenate([jnp.zeros((k,), ts_ref.dtype), ts_ref]) if n_ref else jnp.zeros((k,), ts_ref.dtype)
         q, qd = list(sq), list(sqd)
