@@ -11,7 +11,8 @@ command traces and compiles as a first run does), interleaved over ``--repeats``
   ``robot.file = "panda.xml"`` (the same arm without limits: the two files differ only in the
   <actuator> block);
 * ``four-robot``: the paper's four cart-double-pendulums (float64 RK4, 64 seeds, 10 s) with
-  ``robot.torque_limit = [20, 5, 5]`` against the shipped scenario.
+  ``robot.torque_limit = [20, 5, 5]`` against the shipped scenario; ``four-robot-2048``: the same at
+  2048 seeds and 10 s (a Monte-Carlo batch, where the step's arithmetic outweighs its per-kernel overhead).
 
 Reported per workload: medians of the whole command's wall time, of its CPU time (every thread;
 what a loaded machine changes least), and of summary.json's compile and rollout, with and
@@ -38,6 +39,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 WORKLOADS = {  # name: (scenario, --set of both, --set of the limited command only, --set of the unlimited only)
     "panda": ("panda-torque-limits", [], [], ["robot.file=panda.xml"]),
     "four-robot": ("four-robot", ["sim.seeds=64"], ["robot.torque_limit=[20.0, 5.0, 5.0]"], []),
+    "four-robot-2048": ("four-robot", ["sim.seeds=2048", "sim.duration=10.0"], ["robot.torque_limit=[20.0, 5.0, 5.0]"], []),
 }
 FIELDS = ("wall", "cpu", "compile", "rollout")
 

@@ -437,6 +437,22 @@ def test_command_turns_off_fusion_emitters_only_for_mjcf_scenarios(monkeypatch):
     assert os.environ["XLA_FLAGS"] == ""
 
 
+def test_command_environment_picks_the_gpu_dispatch(monkeypatch):
+    """JAXSYNC_FUSED=0 turns the fused kernel off; JAXSYNC_FUSED_RK4=0 leaves RK4 (only) to the engine."""
+    from jaxsync.cli.setup import setup_jax as _setup_jax
+    from jaxsync.sim import fused
+
+    monkeypatch.setenv("JAXSYNC_CACHE_DIR", "off")
+    monkeypatch.setattr(fused, "ENABLED", True)
+    monkeypatch.setattr(fused, "DISPATCH_INTEGRATORS", ("semi-implicit-euler", "rk4"))
+    monkeypatch.setenv("JAXSYNC_FUSED_RK4", "0")
+    _setup_jax(S.load("four-robot"))
+    assert fused.DISPATCH_INTEGRATORS == ("semi-implicit-euler",) and fused.ENABLED
+    monkeypatch.setenv("JAXSYNC_FUSED", "0")
+    _setup_jax(S.load("four-robot"))
+    assert not fused.ENABLED
+
+
 def test_an_xla_flag_the_running_xla_does_not_define_is_never_set(monkeypatch):
     """XLA aborts on an unknown XLA_FLAGS entry (jax 0.11 dropped --xla_cpu_use_fusion_emitters):
     setup.xla_knows finds the options this jaxlib defines, and add_cpu_flag adds no other."""

@@ -155,13 +155,14 @@ def test_on_a_gpu_rollouts_take_the_fused_kernel_where_it_applies_and_say_why_no
         assert fused.rollout_any(disturbed.network, disturbed.cfg, disturbed.x0, disturbed.dist) == "engine"
     lines = capsys.readouterr().err.strip().splitlines()
     assert lines == ["jaxsync: note: the fused GPU kernel does not apply (disturbances); the engine's step-by-step program runs"]
-    # RK4: the kernel applies, but its first compile outlasts what it saves a command, so the dispatch leaves it
-    # to JAXSYNC_FUSED_RK4=1 (DISPATCH_INTEGRATORS), and says so once
-    assert fused.applies(rk4.network, rk4.cfg) is None and "JAXSYNC_FUSED_RK4=1" in fused.fallback(rk4.network, rk4.cfg)
+    # RK4: the kernel applies and the dispatch takes it (as one loop over the stages, DISPATCH_RK4); without it in
+    # DISPATCH_INTEGRATORS (JAXSYNC_FUSED_RK4=0) the engine runs, and the note says so once
+    assert fused.applies(rk4.network, rk4.cfg) is None and fused.fallback(rk4.network, rk4.cfg) is None
+    assert fused.rollout_any(rk4.network, rk4.cfg, rk4.x0) == "fused" and calls[-1][1]["rk4"] == "loop"
+    monkeypatch.setattr(fused, "DISPATCH_INTEGRATORS", ("semi-implicit-euler",))
+    assert "JAXSYNC_FUSED_RK4=0" in fused.fallback(rk4.network, rk4.cfg)
     assert fused.rollout_any(rk4.network, rk4.cfg, rk4.x0) == "engine"
-    assert "rk4: its kernel compiles for longer" in capsys.readouterr().err
-    monkeypatch.setattr(fused, "DISPATCH_INTEGRATORS", ("semi-implicit-euler", "rk4"))
-    assert fused.rollout_any(rk4.network, rk4.cfg, rk4.x0) == "fused"
+    assert "rk4: left to the engine" in capsys.readouterr().err
     monkeypatch.setattr(fused, "ENABLED", False)  # JAXSYNC_FUSED=0
     assert fused.rollout_any(plain.network, plain.cfg, plain.x0) == "engine"
 

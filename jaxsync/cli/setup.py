@@ -167,8 +167,8 @@ def setup_jax(spec, platform=None):
         jax.config.update("jax_enable_x64", True)
     if os.environ.get("JAXSYNC_FUSED", "").strip().lower() in ("0", "off", "no", "false"):
         fused.ENABLED = False  # the engine's program on a GPU too (benchmarks, a kernel in doubt)
-    if os.environ.get("JAXSYNC_FUSED_RK4", "").strip().lower() in ("1", "on", "yes", "true"):
-        fused.DISPATCH_INTEGRATORS = tuple(dict.fromkeys(fused.DISPATCH_INTEGRATORS + ("rk4",)))  # its long first compile accepted
+    if os.environ.get("JAXSYNC_FUSED_RK4", "").strip().lower() in ("0", "off", "no", "false"):
+        fused.DISPATCH_INTEGRATORS = tuple(x for x in fused.DISPATCH_INTEGRATORS if x != "rk4")  # RK4 through the engine
     # Two caches under one root: XLA's executables (xla/) and jaxsync's traced programs
     # (programs/, jax.export), so a second process neither traces nor compiles.
     cache = os.environ.get("JAXSYNC_CACHE_DIR", str(pathlib.Path.home() / ".cache" / "jaxsync"))

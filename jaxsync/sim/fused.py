@@ -670,14 +670,14 @@ rollout_jit = jax.jit(rollout, static_argnames=("interpret", "block", "num_warps
 ENABLED = True  # measured on an H100 and an H200: benchmarks/GPU.md
 # The kernel's configuration where sim.rollout dispatches to it (benchmarks/GPU.md: the fastest
 # rows of fused_bench on the ring and on the four cart-double-pendulums).
-DISPATCH_BLOCK, DISPATCH_LEAD, DISPATCH_RK4 = BLOCK, "table", "unrolled"
-# Integrators ``sim.rollout`` dispatches to the kernel by default.  RK4 is left out: its kernel's first
-# compile took 18.8 s on the ring (H100) and over 95 s for four-robot in float64 (H200, `jaxsync run
-# four-robot`, stopped at 100 s), against the engine's 1.4 s and 3.3 s (benchmarks/GPU.md), so a
-# command would spend more compiling it than it saves; Euler's compiles in 2 s.  The command's
-# JAXSYNC_FUSED_RK4=1 adds it (the loop variant, DISPATCH_RK4 = "loop", compiles in 3.6 s; its speed is
-# not measured yet).  Part of the program cache's key.
-DISPATCH_INTEGRATORS: tuple[str, ...] = ("semi-implicit-euler",)
+DISPATCH_BLOCK, DISPATCH_LEAD, DISPATCH_RK4 = BLOCK, "table", "loop"
+# Integrators ``sim.rollout`` dispatches to the kernel.  RK4 as one loop over its stages (DISPATCH_RK4):
+# its first compile took 4.65 s on the ring (H200) and 5.9–7.1 s for four-robot in float32/float64 (H100),
+# against 18.8 s and over 95 s for the unrolled stages, and it runs as fast (the ring at 262144 seeds:
+# 25.5 ms against 25.7 ms, 5.5× the engine; four-robot 5.4–6.3× the engine), its logs the engine's to
+# 6.6 eps (benchmarks/GPU.md).  The command's JAXSYNC_FUSED_RK4=0 leaves RK4 to the engine.  Part of the
+# program cache's key.
+DISPATCH_INTEGRATORS: tuple[str, ...] = ("semi-implicit-euler", "rk4")
 
 _said: set[str] = set()  # the fallback reasons this process has stated (one line each)
 
@@ -701,8 +701,8 @@ def dispatch_reason(network: Network, cfg: SimConfig, batched: Any = None, dist:
     """``applies``, and the dispatch's own choice of integrators (DISPATCH_INTEGRATORS): None where the kernel runs."""
     why = applies(network, cfg, batched, dist, weights)
     if why is None and cfg.integrator not in DISPATCH_INTEGRATORS:
-        return (f"{cfg.integrator}: its kernel compiles for longer than it saves a command (18.8 s on the ring, over 95 s "
-                "for four-robot in float64; benchmarks/GPU.md); JAXSYNC_FUSED_RK4=1 uses it")
+        return f"{cfg.integrator}: left to the engine (JAXSYNC_FUSED_RK4=0)" if cfg.integrator == "rk4" else \
+            f"{cfg.integrator}: the kernel does not take this integrator"
     return why
 
 
