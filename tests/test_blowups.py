@@ -238,3 +238,59 @@ def test_inertia_model_of_the_closed_loop_matches_its_jacobian(tmp_path):
     np.testing.assert_allclose(fast_b, fast_a, rtol=0.1)  # measured: 9 % at a seed's initial state, C's terms
     h = lambda X: stability.check_jacobians(X, float(arms.cfg.dt), arms.cfg.steps, arms.cfg.integrator)["dt_stable"]
     assert h(B) == pytest.approx(h(A), rel=0.1)
+
+
+def _bisected(A, dt, steps, integrator):
+    """The largest stable step of each sample as the module docstring defines it, one sample at a time."""
+    out = []
+    for a in A:
+        if not np.all(np.isfinite(a)):
+            out.append(np.nan)
+            continue
+        mu = np.linalg.eigvals(a)
+        n = len(a) // 2
+        K, D, I = a[n:, :n], a[n:, n:], np.eye(n)
+
+        def excess(h):
+            if integrator == "rk4":
+                z = h * mu
+                rho = np.max(np.abs(1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24))
+            else:
+                rho = np.max(np.abs(np.linalg.eigvals(np.block([[I + h * h * K, h * (I + h * D)], [h * K, I + h * D]]))))
+            return math.log(rho) - max(h * mu.real.max(), 0.0) - math.log(2.0) / steps
+
+        lo, hi = 0.0, 16 * dt
+        if excess(hi) <= 0:
+            out.append(np.inf)
+            continue
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if excess(mid) <= 0 else (lo, mid)
+        out.append(lo)
+    return np.asarray(out)
+
+
+@pytest.mark.parametrize("integrator", ["semi-implicit-euler", "rk4"])
+def test_a_grid_points_smallest_stable_step_is_the_full_bisections(integrator):
+    """per_sample(group=g) (points_check: only each point's smallest stable step; the other samples leave the
+    bisection once they cannot be it, and samples stable at 16 dt take none) against every sample bisected in
+    full: the same minima to the bit, the same stable flags and fastest modes, on spring-damper Jacobians of
+    spread stiffness (some stable beyond 16 dt, some far from their point's minimum) and a non-finite one."""
+    rng = np.random.default_rng(5)
+    P, g, N = 40, 8, 3
+    A = np.zeros((P * g, 2 * N, 2 * N))
+    A[:, :N, N:] = np.eye(N)
+    w2 = rng.uniform(1.0, 3e5, size=(P * g, N)) * rng.choice([1e-4, 1.0], size=(P * g, 1))
+    A[:, N:, :N] = -np.einsum("si,ij->sij", w2, np.eye(N)) + rng.normal(0.0, 1.0, (P * g, N, N))
+    A[:, N:, N:] = -np.einsum("si,ij->sij", 2 * 0.05 * np.sqrt(w2), np.eye(N))
+    A[3] = np.nan
+    dt = 2e-3
+    full = stability.per_sample(A, dt, 500, integrator)
+    part = stability.per_sample(A, dt, 500, integrator, group=g)
+    np.testing.assert_allclose(full["dt_stable"], _bisected(A, dt, 500, integrator), rtol=1e-9)
+    inf_or = lambda x: np.where(np.isnan(x), np.inf, x).reshape(P, g)
+    np.testing.assert_array_equal(inf_or(part["dt_stable"]).min(axis=1), inf_or(full["dt_stable"]).min(axis=1))
+    np.testing.assert_array_equal(part["stable"], full["stable"])
+    np.testing.assert_array_equal(part["fastest_mode"], full["fastest_mode"])
+    assert np.isinf(full["dt_stable"]).any() and np.isfinite(inf_or(full["dt_stable"]).min(axis=1)).sum() > P // 2
+    assert np.all(inf_or(part["dt_stable"]) <= inf_or(full["dt_stable"]))  # the others: lower bounds

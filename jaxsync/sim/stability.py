@@ -121,10 +121,22 @@ def _sie_growth(A: np.ndarray, h: np.ndarray) -> np.ndarray:
     return np.log(np.max(np.abs(np.linalg.eigvals(phi)), axis=1))
 
 
-def per_sample(A: np.ndarray, dt: float, steps: int, integrator: str) -> dict[str, np.ndarray]:
+_COARSE = 12  # bisection steps every sample takes before per_sample(group=…) keeps only a group's candidates for its minimum
+
+
+def per_sample(A: np.ndarray, dt: float, steps: int, integrator: str, group: int | None = None) -> dict[str, np.ndarray]:
     """Per sample of closed-loop Jacobians A (S, 2N, 2N): ``stable`` at dt, the largest stable step
     ``dt_stable`` (∞ beyond 16 dt), ``fastest_mode`` max |μ| (1/s), ``growth`` log ρ(Φ(dt)) − max(dt σ, 0);
-    NaN rows (a non-finite Jacobian) are stable with NaN figures.  NumPy float64."""
+    NaN rows (a non-finite Jacobian) are stable with NaN figures.  NumPy float64.
+
+    ``group`` (an int g dividing S): only each run of g consecutive samples' smallest ``dt_stable`` is
+    wanted (points_check: a grid point's samples).  Samples stable at 16 dt (reported ∞) and non-finite
+    ones (NaN) take no bisection.  After _COARSE steps of the bisection every sample's
+    largest stable step lies in its bracket [lo, hi]; a sample whose lo exceeds the smallest hi of its
+    group cannot be the group's minimum, and only the others continue (semi-implicit Euler's check is an
+    eigenproblem per sample and step).  The minimum is the same bisection's, to the bit; the other
+    samples' ``dt_stable`` is then a lower bound (their lo), not their own largest step.
+    """
     A = np.asarray(A, np.float64)
     S = len(A)
     finite = np.all(np.isfinite(A), axis=(1, 2))
@@ -133,17 +145,21 @@ def per_sample(A: np.ndarray, dt: float, steps: int, integrator: str) -> dict[st
     sigma = np.max(mu.real, axis=1)
     slack = math.log(2.0) / max(steps, 1)
 
-    def excess(h):
-        g = _rk4_growth(mu, h) if integrator == "rk4" else _sie_growth(A, h)
-        return g - np.maximum(h * sigma, 0.0) - slack
+    def excess(h, rows=slice(None)):
+        g = _rk4_growth(mu[rows], h) if integrator == "rk4" else _sie_growth(A[rows], h)
+        return g - np.maximum(h * sigma[rows], 0.0) - slack
 
     at_dt = excess(np.full(S, dt))
     lo, hi = np.zeros(S), np.full(S, 16.0 * dt)  # bisection for the largest stable h per sample, on (0, 16 dt]
     stable_hi = excess(hi) <= 0
-    for _ in range(_BISECT):
-        mid = 0.5 * (lo + hi)
-        ok = excess(mid) <= 0
-        lo, hi = np.where(ok, mid, lo), np.where(ok, hi, mid)
+    rows = np.flatnonzero(finite & ~stable_hi)  # a sample stable at 16 dt reports ∞, an unchecked one NaN: no bisection
+    for k in range(_BISECT):
+        if group is not None and k == _COARSE:
+            h_top = np.where(finite & ~stable_hi, hi, np.inf).reshape(-1, group).min(axis=1)
+            rows = rows[lo[rows] <= np.repeat(h_top, group)[rows]]
+        mid = 0.5 * (lo[rows] + hi[rows])
+        ok = excess(mid, rows) <= 0
+        lo[rows], hi[rows] = np.where(ok, mid, lo[rows]), np.where(ok, hi[rows], mid)
     nan = np.full(S, np.nan)
     return {"stable": (at_dt <= 0) | ~finite, "dt_stable": np.where(finite, np.where(stable_hi, np.inf, lo), nan),
             "fastest_mode": np.where(finite, np.max(np.abs(mu), axis=1), nan), "growth": np.where(finite, at_dt + slack, nan)}
@@ -298,13 +314,16 @@ def points_check(treedef, mask, const, var, network: Network, cfg: SimConfig, se
     n_state_ref = int(np.asarray(network.reference.position(jnp.zeros((), dtype))).shape[0])
     n_ref = all(g.dof == n_state_ref for g in network.groups) and REFERENCE_SAMPLES > 0
     ts_ref = jnp.asarray(np.linspace(0.0, float(cfg.dt) * cfg.steps, REFERENCE_SAMPLES), dtype)
+    progs = {}  # one program per block size (every full block, then the last): traced and compiled once, not per block
     for a in range(0, P, block):
         b = min(P, a + block)
         args = (tuple(const), tuple(v[a:b] for v in var), tuple(x[a:b] for x in seed_q), tuple(x[a:b] for x in seed_qd), ts_ref)
-        A = _program_cache.program(_points_jacobians, args, static=(treedef, tuple(mask), n_ref))(*args)
+        if b - a not in progs:
+            progs[b - a] = _program_cache.program(_points_jacobians, args, static=(treedef, tuple(mask), n_ref))
+        A = progs[b - a](*args)
         A = np.asarray(A, np.float64)
         S = A.shape[1]
-        r = per_sample(A.reshape((-1,) + A.shape[2:]), float(cfg.dt), cfg.steps, cfg.integrator)
+        r = per_sample(A.reshape((-1,) + A.shape[2:]), float(cfg.dt), cfg.steps, cfg.integrator, group=S)
         out["stable"][a:b] = r["stable"].reshape(-1, S).all(axis=1)
         out["dt_stable"][a:b] = np.nanmin(np.where(np.isnan(r["dt_stable"]), np.inf, r["dt_stable"]).reshape(-1, S), axis=1)
         out["fastest_mode"][a:b] = np.nanmax(r["fastest_mode"].reshape(-1, S), axis=1)
