@@ -9,6 +9,7 @@
 #   read.*             benchmarks/read_probe: the host's read of device arrays, each way JAX offers
 #   fused-four.*       benchmarks/fused_bench: the four cart-double-pendulums, RK4 float32/float64, the loop kernel
 # V: A's verify/, then B's sweep-command.* (the second call of the session, after A's run_cost failed)
+# C: the sweep command (chunk 262144), run_cost RK4 (fused, kept; the loop kernel alone), four-arm-mjx tree/MJX
 # B:
 #   sweep-command.*    item 6: a 32x32 grid x 256 seeds sweep of the ring against one run of 262144 seeds
 #   mjx-{tree,mjx}.*   item 5: four-arm-mjx at 16384 seeds, 2 s, tree and MJX backends (summary.json)
@@ -24,6 +25,23 @@ if [ $PART = A ] || [ $PART = V ]; then
     echo "== read"; timeout 60 python3 -m benchmarks.read_probe --mb 16,185 --out $OUT/read.json > $OUT/read.log 2>&1; echo "rc $?" >> $OUT/read.log; cat $OUT/read.log
   fi
   mkdir -p $OUT/verify; OUT=$OUT/verify EULER_S=${EULER_S:-120} RK4_S=${RK4_S:-70} bash benchmarks/gpu_verify36.sh
+fi
+if [ $PART = C ]; then  # C: the sweep command after the planning fix, the RK4 command (now the loop kernel), MJCF
+  echo "== sweep command"
+  timeout ${SWEEP_S:-150} python3 -m benchmarks.sweep_speed --rounds 1 --only command --command-seeds 256 \
+      --command-chunks 262144 --out $OUT/sweep-command.json > $OUT/sweep-command.log 2>&1
+  echo "rc $?" >> $OUT/sweep-command.log; grep -E '^\{"grid|rc ' $OUT/sweep-command.log
+  echo "== run_cost, RK4 ($(( $(date +%s) - T0 )) s in)"
+  timeout ${RK4_S:-90} python3 -m benchmarks.run_cost --seeds 262144 --steps 1000 --log-every 100 --integrator rk4 \
+      --commands fused,kept --kept 16 --fused 256x4:table:loop --repeats 2 --cache /tmp/jc16-rk4 --out $OUT/run-rk4.json > $OUT/run-rk4.log 2>&1
+  echo "rc $?" >> $OUT/run-rk4.log; tail -6 $OUT/run-rk4.log
+  for be in tree mjx; do
+    echo "== four-arm-mjx $be ($(( $(date +%s) - T0 )) s in)"
+    ( time timeout ${MJX_S:-110} python3 -m jaxsync.cli run four-arm-mjx --set sim.seeds=16384 --set sim.duration=2.0 \
+        --set robot.backend=$be --no-figures --out $OUT/mjx-$be ) > $OUT/mjx-$be.log 2>&1
+    echo "rc $?" >> $OUT/mjx-$be.log; tail -12 $OUT/mjx-$be.log
+    cp $OUT/mjx-$be/summary.json $OUT/mjx-$be.summary.json 2>/dev/null; rm -rf $OUT/mjx-$be
+  done
 fi
 if [ $PART = V ]; then  # V: verify, then the sweep command (B's first half)
   echo "== sweep command ($(( $(date +%s) - T0 )) s in)"
