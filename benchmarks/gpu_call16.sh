@@ -53,7 +53,7 @@ elif [ $PART = A ]; then
   timeout ${FOUR_S:-200} python3 -m benchmarks.fused_bench --workloads four-robot --configs 128x4:table:loop,256x4:table:loop \
       --repeats 3 --out $OUT/fused-four.json > $OUT/fused-four.log 2>&1
   echo "rc $?" >> $OUT/fused-four.log; tail -12 $OUT/fused-four.log
-else
+elif [ $PART = B ]; then
   echo "== sweep command"
   timeout ${SWEEP_S:-200} python3 -m benchmarks.sweep_speed --rounds 1 --only command --command-seeds 256 \
       --command-chunks 262144,16384 --out $OUT/sweep-command.json > $OUT/sweep-command.log 2>&1
