@@ -39,14 +39,19 @@ class Result:
 # takes milliseconds and the host's one read of the logs bounds the rollout (each segment's first log
 # point repeats the previous one's last, so 20 one-interval segments read the states twice).
 SEGMENTS_CPU, SEGMENTS_ACCELERATOR = 20, 4
+# Each segment logs its first point again (the previous one's last) and is one more launch: a segment
+# spans at least this many log intervals, so that costs at most 1/8 of the logs.  Measured (2-core CPU,
+# the ring at 65536 seeds, 500 steps logged every 100, states included, one warm process): five
+# one-interval segments 0.419 s against one program's 0.352 s.
+MIN_SEGMENT_CHUNKS = 8
 
 
 def _segments(n_chunks, target=None):
-    """Largest divisor of n_chunks not above target (default: SEGMENTS_* for the default backend):
-    segments of equal length share one compile."""
+    """Largest divisor of n_chunks not above target (default: SEGMENTS_* for the default backend) nor
+    n_chunks / MIN_SEGMENT_CHUNKS (at least 1): segments of equal length share one compile."""
     if target is None:
         target = SEGMENTS_CPU if jax.default_backend() == "cpu" else SEGMENTS_ACCELERATOR
-    for k in range(min(target, n_chunks), 0, -1):
+    for k in range(max(1, min(target, n_chunks // MIN_SEGMENT_CHUNKS)), 0, -1):
         if n_chunks % k == 0:
             return k
     return 1
