@@ -752,3 +752,18 @@ def test_spectral_design_on_random_digraphs_reaches_a_global_searchs_optimum(rec
     ratio, k1, k2, W = _design_digraph(A)
     assert ratio >= rec["optimum"] * (1 - 0.005), (rec["p"], rec["seed"], ratio, rec["optimum"])
     _check_feasible_and_ratio(A, ratio, k1, k2, W)
+
+
+def test_separation_of_a_network_without_tracking_gain_is_infinite_and_silent():
+    """history.json's ratio min D2 / max D1: ∞ where D1 vanishes (no-reference), NaN where both do, and no
+    RuntimeWarning on the user's console (tune printed NumPy's "divide by zero" for no-reference)."""
+    import warnings
+
+    from jaxsync.tune.spectral import separation
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert separation([0.0, 0.0], [2.0, 3.0]) == math.inf
+        assert math.isnan(separation([0.0], [0.0]))
+        assert separation([1.0, 4.0], [2.0, 3.0]) == 0.5
+        assert math.isnan(separation([1.0], []))

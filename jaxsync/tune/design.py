@@ -30,7 +30,7 @@ from jaxsync.tune.optimize import LR_DECAY, iterate_record, optimize, temperatur
 from jaxsync.tune.rollout import (CostWeights, forward_lanes_gap, gain_leaves, iterates_step_stable, resolve_dt, rollout_cost,
                                   rollout_value_and_grad, saturated_fraction,
                                   seed_costs, with_gains)
-from jaxsync.tune.spectral import spectral_objective
+from jaxsync.tune.spectral import separation, spectral_objective
 from jaxsync.tune.toml import to_toml, tuned_spec
 
 if TYPE_CHECKING:
@@ -104,7 +104,7 @@ def scenario_groups(network: Network) -> list[dict[str, Any]]:
             d1, d2 = split_spectrum_float64(Wk, k1, k2)
             D1, D2 = np.maximum(D1, d1), np.minimum(D2, d2)
         out.append(dict(k1=k1.tolist(), k2=k2.tolist(), lam=lam.tolist(), D1=[D1.tolist()], D2=[D2.tolist()],
-                        ratio=float(np.min(D2) / np.max(D1)) if D2.size else float("nan")))
+                        ratio=separation(D1, D2)))
     return out
 
 

@@ -19,7 +19,7 @@ import optax
 
 from jaxsync.errors import JaxsyncError
 from jaxsync.tune.box import gains_from_theta, project
-from jaxsync.tune.spectral import spectra
+from jaxsync.tune.spectral import separation, spectra
 
 if TYPE_CHECKING:
     from collections.abc import Callable, Sequence
@@ -82,7 +82,7 @@ def _record(arrays):
     out = []
     for k1, k2, lam, D1, D2, w in arrays:
         f = lambda x: np.asarray(x, np.float64).tolist()
-        rec = dict(k1=f(k1), k2=f(k2), lam=f(lam), D1=f(D1), D2=f(D2), ratio=float(np.min(np.asarray(D2)) / np.max(np.asarray(D1))))
+        rec = dict(k1=f(k1), k2=f(k2), lam=f(lam), D1=f(D1), D2=f(D2), ratio=separation(D1, D2))
         if w is not None:
             rec["weights"] = f(w)
         out.append(rec)

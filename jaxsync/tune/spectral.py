@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxsync.graphs import split_spectrum
 from jaxsync.tune.box import gains_from_theta
@@ -25,12 +26,24 @@ from jaxsync.tune.box import gains_from_theta
 if TYPE_CHECKING:
     from collections.abc import Sequence
 
+    from jax.typing import ArrayLike
+
     from jaxsync.tune.box import GainBox, Theta
 
 
 def spectra(W: jax.Array, k1: jax.Array, k2: jax.Array) -> tuple[jax.Array, jax.Array]:
     """D1 (S, n) and D2 (S, n, p − 1) of every graph of a schedule W (S, p, p) (graphs.split_spectrum)."""
     return jax.vmap(split_spectrum, in_axes=(0, None, None))(W, k1, k2)
+
+
+def separation(D1: ArrayLike, D2: ArrayLike) -> float:
+    """min D2 / max D1 as a float (history.json's ``ratio``): ∞ where every D1 is 0 and D2 > 0 (a network
+    without tracking gain, e.g. synchronization without a reference), NaN where both vanish; no warning."""
+    d1, d2 = np.asarray(D1, np.float64), np.asarray(D2, np.float64)
+    if d2.size == 0:
+        return float("nan")
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return float(np.min(d2) / np.max(d1))
 
 
 def softmin(x: jax.Array, tau: float | jax.Array) -> jax.Array:
