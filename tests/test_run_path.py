@@ -207,3 +207,18 @@ def test_reading_only_the_kept_seeds_states_changes_no_output(name, n, monkeypat
     for k in fa:
         x, y = np.asarray(fa[k]), np.asarray(fb[k])
         assert x.dtype == y.dtype and x.shape == y.shape and x.tobytes() == y.tobytes(), k
+
+
+def test_a_segment_spans_at_least_the_floor_of_log_intervals():
+    """experiment._segments: the largest divisor of the log intervals up to the target whose segments each
+    span at least MIN_SEGMENT_CHUNKS intervals (each segment re-logs its first point); one segment below."""
+    floor = experiment.MIN_SEGMENT_CHUNKS
+    assert floor >= 2
+    for n in range(1, 400):
+        for target in (4, 20):
+            k = experiment._segments(n, target)
+            assert n % k == 0 and k <= target
+            assert k == 1 or n // k >= floor, (n, target, k)
+            best = max(d for d in range(1, target + 1) if n % d == 0 and (d == 1 or n // d >= floor))
+            assert k == best, (n, target, k, best)
+    assert experiment._segments(5, 20) == 1 and experiment._segments(1200, 20) == 20 and experiment._segments(40, 20) == 5
