@@ -10,8 +10,8 @@ benchmarks/workloads.py's (T steps, one log point at the end, no state logs).
 
 Per workload: the engine (``engine.rollout`` jitted, with the fused dispatch switched off while it
 traces: ``engine.FUSED = False`` if that switch exists) and the fused kernel at every ``--configs``
-entry (``BLOCKxWARPS[:reload][:table]``: seeds per program instance × Triton warps, and the kernel's
-``params="reload"`` / ``lead="table"`` variants: see sim.fused.rollout), each compiled and run
+entry (``BLOCKxWARPS[:reload][:table][:loop][:fma]``: seeds per program instance × Triton warps, and the kernel's
+``params="reload"`` / ``lead="table"`` / ``rk4="loop"`` / ``fma=True`` variants: see sim.fused.rollout), each compiled and run
 once, then ``--repeats`` timed runs of each, interleaved (engine, config 1, config 2, …, engine, …)
 so a change of the machine's load hits all alike; the median is reported.  A config that fails to
 lower or compile (Triton) is recorded with its error and skipped.  Correctness: each config's
@@ -67,26 +67,29 @@ def _fused_fn(conf, interpret):
 
     from jaxsync.sim import fused
 
-    block, num_warps, params, lead, rk4 = conf
-    return jax.jit(lambda net, cfg, x0: fused.rollout(net, cfg, x0, interpret=interpret, block=block, num_warps=num_warps,
-                                                      params=params, lead=lead, rk4=rk4))
+    return jax.jit(lambda net, cfg, x0: fused.rollout(net, cfg, x0, interpret=interpret, **conf))
+
+
+FLAGS = ("reload", "table", "loop", "fma")
 
 
 def _parse(item):
-    """'BLOCKxWARPS[:reload][:table][:loop]' → (block, num_warps or None, params, lead, rk4)."""
+    """'BLOCKxWARPS[:reload][:table][:loop][:fma]' → fused.rollout's keywords (block, num_warps or None,
+    params, lead, rk4, fma)."""
     head, *flags = item.strip().lower().split(":")
     blk, nw = head.split("x")
-    bad = set(flags) - {"reload", "table", "loop"}
+    bad = set(flags) - set(FLAGS)
     if bad:
-        raise SystemExit(f"--configs: unknown flag(s) {sorted(bad)} in {item!r} (reload, table, loop)")
-    return (int(blk), int(nw) or None, "reload" if "reload" in flags else "registers", "table" if "table" in flags else "kernel",
-            "loop" if "loop" in flags else "unrolled")
+        raise SystemExit(f"--configs: unknown flag(s) {sorted(bad)} in {item!r} ({', '.join(FLAGS)})")
+    return dict(block=int(blk), num_warps=int(nw) or None, params="reload" if "reload" in flags else "registers",
+                lead="table" if "table" in flags else "kernel", rk4="loop" if "loop" in flags else "unrolled",
+                fma="fma" in flags)
 
 
 def _name(conf):
-    blk, nw, params, lead, rk4 = conf
-    return (f"{blk}x{nw or 'd'}" + (":reload" if params == "reload" else "") + (":table" if lead == "table" else "")
-            + (":loop" if rk4 == "loop" else ""))
+    return (f"{conf['block']}x{conf['num_warps'] or 'd'}" + (":reload" if conf["params"] == "reload" else "")
+            + (":table" if conf["lead"] == "table" else "") + (":loop" if conf["rk4"] == "loop" else "")
+            + (":fma" if conf.get("fma") else ""))
 
 
 def _diff(out, ref):
@@ -125,6 +128,7 @@ def run(B, T, configs, repeats, interpret, log=print, only=None):
     from jaxsync.sim import fused
 
     rows = []
+    key = lambda conf: None if conf is None else _name(conf)  # a config as a dict key
     for name, integrator, dtype, target in WORKLOADS:
         if only and f"{name}:{integrator}:{dtype}" not in only and name not in only:
             continue
@@ -149,26 +153,25 @@ def run(B, T, configs, repeats, interpret, log=print, only=None):
             except Exception as err:  # noqa: BLE001 - a config Triton refuses is recorded, not fatal
                 msg = f"{type(err).__name__}: {str(err).splitlines()[0][:300] if str(err) else ''}"
                 log(f"  {kind} {conf}: FAILED to lower/compile/run: {msg}")
-                row["fused"].append(dict(config=_name(conf), block=conf[0], num_warps=conf[1], params=conf[2], lead=conf[3],
-                                         rk4=conf[4], error=msg))
+                row["fused"].append(dict(config=_name(conf), **conf, error=msg))
                 continue
-            first[(kind, conf)] = (c, out)
+            first[(kind, key(conf))] = (c, out)
             live.append((kind, conf, fn))
-        runs = {(k, c): [] for k, c, _ in live}
+        runs = {(k, key(c)): [] for k, c, _ in live}
         for _ in range(repeats):
             for kind, conf, fn in live:
-                runs[(kind, conf)].append(_timed(fn, args)[0])
+                runs[(kind, key(conf))].append(_timed(fn, args)[0])
         ref = first.get(("engine", None), (None, None))[1]
         for kind, conf, _ in live:
-            s = statistics.median(runs[(kind, conf)])
-            rec = dict(first_call_s=first[(kind, conf)][0], run_s=s, run_s_all=runs[(kind, conf)], robot_steps_per_s=steps / s)
+            s = statistics.median(runs[(kind, key(conf))])
+            rec = dict(first_call_s=first[(kind, key(conf))][0], run_s=s, run_s_all=runs[(kind, key(conf))], robot_steps_per_s=steps / s)
             if kind == "engine":
                 row["engine"] = rec
                 log(f"  engine                  {steps / s:10.3g} robot-steps/s  ({s * 1e3:8.2f} ms; first call {rec['first_call_s']:.1f} s)")
                 continue
-            rec.update(config=_name(conf), block=conf[0], num_warps=conf[1], params=conf[2], lead=conf[3], rk4=conf[4])
+            rec.update(config=_name(conf), **conf)
             if ref is not None:
-                rec["check"] = _diff(first[(kind, conf)][1], ref)
+                rec["check"] = _diff(first[(kind, key(conf))][1], ref)
                 rec["speedup"] = row["engine"]["run_s"] / s if row["engine"] else None
             row["fused"].append(rec)
             chk = rec.get("check", {})
@@ -188,7 +191,7 @@ def main(argv=None):
     ap.add_argument("--B", type=int, default=None, help="seeds (default 262144 on a GPU, 64 on the CPU)")
     ap.add_argument("--T", type=int, default=None, help="steps (default 1000 on a GPU, 20 on the CPU)")
     ap.add_argument("--configs", default=None,
-                    help="fused kernel configs, comma-separated 'BLOCKxWARPS[:reload][:table][:loop]' (:loop: RK4 as one loop over its stages; WARPS 0: Triton's "
+                    help="fused kernel configs, comma-separated 'BLOCKxWARPS[:reload][:table][:loop][:fma]' (:loop: RK4 as one loop over its stages; :fma: products fused into multiply-adds; WARPS 0: Triton's "
                          "default; reload: params='reload'; table: lead='table'; default "
                          f"{DEFAULT_GPU_CONFIGS} on a GPU, 16x0,32x0:reload:table on the CPU)")
     ap.add_argument("--repeats", type=int, default=5)

@@ -52,9 +52,8 @@ def main(argv=None):
         for item in a.configs.split(","):
             if ":loop" in item and integ != "rk4":
                 continue
-            block, warps, params, lead, rk4 = _parse(item)  # fused_bench's syntax, ":loop" included
-            f = jax.jit(lambda net, c, x0, b=block, w=warps, p=params, ld=lead, r=rk4: fused.rollout(
-                net, c, x0, interpret=not gpu, block=b, num_warps=w, params=p, lead=ld, rk4=r))
+            kw = _parse(item)  # fused_bench's syntax, ":loop" and ":fma" included
+            f = jax.jit(lambda net, c, x0, kw=kw: fused.rollout(net, c, x0, interpret=not gpu, **kw))
             t0 = time.perf_counter()
             traced = f.trace(sc.network, cfg, sc.x0)
             t1 = time.perf_counter()

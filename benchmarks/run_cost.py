@@ -131,9 +131,8 @@ def main(argv=None):
     fused.ENABLED = was
     kernels = {}
     for item in [x for x in a.fused.split(",") if x.strip()] if gpu else []:
-        block, warps, params, lead, rk4 = _parse(item)  # fused_bench's syntax, ":loop" included
-        f = jax.jit(lambda net, cfg, x0, b=block, w=warps, p=params, ld=lead, r=rk4: fused.rollout(
-            net, cfg, x0, block=b, num_warps=w, params=p, lead=ld, rk4=r))
+        kw = _parse(item)  # fused_bench's syntax, ":loop" and ":fma" included
+        f = jax.jit(lambda net, cfg, x0, kw=kw: fused.rollout(net, cfg, x0, **kw))
         t0 = time.perf_counter()
         f.lower(*args[:3]).compile()
         kernels[item] = {"f": f, "compile": time.perf_counter() - t0, "s": []}

@@ -160,3 +160,56 @@ def test_rk4_as_one_loop_over_its_stages_equals_the_engine(name, dtype, lead):
     contract a multiply-add differently: 1 ulp on 2 % of the float32 logs, measured here)."""
     sc, cfg = W.build(name, 20, T, dtype, "rk4", log_every=LOG_EVERY, log_states=True)
     _check(sc.network, cfg, sc.x0, 16, lead=lead, rk4="loop")
+
+
+def test_products_are_fused_into_multiply_adds_where_their_one_use_is_an_addition():
+    """``_eval_jaxpr``'s fma rewrite on a function written for it: a product used once by an addition or a
+    subtraction becomes one call of the fma function (here a marker, a·b + c + 1000, so each fusion shows
+    in the value), a product used twice or by anything else stays a product."""
+    marker = lambda a, b, c, shape: jnp.broadcast_to(a * b + c + 1000.0, shape)
+
+    def f(a, b, c, d):
+        ab = a * b
+        return (a * b + c,        # fused: ab + c
+                c - a * b,        # fused: (−a)·b + c
+                a * b - c,        # fused: a·b + (−c)
+                ab * ab + ab,     # ab used three times: no fusion of ab; ab·ab used once by the addition: fused
+                jnp.sin(a * b),   # the product's use is not an addition
+                a * b + c * d)    # both products feed one addition: one fused, the other computed
+
+    args = [jnp.asarray(x, jnp.float32) for x in (1.5, 2.0, 0.25, 4.0)]
+    closed = jax.make_jaxpr(f)(*args)
+    got = [float(x) for x in fused._eval_jaxpr(closed, args, False, marker)]
+    a, b, c, d = 1.5, 2.0, 0.25, 4.0
+    ab = a * b
+    want = [ab + c + 1000, -a * b + c + 1000, ab - c + 1000, ab * ab + ab + 1000, np.sin(ab), ab + c * d + 1000]
+    np.testing.assert_allclose(got, want, rtol=1e-6)
+    assert [float(x) for x in fused._eval_jaxpr(closed, args, False)] == pytest.approx([float(x) for x in f(*args)])
+
+
+@pytest.mark.parametrize("name,integrator,dtype,rk4", [
+    ("two-link-ring", "semi-implicit-euler", "float32", "unrolled"),
+    ("four-robot", "rk4", "float64", "loop"),
+    ("four-robot", "rk4", "float32", "unrolled"),
+])
+def test_the_kernel_with_fused_multiply_adds_equals_the_engine(monkeypatch, name, integrator, dtype, rk4):
+    """``fma=True``: the kernel's step with its products fused into multiply-adds (interpret mode: float32's
+    single rounding by way of float64) equals the engine to rounding, and the rewrite did fuse (the fma
+    function was called while the kernel traced)."""
+    calls = []
+    make = fused._fma_fn
+
+    def counting(dtype_, interpret):
+        fn = make(dtype_, interpret)
+        return lambda *a: calls.append(1) or fn(*a)
+
+    monkeypatch.setattr(fused, "_fma_fn", counting)
+    sc, cfg = W.build(name, 20, T, dtype, integrator, log_every=LOG_EVERY, log_states=False)
+    ref = sim.rollout(sc.network, cfg, sc.x0)
+    out = fused.rollout(sc.network, cfg, sc.x0, interpret=True, block=16, lead="table", rk4=rk4, fma=True)
+    assert calls, "no product was fused"
+    np.testing.assert_array_equal(np.asarray(out.diverged_at), np.asarray(ref.diverged_at))
+    _close(out.sync_error, ref.sync_error, "sync_error")
+    _close(out.tracking_error, ref.tracking_error, "tracking_error")
+    _close(out.final.q[0], ref.final.q[0], "final.q[0]")
+    _close(out.final.qd[0], ref.final.qd[0], "final.qd[0]")

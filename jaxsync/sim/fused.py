@@ -230,11 +230,50 @@ def _is_stored(eqn, producer):
     return mul is not None and mul.primitive is jax.lax.mul_p and any(_literal(v, 0.0) for v in mul.invars)
 
 
-def _eval_jaxpr(closed, args, strip_stored):
-    """jax.core.eval_jaxpr with the division of _math.stored dropped (``strip_stored``)."""
+_ADDS = ("add", "sub", "add_any")  # the consumers a product is fused into (``_eval_jaxpr``'s ``fma``)
+
+
+def _fusible(jaxpr):
+    """The outputs of ``jaxpr``'s floating-point products used once, by an addition or subtraction of the
+    same dtype (and not an output of the jaxpr): what ``_eval_jaxpr`` fuses into a multiply-add."""
+    uses, consumer = {}, {}
+    for eqn in jaxpr.eqns:
+        for v in eqn.invars:
+            if not isinstance(v, _core.Literal):
+                uses[v] = uses.get(v, 0) + 1
+                consumer[v] = eqn
+    outs = {v for v in jaxpr.outvars if not isinstance(v, _core.Literal)}
+    fusible = set()
+    for eqn in jaxpr.eqns:
+        if eqn.primitive is not jax.lax.mul_p:
+            continue
+        v = eqn.outvars[0]
+        dtype = jnp.dtype(v.aval.dtype)
+        if not jnp.issubdtype(dtype, jnp.floating) or uses.get(v) != 1 or v in outs:
+            continue
+        c = consumer[v]
+        if c.primitive.name in _ADDS and jnp.dtype(c.outvars[0].aval.dtype) == dtype:
+            fusible.add(v)
+    return fusible
+
+
+def _eval_jaxpr(closed, args, strip_stored, fma=None):
+    """jax.core.eval_jaxpr with the division of _math.stored dropped (``strip_stored``) and, with ``fma``
+    (a function (a, b, c, shape) → a·b + c rounded once), every floating-point product whose one use is an
+    addition or subtraction fused into it: a·b + c, a·b − c = fma(a, b, −c), c − a·b = fma(−a, b, c)
+    (negation is exact).  Calls of jitted functions (pjit) are evaluated the same way, inline."""
     jaxpr = closed.jaxpr
-    env, producer = {}, {}
-    read = lambda v: v.val if isinstance(v, _core.Literal) else env[v]
+    env, producer, held = {}, {}, {}
+    fusible = _fusible(jaxpr) if fma is not None else ()
+
+    def read(v):
+        if isinstance(v, _core.Literal):
+            return v.val
+        if v in held:  # a held product read other than by its fused addition (both operands of one): computed now
+            a, b = held.pop(v)
+            env[v] = jax.lax.mul(a, b)
+        return env[v]
+
     for v, x in zip(jaxpr.constvars, closed.consts):
         env[v] = x
     for v, x in zip(jaxpr.invars, args):
@@ -243,12 +282,89 @@ def _eval_jaxpr(closed, args, strip_stored):
         if strip_stored and _is_stored(eqn, producer):
             env[eqn.outvars[0]] = read(eqn.invars[0])
             continue
+        if fma is not None:
+            if eqn.outvars[0] in fusible:  # a product: held until its addition
+                held[eqn.outvars[0]] = (read(eqn.invars[0]), read(eqn.invars[1]))
+                producer[eqn.outvars[0]] = eqn
+                continue
+            if eqn.primitive.name in _ADDS:
+                x, y = eqn.invars
+                shape, sub = eqn.outvars[0].aval.shape, eqn.primitive.name == "sub"
+                if not isinstance(x, _core.Literal) and x in held:
+                    a, b = held.pop(x)
+                    c = read(y)
+                    env[eqn.outvars[0]] = fma(a, b, -c if sub else c, shape)
+                    producer[eqn.outvars[0]] = eqn
+                    continue
+                if not isinstance(y, _core.Literal) and y in held:
+                    a, b = held.pop(y)
+                    env[eqn.outvars[0]] = fma(-a if sub else a, b, read(x), shape)
+                    producer[eqn.outvars[0]] = eqn
+                    continue
+            if eqn.primitive.name in ("pjit", "jit"):
+                out = _eval_jaxpr(eqn.params["jaxpr"], list(map(read, eqn.invars)), strip_stored, fma)
+                for v, o in zip(eqn.outvars, out):
+                    env[v] = o
+                    producer[v] = eqn
+                continue
         with eqn.ctx.manager:
             out = eqn.primitive.bind(*map(read, eqn.invars), **eqn.primitive.get_bind_params(eqn.params))
         for v, o in zip(eqn.outvars, out if eqn.primitive.multiple_results else [out]):
             env[v] = o
             producer[v] = eqn
     return [read(v) for v in jaxpr.outvars]
+
+
+def _fma_fn(dtype, interpret):
+    """The kernel's fused multiply-add (a, b, c, shape) → a·b + c rounded once, in ``dtype``.
+
+    On the GPU one PTX ``fma.rn`` per element (Pallas's inline assembly: Triton, as XLA's pipeline
+    runs it, contracts no multiply-add itself — Nsight Compute counted 65536 fused against 3.8e9
+    unfused FP32 instructions in one launch, benchmarks/GPU.md).  In interpret mode (the CPU, tests) the
+    same rounding for float32 by way of float64 (a float32 product is exact in float64; the sum is
+    rounded twice, which differs from one rounding only on ties of the float64 sum), and a·b + c for
+    float64."""
+    dtype = jnp.dtype(dtype)
+
+    def cast(x, shape):
+        return jnp.broadcast_to(jnp.asarray(x, dtype), shape)
+
+    if interpret:
+        def fma(a, b, c, shape):
+            a, b, c = (cast(x, shape) for x in (a, b, c))
+            if dtype == jnp.dtype(jnp.float32):
+                w = jnp.float64 if jax.config.jax_enable_x64 else None
+                if w is not None:
+                    return (a.astype(w) * b.astype(w) + c.astype(w)).astype(dtype)
+            return a * b + c
+        return fma
+    from jax.experimental.pallas import triton as plt  # where a GPU kernel is built (see _rollout)
+
+    ty, reg = ("f32", "f") if dtype == jnp.dtype(jnp.float32) else ("f64", "d")
+
+    def fma(a, b, c, shape):
+        [r] = plt.elementwise_inline_asm(f"fma.rn.{ty} $0, $1, $2, $3;", args=[cast(x, shape) for x in (a, b, c)],
+                                         constraints=f"={reg},{reg},{reg},{reg}", pack=1,
+                                         result_shape_dtypes=[jax.ShapeDtypeStruct(shape, dtype)])
+        return r
+    return fma
+
+
+def _fused_call(fma, fn, *args):
+    """fn(*args) (a pytree of arrays in and out), its products fused into multiply-adds by ``_eval_jaxpr``
+    where ``fma`` is given (traced once to a jaxpr of its own, then evaluated into the caller's trace)."""
+    if fma is None:
+        return fn(*args)
+    leaves, tree = jax.tree_util.tree_flatten(args)
+    box = {}
+
+    def flat(*xs):
+        out = fn(*jax.tree_util.tree_unflatten(tree, list(xs)))
+        res, box["tree"] = jax.tree_util.tree_flatten(out)
+        return res
+
+    closed = jax.make_jaxpr(flat)(*leaves)
+    return jax.tree_util.tree_unflatten(box["tree"], _eval_jaxpr(closed, leaves, False, fma))
 
 
 # ----------------------------------------------------------------------------- the kernel
@@ -305,6 +421,17 @@ def _reference3(fns, t):
         (q, qd), (_, qdd) = jax.jvp(vel, (t,), (jnp.ones_like(t),))
         out.append((q, qd, qdd))
     return [o[0] for o in out], [o[1] for o in out], [o[2] for o in out]
+
+
+class _Lookup:
+    """A scalar reader (``params``' function of an index) as an object read with ``[i]``, like the list of
+    scalars held in registers."""
+
+    def __init__(self, get):
+        self.get = get
+
+    def __getitem__(self, i):
+        return self.get(i)
 
 
 def _fori(n, body, init):
@@ -384,23 +511,23 @@ def _kernel(spec, ip_ref, fp_ref, tab_ref, d0_ref, x_ref, xf_ref, ss_ref, ts_ref
                     for si in range(len(stages))]
         return [_reference3(fns, t if c == 0 else t + (h2 if c == 1 else dt)) for c in stages]
 
-    def step(k, t, y, off):
-        lead = leads(k, t, off)
-        par = params(off)
-        if spec["integrator"] == "semi-implicit-euler":
-            dy = deriv(lead[0], y, par)
-            out = list(y)
-            for r in vel_rows:
-                out[r] = y[r] + dt * dy[r]
-            for g in groups:  # q from the new q̇
-                for j in range(g.n):
-                    for i in range(g.p):
-                        out[g.q(j, i)] = y[g.q(j, i)] + dt * out[g.qd(j, i)]
-            return tuple(out)
+    fma = None if reload else spec["fma"]  # products fused into multiply-adds (_eval_jaxpr); reload reads refs inside
+
+    def euler(lead, y, P, dt):
+        dy = deriv(lead[0], y, P.__getitem__)
+        out = list(y)
+        for r in vel_rows:
+            out[r] = y[r] + dt * dy[r]
+        for g in groups:  # q from the new q̇
+            for j in range(g.n):
+                for i in range(g.p):
+                    out[g.q(j, i)] = y[g.q(j, i)] + dt * out[g.qd(j, i)]
+        return tuple(out)
+
+    def rk4_unrolled(lead, y, P, dt, h2, dt6):
         # integrate.step's (k1 + 2 k2 + 2 k3 + k4)·(dt/6), summed left to right as it parses, as each
         # stage ends: only y, the sum and one stage are live at a time (registers), the same values.
-        if spec["rk4"] == "loop":
-            return rk4_loop(lead, y, par)
+        par = P.__getitem__
         k = deriv(lead[0], y, par)
         acc = k
         k = deriv(lead[1], [a + h2 * b for a, b in zip(y, k)], par)
@@ -410,7 +537,16 @@ def _kernel(spec, ip_ref, fp_ref, tab_ref, d0_ref, x_ref, xf_ref, ss_ref, ts_ref
         k = deriv(lead[2], [a + dt * b for a, b in zip(y, k)], par)
         return tuple(x + (a + b) * dt6 for x, a, b in zip(y, acc, k))
 
-    def rk4_loop(lead, y, par):
+    def step(k, t, y, off):
+        lead = leads(k, t, off)
+        P_ = _Lookup(params(off)) if fma is None else P  # fused: the registers' scalars, as arguments
+        if spec["integrator"] == "semi-implicit-euler":
+            return _fused_call(fma, euler, lead, tuple(y), P_, dt)
+        if spec["rk4"] == "loop":
+            return rk4_loop(lead, y, P_)
+        return _fused_call(fma, rk4_unrolled, lead, tuple(y), P_, dt, h2, dt6)
+
+    def rk4_loop(lead, y, P_):
         """The same RK4 step with its four stages as one loop over one copy of the derivative (a quarter
         of the code for Triton to compile): each stage's input, leader values and running sum are
         selected, not computed differently — y, then y + (dt/2)·k, y + (dt/2)·k, y + dt·k; the sum k1,
@@ -422,14 +558,18 @@ def _kernel(spec, ip_ref, fp_ref, tab_ref, d0_ref, x_ref, xf_ref, ss_ref, ts_ref
                 out = jax.tree_util.tree_map(lambda a, b, j=j: jnp.where(i == j, a, b), xs[j], out)
             return out
 
-        def stage(i, carry):
-            acc, k = carry
+        def stage_of(i, acc, k, lead, y, P, dt, h2):
             c = jnp.where(i == 3, dt, h2)
             inp = [jnp.where(i == 0, a, a + c * b) for a, b in zip(y, k)]
-            k = deriv(pick(i, [lead[0], lead[1], lead[1], lead[2]]), inp, par)
+            k = deriv(pick(i, [lead[0], lead[1], lead[1], lead[2]]), inp, P.__getitem__)
             w = jnp.where(i == 3, jnp.ones_like(dt), 2 * jnp.ones_like(dt))
             acc = [jnp.where(i == 0, b, a + w * b) for a, b in zip(acc, k)]
             return acc, k
+
+        def stage(i, carry):
+            acc, k = carry
+            acc, k = _fused_call(fma, stage_of, i, list(acc), list(k), lead, list(y), P_, dt, h2)
+            return list(acc), list(k)
 
         zeros = [jnp.zeros_like(v) for v in y]
         acc, _ = _fori(4, stage, (zeros, zeros))
@@ -502,7 +642,7 @@ def _block_of(B, block):
 
 def rollout(network: Network, cfg: SimConfig, x0: State, k0: int | jax.Array = 0, *, interpret: bool = False,
             block: int | None = None, num_warps: int | None = None, num_stages: int | None = None, params: str = "registers",
-            lead: str = "kernel", strip_stored: bool = True, rk4: str = "unrolled", checkpoint: bool = False, truncate: int = 0,
+            lead: str = "kernel", strip_stored: bool = True, rk4: str = "unrolled", fma: bool = False, checkpoint: bool = False, truncate: int = 0,
             remat_steps: bool = True) -> Trajectory:
     """``engine.rollout(network, cfg, x0, k0=k0)`` through the fused kernel (same Trajectory, to rounding).
 
@@ -519,7 +659,9 @@ def rollout(network: Network, cfg: SimConfig, x0: State, k0: int | jax.Array = 0
     same expressions at the same stage times, and read per step: no per-thread transcendentals);
     ``strip_stored``: see the module docstring; ``rk4``: "unrolled" (RK4's four stages written out)
     or "loop" (one loop over one copy of the stage: the same operations, a quarter of the kernel's
-    code to compile).  Traceable (call it inside jit).
+    code to compile); ``fma``: every floating-point product whose one use is an addition fused with
+    it into one multiply-add (``_eval_jaxpr``; PTX ``fma.rn`` on the GPU), in the step's own arithmetic
+    (``params="registers"`` only; ignored with "reload").  Traceable (call it inside jit).
     """
     why = applies(network, cfg)
     if why is not None:
@@ -528,7 +670,7 @@ def rollout(network: Network, cfg: SimConfig, x0: State, k0: int | jax.Array = 0
         raise ValueError(f"params = {params!r} (registers | reload), lead = {lead!r} (kernel | table), rk4 = {rk4!r} (unrolled | loop)")
     engine = functools.partial(E.rollout, checkpoint=checkpoint, truncate=truncate, remat_steps=remat_steps)
     kernel = functools.partial(_rollout, interpret=interpret, block=block, num_warps=num_warps, num_stages=num_stages,
-                               params=params, lead=lead, strip_stored=strip_stored, rk4=rk4)
+                               params=params, lead=lead, strip_stored=strip_stored, rk4=rk4, fma=fma)
 
     @jax.custom_jvp
     def run(network, cfg, x0, k0):
@@ -542,7 +684,7 @@ def rollout(network: Network, cfg: SimConfig, x0: State, k0: int | jax.Array = 0
     return run(network, cfg, x0, jnp.asarray(k0, jnp.int32))
 
 
-def _rollout(network, cfg, x0, k0, *, interpret, block, num_warps, num_stages, params, lead, strip_stored, rk4):
+def _rollout(network, cfg, x0, k0, *, interpret, block, num_warps, num_stages, params, lead, strip_stored, rk4, fma):
     # Pallas is imported where a kernel is built: ~0.25 s of every command's start otherwise (CPU runs never use it).
     from jax.experimental import pallas as pl
     from jax.experimental.pallas import triton as plt
@@ -613,7 +755,8 @@ def _rollout(network, cfg, x0, k0, *, interpret, block, num_warps, num_stages, p
         tab = jnp.zeros((1,), dtype)
     spec = dict(dtype=dtype, groups=tuple(layouts), rows=n_rows, log_every=cfg.log_every, n_out=n_out,
                 n_params=len(prm.vals), reference=network.reference, integrator=cfg.integrator,
-                strip_stored=strip_stored, params=params, lead=lead, stage_times=stages, n_ref=n_ref, rk4=rk4)
+                strip_stored=strip_stored, params=params, lead=lead, stage_times=stages, n_ref=n_ref, rk4=rk4,
+                fma=_fma_fn(dtype, interpret) if fma else None)
     col = lambda r: pl.BlockSpec((r, block), lambda b: (0, b))
     out_shape = [jax.ShapeDtypeStruct((n_rows, Bp), dtype), jax.ShapeDtypeStruct((n_out, Bp), dtype),
                  jax.ShapeDtypeStruct((n_out, Bp), dtype), jax.ShapeDtypeStruct((1, Bp), jnp.int32)]
@@ -659,7 +802,7 @@ def _rollout(network, cfg, x0, k0, *, interpret, block, num_warps, num_stages, p
 
 
 rollout_jit = jax.jit(rollout, static_argnames=("interpret", "block", "num_warps", "num_stages", "params", "lead", "strip_stored",
-                                                 "rk4", "checkpoint", "truncate", "remat_steps"))
+                                                 "rk4", "fma", "checkpoint", "truncate", "remat_steps"))
 
 
 # True: ``sim.rollout`` runs the fused kernel wherever it applies on a GPU; False: always the
