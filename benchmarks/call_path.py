@@ -56,7 +56,7 @@ closed loop in ``control/laws.py`` "calls the parts' hooks"; ``sim/engine.py`` h
 ``step`` / ``rollout``); and the modules the sentence leaves out — the top-level ``jaxsync``
 package's lazy re-exports (library), and the private helpers its table lists last (``_tree``,
 ``_math``, ``_linalg``, ``errors``, ``_io``, ``_program_cache``, ``_console``, ``_records``,
-``_catalog``, ``_lazy``), which import nothing above them — form a bottom layer.  ``layer_of`` refuses a
+``_catalog``, ``_lazy``, ``_rows``), which import nothing above them — form a bottom layer.  ``layer_of`` refuses a
 module that no layer names (tests/test_call_path.py checks that every module has one).  With the
 engine as one layer, as the sentence alone has it, a call from ``control`` back into ``sim``
 would still count as a re-entry, though not as a climb.
@@ -91,7 +91,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("models", ("jaxsync.robots", "jaxsync.graphs", "jaxsync.reference")),
     ("helpers", ("jaxsync._tree", "jaxsync._math", "jaxsync._linalg", "jaxsync.errors", "jaxsync._io",
                  "jaxsync._program_cache", "jaxsync._console", "jaxsync._records", "jaxsync._catalog",
-                 "jaxsync._lazy")),
+                 "jaxsync._lazy", "jaxsync._rows")),
 )
 # Overrides every trace starts from (the prototype's): two seeds, so no seed tiling.
 BASE_OVERRIDES = ("sim.seeds=2",)

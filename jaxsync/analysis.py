@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsync import _program_cache
+from jaxsync import _program_cache, _rows
 from jaxsync.graphs import analyze, split_spectrum_float64
 from jaxsync.robots.point_mass import PointMass
 
@@ -37,8 +37,9 @@ def fit_rate(t: ArrayLike, e: ArrayLike, hi: float = 0.3, lo: float = 1e-7, floo
     """
     floor = fit_floor(np.asarray(e).dtype) if floor is None else floor
     e = np.asarray(e)
-    flat = e.reshape(-1, e.shape[-1]).astype(np.float64)
-    out = fit_rates(np.asarray(t, np.float64), flat, hi=hi, lo=lo, floor=floor, min_points=min_points, tail=tail)
+    t = np.asarray(t, np.float64)
+    fit = lambda rows: fit_rates(t, rows.astype(np.float64), hi=hi, lo=lo, floor=floor, min_points=min_points, tail=tail)
+    out = _rows.map_rows(fit, e.reshape(-1, e.shape[-1]))  # each row's fit its own: blocks of rows, in threads
     return np.asarray(out).reshape(e.shape[:-1])
 
 
@@ -343,39 +344,57 @@ def envelopes(network: Network, x0: Any, t: ArrayLike, m_bounds: tuple[float, fl
     group (no extension) with finite inertia bounds; x0: the run's initial State (B leading).
     Returns {"total", "tracking", "sync"}: (B, T) arrays, and "kappa".
     """
+    plan = _envelope_plan(network, x0, m_bounds)
+    if plan is None:
+        return None
+    t = np.asarray(t, np.float64)
+    out = _rows.map_rows(lambda *xs: _envelope_rows(plan, t, xs), *map(np.asarray, (*x0.q, *x0.qd)))
+    return {"total": out[0], "tracking": out[0], "sync": out[1], "kappa": plan["kappa"]}
+
+
+def _envelope_plan(network, x0, m_bounds):
+    """What ``envelopes`` needs but the seeds' initial states, or None where no theorem gives an envelope:
+    κ, the reference's q_d(0), q̇_d(0) and per group Λ_k, min Λ and the rates of the total and the sync bound."""
     mlo, mhi = m_bounds
     if not (np.isfinite(mlo) and np.isfinite(mhi) and 0 < mlo <= mhi):
         return None
-    t = np.asarray(t, np.float64)
-    kappa = mhi / mlo
     ref = jax.tree_util.tree_map(np.asarray, network.reference(jnp.zeros((), x0.q[0].dtype)))
     qd0, vd0 = np.asarray(ref[0], np.float64), np.asarray(ref[1], np.float64)
-    tot2 = sync2 = 0.0
-    for g, group in enumerate(network.groups):
+    groups = []
+    for group in network.groups:
         if group.ext is not None or group.dof != qd0.shape[0]:
             return None
         W_all = np.asarray(group.graph.W, np.float64)
         k1 = np.asarray(group.gains.k1, np.float64)
         k2 = np.asarray(group.gains.k2, np.float64)
         lam_k = np.broadcast_to(np.asarray(group.gains.lam, np.float64), (group.dof,))
-        lam = float(lam_k.min())
         a = [analyze(Wk, k1, k2) for Wk in W_all]
         if not all(x["conditions"]["tracking_sync_conv"] for x in a):
             return None
         rate = min(float(np.min(x["eig_L_sym"])) for x in a) / mhi
-        e = np.asarray(x0.q[g], np.float64) - qd0  # (B, p, n)
-        s = np.asarray(x0.qd[g], np.float64) - vd0 + lam_k * e
+        rate2 = min(float(np.min(x["D2"])) for x in a) / mhi if all(x["conditions"]["tracking_sync"] for x in a) else None
+        groups.append((lam_k, float(lam_k.min()), rate, rate2))
+    return {"kappa": float(mhi / mlo), "qd0": qd0, "vd0": vd0, "groups": groups}
+
+
+def _envelope_rows(plan, t, states):
+    """``envelopes``' (total, sync) (rows, T) for the seeds whose initial q per group, then q̇ per group, are ``states``."""
+    kappa, qd0, vd0 = plan["kappa"], plan["qd0"], plan["vd0"]
+    G = len(plan["groups"])
+    tot2 = sync2 = 0.0
+    for g, (lam_k, lam, rate, rate2) in enumerate(plan["groups"]):
+        e = np.asarray(states[g], np.float64) - qd0  # (B, p, n)
+        s = np.asarray(states[G + g], np.float64) - vd0 + lam_k * e
         norm = lambda x: np.sqrt(np.sum(x * x, axis=(1, 2)))[:, None]
         env = np.exp(-lam * t)[None] * norm(e) + np.sqrt(kappa) * norm(s) * _phi(t, rate, lam)[None]
         tot2 = tot2 + env**2
         dev = lambda x: x - x.mean(axis=1, keepdims=True)
-        if all(x["conditions"]["tracking_sync"] for x in a):
-            rate2 = min(float(np.min(x["D2"])) for x in a) / mhi
+        if rate2 is not None:
             sync = np.exp(-lam * t)[None] * norm(dev(e)) + np.sqrt(kappa) * norm(dev(s)) * _phi(t, rate2, lam)[None]
         else:
             sync = env
         sync2 = sync2 + sync**2
-    return {"total": np.sqrt(tot2), "tracking": np.sqrt(tot2), "sync": np.sqrt(sync2), "kappa": float(kappa)}
+    return np.sqrt(tot2), np.sqrt(sync2)
 
 
 def _floor(e: np.ndarray, scale: float) -> np.ndarray:
@@ -399,15 +418,18 @@ def envelope_check(network: Network, x0: Any, traj: Trajectory, m_bounds: tuple[
     (what the closed loop cannot do: the divergence test), "tracking_at", "sync_at" (B,): the first
     where each error exceeds its own envelope plus the floor (the bound check)}.
     """
-    env = envelopes(network, x0, traj.t, m_bounds)
-    if env is None:
+    plan = _envelope_plan(network, x0, m_bounds)
+    if plan is None:
         return None
-    es = np.asarray(traj.sync_error)
-    et = np.asarray(traj.tracking_error)
+    t = np.asarray(traj.t, np.float64)
     scale = float(np.max(np.abs(np.asarray(jax.vmap(network.reference.position)(jnp.asarray(traj.t))))))
-    total = np.sqrt(np.asarray(es, np.float64) ** 2 + np.asarray(et, np.float64) ** 2)
-    fl = _floor(total.astype(es.dtype), scale)
-    return {"kappa": env["kappa"],
-            "diverged_at": first_above(total, env["total"], fl, ENVELOPE_SLACK),
-            "tracking_at": first_above(et, env["tracking"], fl),
-            "sync_at": first_above(es, env["sync"], fl)}
+
+    def rows(es, et, *states):  # per seed: its envelopes, then the first log index beyond each
+        env_total, env_sync = _envelope_rows(plan, t, states)
+        total = np.sqrt(np.asarray(es, np.float64) ** 2 + np.asarray(et, np.float64) ** 2)
+        fl = _floor(total.astype(es.dtype), scale)
+        return (first_above(total, env_total, fl, ENVELOPE_SLACK), first_above(et, env_total, fl), first_above(es, env_sync, fl))
+
+    es, et = np.asarray(traj.sync_error), np.asarray(traj.tracking_error)
+    div, track, sync = _rows.map_rows(rows, es, et, *map(np.asarray, (*x0.q, *x0.qd)))  # each seed its own: blocks, in threads
+    return {"kappa": plan["kappa"], "diverged_at": div, "tracking_at": track, "sync_at": sync}

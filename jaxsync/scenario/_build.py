@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from jaxsync import _rows
 from jaxsync.control import concurrent as _concurrent
 from jaxsync.control import extension as _extensions
 from jaxsync.control import Gains
@@ -400,12 +401,14 @@ def _draws(idx, base, bounds, groups, dtype):
     operations: XLA fuses lo + u·(hi − lo) into a multiply-add as it did in the one program this
     replaces, whose compile (0.8 s on the 2-core CPU, whatever the seed count) was the build's largest."""
     base = np.asarray(jax.random.key_data(base) if jnp.issubdtype(base.dtype, jax.dtypes.prng_key) else base, np.uint32)
-    k1, k2 = _fold_in(base[0], base[1], np.asarray(idx, np.int64).astype(np.uint32))  # as seed_keys
-    bits = []
-    for g, ((p, n), bound) in enumerate(zip(groups, bounds)):
-        kq, kv, ka, kb = (_fold_in(k1, k2, np.full(k1.shape, 4 * g + j, np.uint32)) for j in range(4))
-        bits.append(tuple(None if (j >= 2 and bound is None) else _bits(*k, (p, n), dtype)
-                          for j, k in enumerate((kq, kv, ka, kb))))
+    wanted = [(g, j) for g, bound in enumerate(bounds) for j in range(4) if j < 2 or bound is not None]
+
+    def rows(idx):  # the bits of these seeds (each seed's its own: blocks of seeds, in threads)
+        k1, k2 = _fold_in(base[0], base[1], np.asarray(idx, np.int64).astype(np.uint32))  # as seed_keys
+        return tuple(_bits(*_fold_in(k1, k2, np.full(k1.shape, 4 * g + j, np.uint32)), groups[g], dtype) for g, j in wanted)
+
+    flat = dict(zip(wanted, _rows.map_rows(rows, np.asarray(idx)) if wanted else ()))
+    bits = [tuple(flat.get((g, j)) for j in range(4)) for g in range(len(groups))]
     return _uniforms(bits, bounds, dtype=dtype)
 
 

@@ -814,6 +814,11 @@ ENABLED = True  # measured on an H100 and an H200: benchmarks/GPU.md
 # The kernel's configuration where sim.rollout dispatches to it (benchmarks/GPU.md: the fastest
 # rows of fused_bench on the ring and on the four cart-double-pendulums).
 DISPATCH_BLOCK, DISPATCH_LEAD, DISPATCH_RK4 = BLOCK, "table", "loop"
+# Products fused into multiply-adds (rollout's ``fma``): measured on an H100 (benchmarks/GPU.md, session
+# 17), the ring 1.85e11 → 2.31e11 robot-steps/s (Euler) and 4.18e10 → 5.21e10 (RK4), four-robot RK4
+# 1.98e10 → 2.14e10 (float32) and 6.24e9 → 6.77e9 (float64), the logs within 4.2–6.6 eps of the engine's
+# (4.5 eps before on the same rows), diverged_at equal on 262144 seeds.  Part of the program cache's key.
+DISPATCH_FMA = True
 # Integrators ``sim.rollout`` dispatches to the kernel.  RK4 as one loop over its stages (DISPATCH_RK4):
 # its first compile took 4.65 s on the ring (H200) and 5.9–7.1 s for four-robot in float32/float64 (H100),
 # against 18.8 s and over 95 s for the unrolled stages, and it runs as fast (the ring at 262144 seeds:
@@ -871,6 +876,6 @@ def rollout_any(network: Network, cfg: SimConfig, x0: State, dist: Any = None, k
         why = dispatch_reason(network, cfg, batched, dist, weights)
         if why is None:
             return rollout(network, cfg, x0, k0, checkpoint=checkpoint, truncate=truncate, remat_steps=remat_steps,
-                           block=DISPATCH_BLOCK, lead=DISPATCH_LEAD, rk4=DISPATCH_RK4)
+                           block=DISPATCH_BLOCK, lead=DISPATCH_LEAD, rk4=DISPATCH_RK4, fma=DISPATCH_FMA)
         say_fallback(why)
     return E.rollout(network, cfg, x0, dist, k0, batched, weights, checkpoint, truncate, remat_steps)
