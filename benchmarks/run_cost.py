@@ -17,7 +17,7 @@ K2 = 2, Λ = 5, float32, dt = 1 ms, spread 0.5 rad / 0.1 rad/s) with the run's o
   ``--commands`` runs it once per entry: ``fused`` as shipped, ``engine`` with ``JAXSYNC_FUSED=0``
   (the same on a CPU, where the fused kernel never runs), ``kept`` as shipped with ``--trajectory-seeds
   KEPT`` (``--kept``, default 16: on an accelerator without figures only those seeds' states are read
-  back), ``base`` from the checkout ``--base-tree``
+  back), ``base`` from the checkout ``--base-tree`` (``base-kept``: the same with ``--trajectory-seeds KEPT``)
   (a tree before a change; without ``timings_s`` its parts are compile and rollout only).  ``--cache DIR``: the command's
   JAXSYNC_CACHE_DIR (default off: every repeat traces and compiles, a first run's cost);
 * **the engine alone** in this process: ``sim.rollout`` of the same scenario with the fused
@@ -56,10 +56,10 @@ def _command(a, toml, out, variant):
     env = dict(os.environ, JAXSYNC_CACHE_DIR=a.cache or "off", PYTHONUNBUFFERED="1")
     if variant == "engine":
         env["JAXSYNC_FUSED"] = "0"
-    kept = ["--trajectory-seeds", str(a.kept)] if variant == "kept" else []
+    kept = ["--trajectory-seeds", str(a.kept)] if variant in ("kept", "base-kept") else []
     # This checkout's jaxsync (or --base-tree's: the tree before a change) first on the path, absolute,
     # and the command started in the scratch folder (python -m puts its working folder first).
-    tree = pathlib.Path(a.base_tree if variant == "base" else pathlib.Path(__file__).resolve().parents[1]).resolve()
+    tree = pathlib.Path(a.base_tree if variant.startswith("base") else pathlib.Path(__file__).resolve().parents[1]).resolve()
     env["PYTHONPATH"] = os.pathsep.join([str(tree)] + [str(pathlib.Path(x).resolve()) for x in env.get("PYTHONPATH", "").split(os.pathsep) if x])
     cmd = [sys.executable, "-m", "jaxsync.cli", "run", str(toml), "--out", str(out), "--quiet", *kept]
     if not a.figures:

@@ -11,6 +11,7 @@ import contextlib
 import dataclasses
 import functools
 import sys
+import threading
 import time
 from typing import TYPE_CHECKING, Any
 
@@ -425,6 +426,27 @@ def host_device():
         return None
 
 
+def warm_up(device):
+    """Start the accelerator's first use in a thread, while the host builds the scenario: its first
+    transfer and first program (the CUDA context, the runtime's streams, the compiler's start) take
+    about 1 s of a GPU command's start when done where the command first needs the device
+    (benchmarks/GPU.md, session 17).  Returns the thread (daemon: an error there is the device's
+    first real use's to report, not this one's), or None where ``device`` is None."""
+    if device is None:
+        return None
+
+    def first_use():
+        try:
+            x = jax.device_put(np.ones((8,), np.float32), device)
+            jax.jit(lambda v: v * 2 + 1)(x).block_until_ready()
+        except Exception:  # noqa: BLE001 - a warm-up only; the real first use reports any fault
+            pass
+
+    th = threading.Thread(target=first_use, name="jaxsync-warm-up", daemon=True)
+    th.start()
+    return th
+
+
 @contextlib.contextmanager
 def on_host(device):
     """``jax.default_device(device)`` for the block (thread-local, restored after it); nothing where device is None."""
@@ -569,12 +591,14 @@ def run(spec, out, name=None, figures=True, progress=True, trajectory_seeds=None
     """
     writer = out if isinstance(out, _io.Output) else _io.Output(out, names=RUN_FILES)  # --out checked before any work
     host = host_device()  # on an accelerator: built on the CPU, then placed on the accelerator once (host_device)
+    warming = warm_up(None if host is None else jax.devices()[0])  # the accelerator's first use, beside the build
     t0 = time.perf_counter()
     with on_host(host), _stage(progress, "building the network and sampling the seeds"):
         sc = scenario.build(spec)
         found = scenario.warnings(sc)
     host_sc = sc
     if host is not None:
+        warming.join()
         placed = jax.device_put((sc.network, sc.cfg, sc.x0, sc.dist), jax.devices()[0])
         sc = dataclasses.replace(sc, **dict(zip(("network", "cfg", "x0", "dist"), placed)))
     build_s = time.perf_counter() - t0
