@@ -64,15 +64,19 @@ _Progress = functools.partial(Progress, label="simulating")  # the progress line
 POLL_S = 0.01  # how often the progress line asks the device whether the next segment is done
 
 
-def _dispatch(compiled, network, seg_cfg, x0, dist, n_seg):
+def _dispatch(compiled, network, seg_cfg, x0, dist, n_seg, head=False):
     """Queue every segment on the device at once, each from the previous one's final state (device
-    arrays: nothing waits); the segments' Trajectories, device arrays, ``final`` kept by the last only."""
-    parts, state = [], x0
+    arrays: nothing waits); the segments' Trajectories, device arrays, ``final`` kept by the last only
+    (``head``: the program is ``_rollout_with_head``'s; (Trajectories, heads))."""
+    parts, heads, state = [], [], x0
     for k in range(n_seg):
-        tr = compiled(network, seg_cfg, state, dist, jnp.asarray(k * seg_cfg.steps, jnp.int32))
+        out = compiled(network, seg_cfg, state, dist, jnp.asarray(k * seg_cfg.steps, jnp.int32))
+        tr = out[0] if head else out
+        if head:
+            heads.append(out[1])
         state = tr.final
         parts.append(tr if k == n_seg - 1 else dataclasses.replace(tr, final=None))
-    return parts
+    return (parts, heads) if head else parts
 
 
 def _ready(tree):
@@ -97,12 +101,21 @@ def _join(xs):
     return xs[0] if len(xs) == 1 else np.concatenate([xs[0]] + [x[:, 1:] for x in xs[1:]], axis=1)
 
 
-@functools.partial(jax.jit, static_argnums=1)
-def _head(parts, n):
-    """Of each segment's Trajectory: the states and extension logs of the first n seeds only, no final state
-    (every seed's errors, divergence and actuation kept): what is read where ``states`` asks for less."""
-    return [dataclasses.replace(p, q=tuple(x[:n] for x in p.q), qd=tuple(x[:n] for x in p.qd),
-                                extras={k: v[:n] for k, v in p.extras.items()}, final=None) for p in parts]
+def _rollout_with_head(n, network, cfg, x0, dist, k0):
+    """sim.rollout_fn's Trajectory and, beside it, the states and extension logs of its first n seeds:
+    what is read where ``states`` asks for less, computed by the rollout's own program (a slicing
+    program of its own compiled or loaded at the read: tens of milliseconds of a GPU command)."""
+    tr = sim.rollout_fn(network, cfg, x0, dist, k0)
+    return tr, (tuple(x[:n] for x in tr.q), tuple(x[:n] for x in tr.qd), {k: v[:n] for k, v in tr.extras.items()})
+
+
+def _states_of(read, on_device, n, rows):
+    """The logged q per group (k, T, p, n) of the seeds ``rows``: from the heads already read where every
+    row is among the first n seeds (the inertia bounds' 16, mostly), else gathered on the device and read."""
+    rows = np.asarray(rows, np.int64)
+    if rows.size and rows.max() < n:
+        return tuple(_join([p.q[g][rows] for p in read]) for g in range(len(read[0].q)))
+    return tuple(_join(list(g)) for g in zip(*jax.device_get(_gather(on_device, jnp.asarray(rows.astype(np.int32))))))
 
 
 @jax.jit
@@ -135,7 +148,9 @@ def rollout_segmented(network, cfg, x0, dist, progress=False, info=None, states=
     x0 = sim.init(network, x0)  # every segment then takes the same input structure: one program
     t0 = time.perf_counter()
     k0 = jnp.asarray(0, jnp.int32)
-    prog = _program_cache.program(sim.rollout_fn, (network, seg_cfg, x0, dist, k0))
+    head = states is not None
+    prog = (_program_cache.program(_rollout_with_head, (network, seg_cfg, x0, dist, k0), static=(int(states),)) if head
+            else _program_cache.program(sim.rollout_fn, (network, seg_cfg, x0, dist, k0)))
     compiled = prog.compile(network, seg_cfg, x0, dist, k0)
     compile_s = time.perf_counter() - t0
     if info is not None:
@@ -145,17 +160,19 @@ def rollout_segmented(network, cfg, x0, dist, progress=False, info=None, states=
     else:
         bar.update(0, "compiled in " + format_seconds(compile_s) + (" (program from the cache)" if prog.origin == "loaded" else ""))
     t0 = time.perf_counter()
-    parts = _dispatch(compiled, network, seg_cfg, x0, dist, n_seg)
+    parts = _dispatch(compiled, network, seg_cfg, x0, dist, n_seg, head=head)
+    if head:
+        parts, heads = parts
     _wait(parts, bar if n_seg > 1 else None)
     t1 = time.perf_counter()
-    if states is None:
+    if not head:
         parts = jax.device_get(parts)  # the one read of the logs, every segment's at once
     else:
         on_device = [p.q for p in parts]
-        parts = jax.device_get(_head(parts, int(states)))  # the one read: the first N seeds' states, every seed's errors
+        # The one read: the first N seeds' states (the program's heads), every seed's errors.
+        parts = jax.device_get([dataclasses.replace(p, q=h[0], qd=h[1], extras=h[2], final=None) for p, h in zip(parts, heads)])
         if info is not None:
-            info["states"] = lambda rows: tuple(_join(list(g)) for g in zip(*jax.device_get(
-                _gather(on_device, jnp.asarray(np.asarray(rows, np.int32))))))
+            info["states"] = functools.partial(_states_of, parts, on_device, int(states))
     bar.close()
     run_s = time.perf_counter() - t0
     if info is not None:  # the device's part and the read's, apart (summary.json timings_s)

@@ -186,9 +186,9 @@ _CLOCK = ("compile_s", "wall_s", "robot_steps_per_s", "timings_s", "rollout_part
 @pytest.mark.parametrize("name,n", [("disturbed-ring", 2), ("adaptive-pair", 3), ("four-robot", 0), ("heterogeneous-ring", 17)])
 def test_reading_only_the_kept_seeds_states_changes_no_output(name, n, monkeypatch):
     """simulate(states=N) (what an accelerator's run does with --trajectory-seeds N and no figures: the
-    first N seeds' states sliced on the device before the one read, the inertia bounds' seeds read
-    after) gives the summary and the trajectory.npz arrays of the full read, to the bit; the seeds whose
-    M(q) the bounds take are gathered from the device, not from the sliced logs."""
+    first N seeds' states computed beside the rollout and read with the errors, the inertia bounds' seeds
+    taken from them where they are among the first N, else gathered from the device after) gives the
+    summary and the trajectory.npz arrays of the full read, to the bit."""
     monkeypatch.setattr(experiment, "BOUND_SEEDS", 2)  # fewer than the seeds: the bounds' seeds are not all among the first N
     sc = _sc(name, seeds=20, duration=0.5)
     full = experiment.simulate(sc)
@@ -196,7 +196,7 @@ def test_reading_only_the_kept_seeds_states_changes_no_output(name, n, monkeypat
     real = experiment._gather
     monkeypatch.setattr(experiment, "_gather", lambda qs, rows: gathered.append(np.asarray(rows)) or real(qs, rows))
     part = experiment.simulate(sc, states=n)
-    assert gathered and all(r.size <= 2 for r in gathered)
+    assert bool(gathered) == (n < 2) and all(r.size <= 2 for r in gathered)  # the bounds' seeds 0, 1: read already where n ≥ 2
     assert all(x.shape[0] == n for x in part.traj.q + part.traj.qd)
     a = {k: v for k, v in full.summary.items() if k not in _CLOCK}
     b = {k: v for k, v in part.summary.items() if k not in _CLOCK}
