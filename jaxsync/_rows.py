@@ -38,11 +38,13 @@ def _join(parts: list[Any]) -> Any:
     return np.concatenate([np.asarray(p) for p in parts], axis=0)
 
 
-def map_rows(fn: Callable[..., Any], *arrays: Any, rows: int = ROWS) -> Any:
+def map_rows(fn: Callable[..., Any], *arrays: Any, rows: int | None = None) -> Any:
     """fn(*blocks) over consecutive blocks of at most ``rows`` rows (equal to a row) of every array (all of one leading length B;
     None passes through as None), the blocks' results joined along their first axis in order (fn
     returns an array, or a tuple or dict of arrays, with the block's rows first).  fn must compute each
-    row from that row alone; it runs in up to ``workers()`` threads.  B ≤ rows: one call, no thread."""
+    row from that row alone; it runs in up to ``workers()`` threads.  B ≤ rows (default ``ROWS``): one
+    call, no thread."""
+    rows = ROWS if rows is None else rows
     sized = [a for a in arrays if a is not None]
     if not sized:
         return fn(*arrays)

@@ -53,7 +53,11 @@ def test_fits_and_envelope_check_in_blocks_equal_one_call(monkeypatch):
 
     monkeypatch.setattr(_rows, "ROWS", 256)  # 2049 seeds: 9 blocks
     monkeypatch.setattr(_rows, "workers", lambda: 2)
+    sizes = []
+    join = _rows._join
+    monkeypatch.setattr(_rows, "_join", lambda parts: sizes.append(len(parts)) or join(parts))
     blocks = compute()
+    assert sizes and min(sizes) == 9  # every map ran in blocks
     assert min((blocks[2] >= 0).sum(), (blocks[3] >= 0).sum(), (blocks[4] >= 0).sum()) > 100  # the checks do find violations
     assert np.isfinite(blocks[0]).sum() > 500 and np.isnan(blocks[0]).sum() > 500  # fits and no-fits both
     map_rows = _rows.map_rows
@@ -69,8 +73,12 @@ def test_fits_and_envelope_check_in_blocks_equal_one_call(monkeypatch):
 def test_the_builds_draws_in_blocks_equal_one_call(monkeypatch):
     monkeypatch.setattr(_rows, "ROWS", 100)
     monkeypatch.setattr(_rows, "workers", lambda: 2)
+    sizes = []
+    join = _rows._join
+    monkeypatch.setattr(_rows, "_join", lambda parts: sizes.append(len(parts)) or join(parts))
     d = scenario.load("disturbed-ring", ["sim.seeds=1001", "sim.duration=0.1"])
     blocks = jax.tree_util.tree_leaves(_build.build(d).x0) + jax.tree_util.tree_leaves(_build.build(d).dist)
+    assert sizes and min(sizes) == 11  # 1001 seeds (padded to 1024 for the draws' program): 11 blocks
     monkeypatch.setattr(_rows, "map_rows", lambda fn, *arrays, rows=None: fn(*arrays))
     ref = jax.tree_util.tree_leaves(_build.build(d).x0) + jax.tree_util.tree_leaves(_build.build(d).dist)
     assert len(blocks) == len(ref) == 5
