@@ -223,3 +223,18 @@ def test_a_segment_spans_at_least_the_floor_of_log_intervals():
             best = max(d for d in range(1, target + 1) if n % d == 0 and (d == 1 or n // d >= floor))
             assert k == best, (n, target, k, best)
     assert experiment._segments(5, 20) == 1 and experiment._segments(1200, 20) == 20 and experiment._segments(40, 20) == 5
+
+
+def test_the_accelerators_warm_up_runs_beside_the_build_and_is_done_before_the_placement(monkeypatch, tmp_path):
+    """experiment.warm_up: nothing where there is no accelerator; a thread running a transfer and a program on
+    the device otherwise, which ``run`` joins before it places the scenario there (here the CPU stands in)."""
+    assert experiment.warm_up(None) is None
+    th = experiment.warm_up(jax.devices("cpu")[0])
+    th.join(timeout=120)
+    assert th.name == "jaxsync-warm-up" and not th.is_alive()
+    started = []
+    real = experiment.warm_up
+    monkeypatch.setattr(experiment, "warm_up", lambda dev: started.append(real(dev)) or started[-1])
+    monkeypatch.setattr(experiment, "host_device", lambda: jax.devices("cpu")[0])
+    _run(tmp_path, "warm")
+    assert len(started) == 1 and started[0] is not None and not started[0].is_alive()
