@@ -329,3 +329,21 @@ def test_a_sweeps_bar_says_it_is_compiling_before_its_first_chunk(capsys, tiny_s
     phase = [i for i, x in enumerate(err) if x == "sweep tiny-sweep: compiling the chunk program…"]
     assert bars and phase and phase[0] < bars[1], err  # after the bar's 0 % line, before the first chunk's
     assert err[bars[0]].split("]")[1].startswith(" 0/")
+
+
+def test_run_starts_the_backends_beside_its_imports_only_where_nothing_must_precede_them():
+    """cli/_early.start: ``run`` of a scenario without MJCF robots starts JAX's backends in a thread; an MJCF
+    scenario (its CPU-only XLA flag is read when the clients start) and the other verbs start nothing."""
+    import argparse
+
+    from jaxsync import scenario
+    from jaxsync.cli import _early
+
+    plain = argparse.Namespace(verb="run", spec=scenario.load("four-robot"))
+    th = _early.start(plain)
+    assert th is not None and th.name == "jaxsync-backends"
+    th.join(timeout=120)
+    assert not th.is_alive()
+    assert _early.start(argparse.Namespace(verb="run", spec=scenario.load("four-arm-mjx"))) is None
+    assert _early.start(argparse.Namespace(verb="sweep", spec=plain.spec)) is None
+    assert _early.start(argparse.Namespace(verb="tune", spec=plain.spec)) is None

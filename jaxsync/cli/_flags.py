@@ -118,6 +118,7 @@ class Verb:
 
     def __call__(self, args):
         importlib.import_module("jaxsync.cli._input").read(args)  # the input file, checked before JAX loads
+        importlib.import_module("jaxsync.cli._early").start(args)  # run: the backends start while the verb imports
         return importlib.import_module(self.__module__).main(args)
 
     def __repr__(self):

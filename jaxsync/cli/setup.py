@@ -34,6 +34,7 @@ from jax._src import clusters, distributed
 
 from jaxsync import _program_cache
 from jaxsync.cli import _checks
+from jaxsync.cli._early import uses_mjcf
 from jaxsync.errors import JaxsyncError
 from jaxsync.sim import fused
 from jaxsync.sweep.launch import CORE_ENV, PARENT_ENV, Job
@@ -140,15 +141,6 @@ def add_cpu_flag(flag):
         return False
     os.environ["XLA_FLAGS"] = f"{flags} {flag}".strip()
     return True
-
-
-def uses_mjcf(node):
-    """True if any robot table anywhere in the scenario dict has model = "mjcf"."""
-    if isinstance(node, dict):
-        return node.get("model") == "mjcf" or any(uses_mjcf(v) for v in node.values())
-    if isinstance(node, list):
-        return any(uses_mjcf(v) for v in node)
-    return False
 
 
 def setup_jax(spec, platform=None):
