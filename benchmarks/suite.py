@@ -361,9 +361,9 @@ def _cache_compile(cache_dir, B, T, programs=False):
         "pc.configure(root / 'programs' if %r else None);"  # off: pc.program is a plain jax.jit trace
         "t0 = time.perf_counter(); prog = pc.program(sim.rollout_fn, args); c = prog.compile(*args);"
         "print('COMPILE', time.perf_counter() - t0, prog.origin)" % (str(cache_dir), B, T, bool(programs)))
-    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    if "xla_cpu_use_fusion_emitters" not in env.get("XLA_FLAGS", ""):  # as `jaxsync run` sets it for MJCF
-        env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} --xla_cpu_use_fusion_emitters=false".strip()
+    from benchmarks.workloads import mjcf_env
+
+    env = mjcf_env(dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")))  # as `jaxsync run` for MJCF
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=str(ROOT))
     line = next((ln for ln in out.stdout.splitlines() if ln.startswith("COMPILE")), None)
     if line is None:
@@ -377,14 +377,14 @@ def section_mjx(a):
         import jaxsync.robots.mjx  # noqa: F401
     except Exception as err:  # noqa: BLE001
         return dict(error=f"MJX backend unavailable: {type(err).__name__}: {err}")
-    from jaxsync.robots.mjx import XLA_CPU_OPTIONS
+    from jaxsync.robots.mjx import xla_cpu_options
 
     # As `jaxsync run` does: on the CPU, XLA's fusion emitters off for MJCF programs only.
     cpu = _jax().default_backend() == "cpu"
     rows = []
     for integ in ("semi-implicit-euler", "rk4"):
         for name in ("four-robot-mjx", "four-robot"):
-            opts = XLA_CPU_OPTIONS if cpu and name.endswith("-mjx") else None
+            opts = xla_cpu_options() if cpu and name.endswith("-mjx") else None
             rows.append(bench_rollout(name, a.B_mjx, a.T_mjx, "float32", integ, a.repeats, compiler_options=opts))
     cache = {}
     for programs in (False, True):

@@ -55,12 +55,13 @@ def time_rollouts(cases, repeats):
     import jax
 
     from jaxsync import sim
+    from jaxsync._program_cache import known_compile_options  # those the running XLA defines
 
     preps = []
     for sc, cfg, options in cases:
         args = (sc.network, cfg, sc.x0, sc.dist)
         t0 = time.perf_counter()
-        compiled = jax.jit(sim.rollout_fn).lower(*args).compile(compiler_options=dict(options or {}))
+        compiled = jax.jit(sim.rollout_fn).lower(*args).compile(compiler_options=known_compile_options(dict(options or {})))
         compile_s = time.perf_counter() - t0
         jax.block_until_ready(compiled(*args))
         preps.append((compiled, args, sc.seeds * sum(g.p for g in sc.network.groups) * cfg.steps, compile_s, []))
@@ -171,9 +172,7 @@ def compile_section(B):
     """Seconds to get the Panda ring's executable in a first (empty caches) and a second process."""
     out = {}
     with tempfile.TemporaryDirectory() as d:
-        env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-        if "xla_cpu_use_fusion_emitters" not in env.get("XLA_FLAGS", ""):  # as jaxsync run, for MJCF
-            env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} --xla_cpu_use_fusion_emitters=false".strip()
+        env = W.mjcf_env(dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")))  # as jaxsync run
         for tag in ("cold", "cached"):
             proc = subprocess.run([sys.executable, "-c", _COMPILE_CODE.format(root=d, B=B)], capture_output=True, text=True,
                                   env=env, cwd=str(ROOT))

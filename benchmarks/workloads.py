@@ -54,6 +54,18 @@ def build(name, B, T, dtype="float32", integrator="semi-implicit-euler", p=4, gr
     return sc, cfg
 
 
+def mjcf_env(env):
+    """``env`` (a subprocess's environment) with XLA_FLAGS as ``jaxsync run`` sets them for an MJCF scenario:
+    the classic CPU emitters (jaxsync.cli.setup.MJX_XLA_FLAG) where the caller did not choose and the running
+    XLA defines the flag (jax 0.11's aborts on it)."""
+    from jaxsync.cli.setup import MJX_XLA_FLAG, xla_knows
+
+    flags = env.get("XLA_FLAGS", "")
+    if MJX_XLA_FLAG.split("=")[0] not in flags and xla_knows(MJX_XLA_FLAG):
+        env = dict(env, XLA_FLAGS=f"{flags} {MJX_XLA_FLAG}".strip())
+    return env
+
+
 def robot_steps(sc, cfg):
     """Robot-steps one rollout performs: seeds × robots × steps."""
     return sc.seeds * sum(g.p for g in sc.network.groups) * cfg.steps

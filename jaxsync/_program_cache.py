@@ -375,3 +375,25 @@ def program(fn, args, static=()):
         stats["not_stored"] += 1
         note = f"not stored ({err})"
     return Program(jax.jit(exp.call), in_tree, out_box[-1:], "traced", note)
+
+
+@functools.lru_cache(maxsize=None)
+def _defines(name: str, value: object) -> bool:
+    """Whether the running XLA defines compile option ``name`` (a tiny CPU program compiled with it, once)."""
+    with jax.default_device(jax.devices("cpu")[0]):
+        try:
+            jax.jit(lambda x: x + 1).lower(np.float32(0)).compile(compiler_options={name: value})
+        except Exception as err:  # noqa: BLE001 - only XLA's "no such option" means unknown
+            if "No such compile option" in str(err):
+                return False
+            raise
+    return True
+
+
+def known_compile_options(options: dict[str, object]) -> dict[str, object]:
+    """The entries of ``options`` (XLA compile options, as ``.compile(compiler_options=…)`` takes them) that
+    the running XLA defines: jax 0.11's XLA refuses ``xla_cpu_use_fusion_emitters`` ("INVALID_ARGUMENT: No
+    such compile option", a program that asks for it does not compile), 0.10's takes it.  Asked once per
+    option and process; it starts JAX's CPU client, so call it where a program is about to compile, not on
+    import."""
+    return {k: v for k, v in options.items() if _defines(k, v)}

@@ -6,14 +6,17 @@ its program with these per-program options instead, which override the process's
 tests/test_shipped.py checks that they take effect, and that the default run's -O0 does.
 """
 from jaxsync import sim
+from jaxsync._program_cache import known_compile_options
 
 # XLA's default: LLVM's -O2 pipeline (the default test run's process sets -O0).
 LLVM_AS_SHIPPED = {"xla_backend_optimization_level": 2}
 
 
 def compile_as_shipped(fn, *args, **options):
-    """``fn`` (a jax.jit-ed function) lowered at ``args`` and compiled with LLVM -O2 plus ``options``."""
-    return fn.lower(*args).compile(compiler_options={**LLVM_AS_SHIPPED, **options})
+    """``fn`` (a jax.jit-ed function) lowered at ``args`` and compiled with LLVM -O2 plus ``options``, those
+    the running XLA defines (as the command sets only what it defines: jax 0.11 dropped
+    xla_cpu_use_fusion_emitters)."""
+    return fn.lower(*args).compile(compiler_options=known_compile_options({**LLVM_AS_SHIPPED, **options}))
 
 
 def shipped_rollout(*args):

@@ -419,6 +419,7 @@ def test_command_turns_off_fusion_emitters_only_for_mjcf_scenarios(monkeypatch):
     from jaxsync.cli.setup import MJX_XLA_FLAG as _MJX_XLA_FLAG
     from jaxsync.cli.setup import setup_jax as _setup_jax
     from jaxsync.cli.setup import uses_mjcf as _uses_mjcf
+    from jaxsync.cli.setup import xla_knows
 
     monkeypatch.setenv("JAXSYNC_CACHE_DIR", "off")
     assert _uses_mjcf(S.load("four-arm-mjx")) and _uses_mjcf(S.load("four-robot-mjx"))
@@ -428,9 +429,12 @@ def test_command_turns_off_fusion_emitters_only_for_mjcf_scenarios(monkeypatch):
     _setup_jax(S.load("four-robot"))
     assert os.environ["XLA_FLAGS"] == "--xla_dump_to=/nowhere"
     _setup_jax(S.load("four-arm-mjx"))
-    assert os.environ["XLA_FLAGS"] == f"--xla_dump_to=/nowhere {_MJX_XLA_FLAG}"
-    _setup_jax(S.load("four-arm-mjx"))  # not added twice
-    assert os.environ["XLA_FLAGS"].count("fusion_emitters") == 1
+    if xla_knows(_MJX_XLA_FLAG):
+        assert os.environ["XLA_FLAGS"] == f"--xla_dump_to=/nowhere {_MJX_XLA_FLAG}"
+        _setup_jax(S.load("four-arm-mjx"))  # not added twice
+        assert os.environ["XLA_FLAGS"].count("fusion_emitters") == 1
+    else:  # jax 0.11's XLA dropped the flag (and aborts on it): the command leaves it out
+        assert os.environ["XLA_FLAGS"] == "--xla_dump_to=/nowhere"
     monkeypatch.setenv("XLA_FLAGS", "")
     monkeypatch.setenv("JAX_PLATFORMS", "cuda")  # a GPU process: the CPU flag would not help there
     _setup_jax(S.load("four-arm-mjx"))

@@ -22,7 +22,7 @@ from jaxsync import scenario as S  # noqa: E402
 from jaxsync import sim  # noqa: E402
 from jaxsync.errors import JaxsyncError  # noqa: E402
 from jaxsync.robots import CartDoublePendulum, TwoLinkArm, christoffel_coriolis, stack  # noqa: E402
-from jaxsync.robots.mjx import XLA_CPU_OPTIONS, MJXRobot, asset_names, asset_path, build_robot  # noqa: E402
+from jaxsync.robots.mjx import xla_cpu_options, MJXRobot, asset_names, asset_path, build_robot  # noqa: E402
 
 K = 4  # random states per model
 TWINS = {"two_link.xml": TwoLinkArm, "cart_double_pendulum.xml": CartDoublePendulum}
@@ -63,7 +63,7 @@ def _terms(robot, q, qd, v, a, f, which):
     return out
 
 
-_terms_jit = jax.jit(jax.vmap(_terms, in_axes=(None, 0, 0, 0, 0, 0, None)), static_argnums=6, compiler_options=XLA_CPU_OPTIONS)
+_terms_jit = jax.jit(jax.vmap(_terms, in_axes=(None, 0, 0, 0, 0, 0, None)), static_argnums=6, compiler_options=xla_cpu_options())
 _cache = {}
 
 
@@ -186,7 +186,7 @@ def test_matches_mujoco_c(name, full):
 def test_armature_belongs_to_mass_matrix():
     x = states(2, jnp.float64, seed=3)
     robot = MJXRobot.from_file("two_link.xml", jnp.float64, armature=[0.1, 0.2])
-    M = np.asarray(jax.jit(jax.vmap(robot.mass), compiler_options=XLA_CPU_OPTIONS)(x[0]))
+    M = np.asarray(jax.jit(jax.vmap(robot.mass), compiler_options=xla_cpu_options())(x[0]))
     ref = _c_engine("two_link.xml", *(np.asarray(y) for y in (x[0], x[1], x[4])), armature=[0.1, 0.2])
     close(M, ref["M"], 1e-10, "M with armature vs mj_fullM")
     bare = jax.vmap(TwoLinkArm.create(jnp.float64).mass)(x[0])
@@ -321,7 +321,7 @@ def _four_robot(model, seconds, seeds=2):
     return S.build(d)
 
 
-_rollout = jax.jit(sim.rollout_fn, compiler_options=XLA_CPU_OPTIONS)
+_rollout = jax.jit(sim.rollout_fn, compiler_options=xla_cpu_options())
 
 
 def _roll(sc):
@@ -362,7 +362,7 @@ def test_gain_gradient_through_mjx_matches_finite_differences():
         return jnp.sum(tr.tracking_error ** 2) + jnp.sum(tr.sync_error ** 2)
 
     g0 = group.gains
-    value_and_grad = jax.jit(jax.value_and_grad(loss), compiler_options=XLA_CPU_OPTIONS)  # one program for both
+    value_and_grad = jax.jit(jax.value_and_grad(loss), compiler_options=xla_cpu_options())  # one program for both
     grad = value_and_grad(g0)[1]
     direction = jax.tree_util.tree_map(lambda x: jnp.linspace(0.5, 1.5, x.shape[0], dtype=x.dtype), g0)
     direction = type(g0)(k1=direction.k1, k2=direction.k2, lam=direction.lam, mask=jnp.zeros_like(g0.mask))
@@ -400,7 +400,9 @@ def test_jaxsync_run_four_arm_mjx(tmp_path):
     import subprocess
     import sys
 
-    env = dict(os.environ, JAXSYNC_CACHE_DIR="off", XLA_FLAGS="--xla_cpu_use_fusion_emitters=false")
+    from benchmarks.workloads import mjcf_env
+
+    env = mjcf_env(dict(os.environ, JAXSYNC_CACHE_DIR="off", XLA_FLAGS=""))  # the classic emitters where this XLA defines them
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "jaxsync.cli", "run", "four-arm-mjx", "--set", "sim.seeds=2", "--out", str(out), "--no-figures", "--quiet"]
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=1200)

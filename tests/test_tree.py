@@ -24,7 +24,7 @@ from jaxsync import scenario as S  # noqa: E402
 from jaxsync import sim  # noqa: E402
 from jaxsync.errors import JaxsyncError  # noqa: E402
 from jaxsync.robots import _batched, christoffel_coriolis, stack  # noqa: E402
-from jaxsync.robots.mjx import XLA_CPU_OPTIONS, MJXRobot, asset_path, build_robot  # noqa: E402
+from jaxsync.robots.mjx import xla_cpu_options, MJXRobot, asset_path, build_robot  # noqa: E402
 from jaxsync.robots.tree import TreeRobot  # noqa: E402
 
 # Named tolerances: max |ours − reference| ≤ TOL · max |reference| (float64).
@@ -146,7 +146,7 @@ def _terms(robot, q, qd, v):
 @functools.cache
 def _jit(f):
     # XLA:CPU's fusion emitters compile these trees several times slower (robots/mjx.py); one jit per function
-    return jax.jit(f, compiler_options=XLA_CPU_OPTIONS)
+    return jax.jit(f, compiler_options=xla_cpu_options())
 
 
 def evaluator(robot):

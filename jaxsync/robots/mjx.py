@@ -41,6 +41,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from jaxsync._program_cache import known_compile_options
 from jaxsync._tree import pytree_dataclass, replace, static_field
 from jaxsync.errors import JaxsyncError
 from jaxsync.robots import tree
@@ -78,8 +79,16 @@ mjx = _LazyMJX()
 # classic emitters do not (on the closed forms they are slower with RK4 — the ratios: see
 # benchmarks/results/HISTORY.md, section "Targets and what is missed", item (4) — so the command
 # sets the flag only for MJCF scenarios: jaxsync.cli.setup.setup_jax).  The same effect
-# process-wide: XLA_FLAGS=--xla_cpu_use_fusion_emitters=false, set before JAX starts.
+# process-wide: XLA_FLAGS=--xla_cpu_use_fusion_emitters=false, set before JAX starts.  jax 0.11's
+# XLA no longer defines the option (a program compiled with it fails): ``xla_cpu_options`` gives
+# the entries the running XLA defines.
 XLA_CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+
+
+def xla_cpu_options() -> dict:
+    """XLA_CPU_OPTIONS less what the running XLA does not define (``_program_cache.known_compile_options``)."""
+    return known_compile_options(XLA_CPU_OPTIONS)
+
 
 def _cast(tree, dtype):
     """Every floating array leaf of ``tree`` in ``dtype`` (integer and bool leaves untouched)."""
