@@ -134,11 +134,12 @@ def rollout_segmented(network, cfg, x0, dist, progress=False, info=None, states=
     NumPy leaves, compile seconds, run seconds: from the first dispatch to the logs on the host);
     ``info`` (a dict, if given) gets ``program``: "loaded" from the program cache or "traced".
 
-    ``states`` (an int N): read q, q̇ and the extension logs of the first N seeds only, sliced on
-    the device before the read (on a GPU the read of every state bounds the rollout: 0.42–0.48 GB/s,
-    benchmarks/GPU.md); every seed's errors, divergence and actuation are read as before, ``final`` is
-    None, and ``info["states"]`` gets a function that reads the logged q of any seeds later (rows (k,)
-    → per group (k, T, p, n) NumPy: the inertia bounds').  None: every seed's states.
+    ``states`` (an int N): read q, q̇ and the extension logs of the first N seeds only, computed beside
+    the Trajectory by the rollout's own program (``_rollout_with_head``; on a GPU the read of every state
+    bounds the rollout: 0.42–2.2 GB/s, benchmarks/GPU.md); every seed's errors, divergence and actuation
+    are read as before, ``final`` is None, and ``info["states"]`` gets a function that gives the logged q
+    of any seeds later (rows (k,) → per group (k, T, p, n) NumPy: the inertia bounds'; from what was read
+    where the rows are among the first N, else gathered on the device).  None: every seed's states.
     """
     n_chunks = cfg.steps // cfg.log_every
     n_seg = _segments(n_chunks)  # whatever ``progress`` says: the segment length is static in the program (its cache key)
@@ -622,8 +623,9 @@ def run(spec, out, name=None, figures=True, progress=True, trajectory_seeds=None
     for w in found:
         warn(w)
     n_robots = sum(g.p for g in sc.network.groups)
-    # On an accelerator only the first --trajectory-seeds seeds' states are read back (sliced on the device),
-    # where nothing else needs every seed's: the figures do (the float's resolution over every seed).
+    # On an accelerator only the first --trajectory-seeds seeds' states are read back (computed beside the
+    # rollout by its own program, _rollout_with_head), where nothing else needs every seed's: the figures do
+    # (the float's resolution over every seed).
     states = trajectory_seeds if host is not None and trajectory_seeds is not None and not figures else None
     # The folder is created and locked before the simulation: a second writer is refused now, not after it.
     with writer:
