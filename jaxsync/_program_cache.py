@@ -38,7 +38,9 @@ import pickle
 import secrets
 import stat
 import sys
+from collections.abc import Mapping
 from importlib import metadata
+from typing import Any
 
 import jax
 import numpy as np
@@ -378,7 +380,7 @@ def program(fn, args, static=()):
 
 
 @functools.lru_cache(maxsize=None)
-def _defines(name: str, value: object) -> bool:
+def _defines(name: str, value: Any) -> bool:
     """Whether the running XLA defines compile option ``name`` (a tiny CPU program compiled with it, once)."""
     with jax.default_device(jax.devices("cpu")[0]):
         try:
@@ -390,7 +392,7 @@ def _defines(name: str, value: object) -> bool:
     return True
 
 
-def known_compile_options(options: dict[str, object]) -> dict[str, object]:
+def known_compile_options(options: Mapping[str, Any]) -> dict[str, Any]:
     """The entries of ``options`` (XLA compile options, as ``.compile(compiler_options=…)`` takes them) that
     the running XLA defines: jax 0.11's XLA refuses ``xla_cpu_use_fusion_emitters`` ("INVALID_ARGUMENT: No
     such compile option", a program that asks for it does not compile), 0.10's takes it.  Asked once per

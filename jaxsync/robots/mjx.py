@@ -85,7 +85,7 @@ mjx = _LazyMJX()
 XLA_CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 
 
-def xla_cpu_options() -> dict:
+def xla_cpu_options() -> dict[str, bool]:
     """XLA_CPU_OPTIONS less what the running XLA does not define (``_program_cache.known_compile_options``)."""
     return known_compile_options(XLA_CPU_OPTIONS)
 
