@@ -251,6 +251,21 @@ def test_a_killed_job_is_completed_by_rerunning_it(job_sweep, tmp_path):
             log.close()
     before = {k: os.stat(store.chunk_path(out, k)) for k in store.done_chunks(out)}
     assert 3 <= len(before) < CHUNKS
+    # The killed hosts' sweep lock is taken over once their heartbeats are older than the lease (each host
+    # has its own pid namespace: another machine to the lock); a rerun sooner is refused, as it should be.
+    def newest_beat():
+        times = []
+        for b in (out / "claims" / claims.ALIVE_DIR).glob("*.alive"):
+            try:
+                times.append(b.stat().st_mtime)
+            except FileNotFoundError:
+                pass
+        return max(times, default=0.0)
+
+    deadline = time.time() + 60
+    while time.time() - newest_beat() <= LEASE:
+        assert time.time() < deadline, "the killed hosts' heartbeats are still being touched"
+        time.sleep(0.1)
     t_rerun = time.time()
     procs, logs = start("rerun", 0.0)
     try:
