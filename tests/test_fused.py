@@ -190,7 +190,7 @@ def test_products_are_fused_into_multiply_adds_where_their_one_use_is_an_additio
 @pytest.mark.parametrize("name,integrator,dtype,rk4", [
     ("two-link-ring", "semi-implicit-euler", "float32", "unrolled"),
     ("four-robot", "rk4", "float64", "loop"),
-    ("four-robot", "rk4", "float32", "unrolled"),
+    pytest.param("four-robot", "rk4", "float32", "unrolled", marks=pytest.mark.slow),  # 16 s in interpret mode; the two above cover both integrators and dtypes
 ])
 def test_the_kernel_with_fused_multiply_adds_equals_the_engine(monkeypatch, name, integrator, dtype, rk4):
     """``fma=True``: the kernel's step with its products fused into multiply-adds (interpret mode: float32's
