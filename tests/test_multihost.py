@@ -351,6 +351,50 @@ def test_processes_given_other_process_counts_are_told_so(tmp_path):
         assert ("given 3 processes, this one 2" in lines[0] or "given 2 processes, this one 3" in lines[0]), lines
 
 
+# Process 1 as join_job runs it, but slow between its record and its read of process 0's count by
+# more than the few seconds process 0 once waited for that read (CI's loaded machine: process 0
+# left, its service with it, and process 1 ended on "Socket closed" instead of its line).
+_SLOW_JOINER = """
+import sys, time
+import jax
+from jax._src import distributed
+from jaxsync.cli import setup as s
+real = jax.distributed.initialize
+class Slow:
+    def __init__(self, client):
+        self.client = client
+    def __getattr__(self, name):
+        return getattr(self.client, name)
+    def blocking_key_value_get(self, key, ms):
+        if key == "jaxsync/process/0":
+            time.sleep(float(sys.argv[4]))
+        return self.client.blocking_key_value_get(key, ms)
+def initialize(**kw):
+    real(**kw)
+    distributed.global_state.client = Slow(distributed.global_state.client)
+if sys.argv[3] == "slow":
+    jax.distributed.initialize = initialize
+s.join_job(s.JobRequest(sys.argv[1], int(sys.argv[2]), int(sys.argv[2]) - 2, "flags"), "h", timeout=30)
+"""
+
+
+def test_a_process_of_another_count_slow_to_read_is_still_told_so():
+    """Process 1 (given 3) reads process 0's count (given 2) 7 s after it wrote its record: both end with their
+    line and exit 2 (was: process 0 left after 5 s, and process 1 failed on the closed socket)."""
+    addr = f"127.0.0.1:{_free_port()}"
+    procs = [subprocess.Popen([sys.executable, "-c", _SLOW_JOINER, addr, str(2 + i), "slow" if i else "fast", "7"],
+                              env=_env(JAX_PLATFORMS="cpu"), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for i in range(2)]
+    try:
+        errs = [p.communicate(timeout=240)[1] for p in procs]
+    finally:
+        _stop_all(procs)
+    for i, (p, err) in enumerate(zip(procs, errs)):
+        lines = [ln for ln in err.splitlines() if ln.startswith("jaxsync:")]
+        assert p.returncode == 2 and len(lines) == 1, (i, err[-2000:])
+        assert f"given {3 - i} processes, this one {2 + i}" in lines[0], lines
+
+
 def test_a_job_that_does_not_form_ends_with_one_line(tmp_path):
     """Process 1 of 2 whose process 0 never starts: one error line and exit 2 once the join times out."""
     code = ("import sys; from jaxsync.cli import setup as s; "

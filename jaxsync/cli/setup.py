@@ -11,7 +11,6 @@ import contextlib
 import ctypes
 import dataclasses
 import errno
-import importlib.metadata
 import functools
 import importlib.metadata
 import json
@@ -418,6 +417,7 @@ def join_job(req, digest, timeout=JOIN_TIMEOUT_S, out=None):
     dog = threading.Timer(timeout, give_up)
     dog.daemon = True
     dog.start()
+    deadline = time.monotonic() + timeout
     try:
         try:
             jax.distributed.initialize(coordinator_address=req.coordinator, num_processes=req.count, process_id=req.index,
@@ -437,7 +437,8 @@ def join_job(req, digest, timeout=JOIN_TIMEOUT_S, out=None):
         # processes that will never come; process 0 waits until each has read it before it leaves.
         lead = json.loads(client.blocking_key_value_get("jaxsync/process/0", wait_ms))
         if lead["count"] != req.count:
-            client.key_value_set(f"jaxsync/read/{req.index}", "1")
+            with contextlib.suppress(Exception):  # process 0 may be gone already: this process's line comes all the same
+                client.key_value_set(f"jaxsync/read/{req.index}", "1")
             _die(f"{where}: process 0 on {lead['host']} was given {lead['count']} processes, this one {req.count}; "
                  "give every process the same process count")
         members = []
@@ -445,8 +446,12 @@ def join_job(req, digest, timeout=JOIN_TIMEOUT_S, out=None):
             members.append(json.loads(client.blocking_key_value_get(f"jaxsync/process/{j}", wait_ms)))
             m = members[-1]
             if m["count"] != req.count:  # process 0 (the others stopped above): once process j has read process 0's count
+                # Until just before the watchdog, not a fixed few seconds: process 0's service goes with it, and
+                # a process j that reaches its read later (a loaded host) would end on a socket error instead
+                # of its line.
+                left_ms = max(1000, int((deadline - time.monotonic() - 1) * 1000))
                 with contextlib.suppress(Exception):
-                    client.blocking_key_value_get(f"jaxsync/read/{j}", 5000)
+                    client.blocking_key_value_get(f"jaxsync/read/{j}", left_ms)
                 _die(f"{where}: process {j} on {m['host']} was given {m['count']} processes, this one {req.count}; "
                      "give every process the same process count")
         # Every process read every record: each finds the same difference, and all leave the runtime together.
