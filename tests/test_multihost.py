@@ -141,9 +141,10 @@ def test_hosts_by_hand_one_slow_one_lost_equal_one_process(job_sweep, tmp_path):
     port = _free_port()
     flags = lambda i: ("--coordinator", f"127.0.0.1:{port}", "--num-processes", "3", "--process-id", str(i),
                        "--processes", "1", "--lease", str(LEASE))
-    # Host 2 holds its first chunk until it is killed; host 0's 0.5 s a chunk leaves host 2 seconds to claim
-    # one after the job forms, however busy the machine (with 0 s host 0 could take all 12 first).
-    delays = {0: 0.5, 1: 1.5, 2: 60.0}
+    # Host 2 holds its first chunk until it is killed; hosts 0 and 1, at 1 s and 2 s a chunk, take 8 s or more
+    # for all 12, which leaves host 2 that long after the job forms to claim one (with 0 s host 0 could
+    # take all 12 first; at 0.5 s and 1.5 s a loaded machine left it 4.5 s).
+    delays = {0: 1.0, 1: 2.0, 2: 60.0}
     logs = [open(tmp_path / f"host-{i}.log", "wb") for i in range(3)]
     procs = []
     try:
@@ -153,10 +154,10 @@ def test_hosts_by_hand_one_slow_one_lost_equal_one_process(job_sweep, tmp_path):
         while not _claims_of(out, 2):
             assert procs[2].poll() is None and time.time() < deadline, (tmp_path / "host-2.log").read_text()[-2000:]
             time.sleep(0.05)
-        lost = _claims_of(out, 2)
         procs[2].kill()
         procs[2].wait()
         t_kill = time.time()
+        lost = _claims_of(out, 2)  # after the kill: a second chunk claimed meanwhile is among them
         _wait(procs[:2], ["host-0", "host-1"], deadline)
     finally:
         _stop_all(procs)
@@ -174,7 +175,7 @@ def test_hosts_by_hand_one_slow_one_lost_equal_one_process(job_sweep, tmp_path):
     assert sorted(r["chunk"] for r in recs) == list(range(CHUNKS)), by
     assert 2 not in by and set(by) <= {0, 1}, by
     took = _read_log(out, "claims.log")
-    assert [t["chunk"] for t in took] == lost and all(t["from"]["member"] == 2 for t in took), took
+    assert sorted(t["chunk"] for t in took) == sorted(lost) and all(t["from"]["member"] == 2 for t in took), took
     assert all(t["time"] >= t_kill for t in took)
     if NAMESPACES:  # another host: known lost only by its heartbeat
         assert all(t["why"].startswith("no heartbeat") for t in took), took
@@ -359,6 +360,7 @@ import sys, time
 import jax
 from jax._src import distributed
 from jaxsync.cli import setup as s
+from jaxsync.errors import JaxsyncError
 real = jax.distributed.initialize
 class Slow:
     def __init__(self, client):
@@ -374,13 +376,18 @@ def initialize(**kw):
     distributed.global_state.client = Slow(distributed.global_state.client)
 if sys.argv[3] == "slow":
     jax.distributed.initialize = initialize
-s.join_job(s.JobRequest(sys.argv[1], int(sys.argv[2]), int(sys.argv[2]) - 2, "flags"), "h", timeout=30)
+try:
+    s.join_job(s.JobRequest(sys.argv[1], int(sys.argv[2]), int(sys.argv[2]) - 2, "flags"), "h", timeout=30)
+except JaxsyncError as err:  # as the command reports it
+    print(f"jaxsync: error: {err}", file=sys.stderr)
+    sys.exit(2)
 """
 
 
 def test_a_process_of_another_count_slow_to_read_is_still_told_so():
     """Process 1 (given 3) reads process 0's count (given 2) 7 s after it wrote its record: both end with their
-    line and exit 2 (was: process 0 left after 5 s, and process 1 failed on the closed socket)."""
+    line and exit 2 (was: process 0 left after 5 s, and process 1 failed on the closed socket; then process 0 left
+    on process 1's acknowledgement, and process 1's client could abort before its line)."""
     addr = f"127.0.0.1:{_free_port()}"
     procs = [subprocess.Popen([sys.executable, "-c", _SLOW_JOINER, addr, str(2 + i), "slow" if i else "fast", "7"],
                               env=_env(JAX_PLATFORMS="cpu"), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

@@ -417,7 +417,6 @@ def join_job(req, digest, timeout=JOIN_TIMEOUT_S, out=None):
     dog = threading.Timer(timeout, give_up)
     dog.daemon = True
     dog.start()
-    deadline = time.monotonic() + timeout
     try:
         try:
             jax.distributed.initialize(coordinator_address=req.coordinator, num_processes=req.count, process_id=req.index,
@@ -434,28 +433,25 @@ def join_job(req, digest, timeout=JOIN_TIMEOUT_S, out=None):
         client.key_value_set(f"jaxsync/process/{req.index}", json.dumps(me))
         token = client.blocking_key_value_get("jaxsync/token", wait_ms)
         # Process 0's count first: a process given another count learns it here, before it waits on
-        # processes that will never come; process 0 waits until each has read it before it leaves.
+        # processes that will never come.  Every process finds a count that differs (a process of
+        # another count here, the others in the loop below: every record is written before any is
+        # read), so all of them leave the runtime together, as for any other difference: process 0,
+        # which hosts the service, must not go first (the others' clients abort on the closed socket
+        # before they can print their line; seen on an idle machine in 3 of 26 runs).
         lead = json.loads(client.blocking_key_value_get("jaxsync/process/0", wait_ms))
+        problem, members = None, []
         if lead["count"] != req.count:
-            with contextlib.suppress(Exception):  # process 0 may be gone already: this process's line comes all the same
-                client.key_value_set(f"jaxsync/read/{req.index}", "1")
-            _die(f"{where}: process 0 on {lead['host']} was given {lead['count']} processes, this one {req.count}; "
-                 "give every process the same process count")
-        members = []
-        for j in range(req.count):  # in order: a process of another count is named before a process that never comes
+            problem = (f"{where}: process 0 on {lead['host']} was given {lead['count']} processes, this one {req.count}; "
+                       "give every process the same process count")
+        for j in range(req.count if problem is None else 0):  # in order: a process of another count is named before one that never comes
             members.append(json.loads(client.blocking_key_value_get(f"jaxsync/process/{j}", wait_ms)))
             m = members[-1]
-            if m["count"] != req.count:  # process 0 (the others stopped above): once process j has read process 0's count
-                # Until just before the watchdog, not a fixed few seconds: process 0's service goes with it, and
-                # a process j that reaches its read later (a loaded host) would end on a socket error instead
-                # of its line.
-                left_ms = max(1000, int((deadline - time.monotonic() - 1) * 1000))
-                with contextlib.suppress(Exception):
-                    client.blocking_key_value_get(f"jaxsync/read/{j}", left_ms)
-                _die(f"{where}: process {j} on {m['host']} was given {m['count']} processes, this one {req.count}; "
-                     "give every process the same process count")
+            if m["count"] != req.count:
+                problem = (f"{where}: process {j} on {m['host']} was given {m['count']} processes, this one {req.count}; "
+                           "give every process the same process count")
+                break
         # Every process read every record: each finds the same difference, and all leave the runtime together.
-        problem = _difference(members, digest, where)
+        problem = problem or _difference(members, digest, where)
         if problem is None and out is not None:
             lost = _same_folder(client, req, out, token, where, wait_ms)
             if lost:
