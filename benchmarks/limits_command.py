@@ -44,20 +44,25 @@ WORKLOADS = {  # name: (scenario, --set of both, --set of the limited command on
 FIELDS = ("wall", "cpu", "compile", "rollout")
 
 
-def _command(scenario, sets, out):
+def _command(scenario, sets, out, tree=ROOT, figures=False):
+    """``jaxsync run scenario --set …`` of checkout ``tree`` in a fresh process (XLA's and the program cache off),
+    started in ``out``'s parent folder (``python -m`` puts its working folder first on the path): its wall and CPU
+    time, summary.json's compile and rollout and (``timings``) every stage it timed, and whether it was limited."""
     env = dict(os.environ, JAXSYNC_CACHE_DIR="off", PYTHONUNBUFFERED="1")
-    env["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + [x for x in env.get("PYTHONPATH", "").split(os.pathsep) if x])
-    cmd = [sys.executable, "-m", "jaxsync.cli", "run", scenario, "--out", str(out), "--quiet", "--no-figures"]
+    env["PYTHONPATH"] = os.pathsep.join([str(pathlib.Path(tree).resolve())]
+                                        + [str(pathlib.Path(x).resolve()) for x in env.get("PYTHONPATH", "").split(os.pathsep) if x])
+    cmd = [sys.executable, "-m", "jaxsync.cli", "run", scenario, "--out", str(out), "--quiet"] + ([] if figures else ["--no-figures"])
     for s in sets:
         cmd += ["--set", s]
+    pathlib.Path(out).parent.mkdir(parents=True, exist_ok=True)
     t0, c0 = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
-    proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=pathlib.Path(out).parent)
     wall, c1 = time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_CHILDREN)
     if proc.returncode:
         raise SystemExit(f"jaxsync run {scenario} {' '.join(sets)} failed ({proc.returncode}): {proc.stderr.strip()[-600:]}")
-    s = json.loads((out / "summary.json").read_text())
+    s = json.loads((pathlib.Path(out) / "summary.json").read_text())
     limited = any(g.get("actuators") for g in s.get("groups", []) if isinstance(g, dict))
-    return {"wall": wall, "cpu": (c1.ru_utime - c0.ru_utime) + (c1.ru_stime - c0.ru_stime),
+    return {"wall": wall, "cpu": (c1.ru_utime - c0.ru_utime) + (c1.ru_stime - c0.ru_stime), "timings": s["timings_s"],
             "compile": s["timings_s"]["compile"], "rollout": s["timings_s"]["rollout"], "limited": limited}
 
 

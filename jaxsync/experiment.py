@@ -124,7 +124,7 @@ def _gather(qs, rows):
     return [[x[rows] for x in seg] for seg in qs]
 
 
-def rollout_segmented(network, cfg, x0, dist, progress=False, info=None, states=None):
+def rollout_segmented(network, cfg, x0, dist, progress=False, info=None, states=None, before_run=None):
     """sim.rollout split into equal segments (one compiled program) with a progress bar.
 
     Each segment continues from the previous one's final state (controller state included), so
@@ -140,6 +140,10 @@ def rollout_segmented(network, cfg, x0, dist, progress=False, info=None, states=
     are read as before, ``final`` is None, and ``info["states"]`` gets a function that gives the logged q
     of any seeds later (rows (k,) → per group (k, T, p, n) NumPy: the inertia bounds'; from what was read
     where the rows are among the first N, else gathered on the device).  None: every seed's states.
+
+    ``before_run``: a callable run once the program is compiled, before its first dispatch (``run`` on an
+    accelerator: the time-step check, computed in a thread beside the compile, is joined there, so that
+    the rollout has the host to itself); it returns the warning lines to print, which go above the bar.
     """
     n_chunks = cfg.steps // cfg.log_every
     n_seg = _segments(n_chunks)  # whatever ``progress`` says: the segment length is static in the program (its cache key)
@@ -156,6 +160,12 @@ def rollout_segmented(network, cfg, x0, dist, progress=False, info=None, states=
     compile_s = time.perf_counter() - t0
     if info is not None:
         info["program"] = prog.origin
+    if before_run is not None:
+        bar.phase("checking the time step against the closed loop's stiffness")
+        lines = before_run()
+        bar.break_line()
+        for line in lines:
+            warn(line)
     if n_seg == 1:  # too few log intervals to split evenly (a prime count): a ticking clock instead of a bar
         bar.phase(f"simulating {cfg.steps} steps in one segment")
     else:
@@ -478,7 +488,8 @@ def on_host(device):
 def simulate(sc, progress=False, step_check=None, states=None, host=None, host_sc=None):
     """Roll out a built Scenario for all its seeds and analyse it; returns a Result.
 
-    ``step_check``: ``sim.stability.step_check``'s result, recorded in the summary (None: not checked).
+    ``step_check``: ``sim.stability.step_check``'s result, recorded in the summary (None: not checked),
+    or a check still being computed (``check_step_beside``), joined once the rollout is compiled.
     ``states``: rollout_segmented's (the first N seeds' states read; the result's traj holds those).
     ``host``, ``host_sc``: on an accelerator, the CPU device and the scenario as built there: the
     analysis (small eager operations, M(q) of 16 seeds) runs there, on the logs already read, and the
@@ -486,7 +497,11 @@ def simulate(sc, progress=False, step_check=None, states=None, host=None, host_s
     """
     info = {}
     sim.fused.say_fallback(sim.fused.fallback(sc.network, sc.cfg, dist=sc.dist))  # a GPU run the fused kernel can't take, in one line
-    traj, compile_s, run_s = rollout_segmented(sc.network, sc.cfg, sc.x0, sc.dist, progress=progress, info=info, states=states)
+    pending = step_check if isinstance(step_check, _StepCheck) else None
+    traj, compile_s, run_s = rollout_segmented(sc.network, sc.cfg, sc.x0, sc.dist, progress=progress, info=info, states=states,
+                                               before_run=None if pending is None else pending.join)
+    if pending is not None:
+        step_check = pending.result
     t0 = time.perf_counter()
     asc = sc if host_sc is None else host_sc
     with on_host(host), _stage(progress, "analysing: divergence, fitted rates, inertia bounds, the theory's rates and envelopes"):
@@ -511,6 +526,39 @@ def gains_text(network):
     if len(parts) == 1:
         return parts[0]
     return "; ".join(f"group '{g.name}': {t}" for g, t in zip(network.groups, parts))
+
+
+class _StepCheck:
+    """``check_step`` of a scenario computed in a daemon thread of its own, started at construction (``check_step_beside``)."""
+
+    def __init__(self, sc, device):
+        self.result, self.message, self.seconds, self._error = None, None, None, None
+
+        def work():
+            t0 = time.perf_counter()
+            try:
+                with on_host(device):  # jax.default_device is thread-local: the thread takes it itself
+                    self.result, self.message = check_step(sc)
+            except BaseException as err:  # noqa: BLE001 - re-raised where it is joined
+                self._error = err
+            self.seconds = time.perf_counter() - t0
+
+        self._thread = threading.Thread(target=work, name="jaxsync-step-check", daemon=True)
+        self._thread.start()
+
+    def join(self):
+        """Wait for the check; its warning lines (its result is ``result``), or its error raised here."""
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        return [] if self.message is None else [self.message]
+
+
+def check_step_beside(sc, device=None):
+    """``check_step(sc)`` started in a thread (under ``on_host(device)``), for ``simulate`` to join once the
+    rollout is compiled: the check's trace, compile and eigenproblems on the host beside the compile of
+    an accelerator's program, instead of before it (``run`` on an accelerator)."""
+    return _StepCheck(sc, device)
 
 
 def check_step(sc, progress=False):
@@ -629,17 +677,27 @@ def run(spec, out, name=None, figures=True, progress=True, trajectory_seeds=None
     states = trajectory_seeds if host is not None and trajectory_seeds is not None and not figures else None
     # The folder is created and locked before the simulation: a second writer is refused now, not after it.
     with writer:
-        t0 = time.perf_counter()
-        with on_host(host):  # the host's scenario, on the host (the program cache keys by the device it runs on)
-            step_chk, step_msg = check_step(host_sc, progress)  # compiles: after the lock
-        step_s = time.perf_counter() - t0
-        if step_msg:
-            warn(step_msg)
-            found = found + [step_msg]
+        # The host's scenario, on the host (the program cache keys by the device it runs on); it compiles: after
+        # the lock.  On an accelerator beside the device program's compile (the host's cores are idle then),
+        # joined before the rollout runs (simulate); on a CPU before it: on the 2-core machine the two
+        # compiles side by side took about as long as one after the other (benchmarks/README, "Whole
+        # commands": 0.87-1.10x the wall clock, 0.92-1.18x the CPU time, two runs of three scenarios).
+        pending = check_step_beside(host_sc, host) if host is not None else None
+        if pending is None:
+            t0 = time.perf_counter()
+            step_chk, step_msg = check_step(host_sc, progress)
+            step_s = time.perf_counter() - t0
+            if step_msg:
+                warn(step_msg)
+                found = found + [step_msg]
         print(f"jaxsync run {spec.get('name', name)}: {count(sc.seeds, 'seed')} × {count(n_robots, 'robot')} × {count(sc.cfg.steps, 'step')} "
               f"({sc.cfg.integrator}, dt = {float(sc.cfg.dt):g} s, {spec.get('sim', {}).get('dtype', 'float32')})", file=sys.stderr)
-        result = simulate(sc, progress=progress, step_check=step_chk, states=states, host=host,
+        result = simulate(sc, progress=progress, step_check=step_chk if pending is None else pending, states=states, host=host,
                           host_sc=host_sc if host is not None else None)
+        if pending is not None:  # step_check: then the check's own seconds, in its thread beside the compile
+            step_s = pending.seconds
+            if pending.message:
+                found = found + [pending.message]
         result.summary["timings_s"] = {"build": build_s, "step_check": step_s, **result.summary["timings_s"]}
         at = np.asarray(result.traj.diverged_at)
         if at.size and (at >= 0).all():  # every seed: the numbers leave what the dynamics can hold

@@ -238,3 +238,46 @@ def test_the_accelerators_warm_up_runs_beside_the_build_and_is_done_before_the_p
     monkeypatch.setattr(experiment, "host_device", lambda: jax.devices("cpu")[0])
     _run(tmp_path, "warm")
     assert len(started) == 1 and started[0] is not None and not started[0].is_alive()
+
+
+@pytest.mark.parametrize("accelerator", [True, False])
+def test_the_time_step_check_runs_beside_an_accelerators_compile_and_is_joined_before_it_runs(monkeypatch, tmp_path, accelerator):
+    """On an accelerator (here the CPU stands in) ``run`` checks the time step in a thread of its own while the
+    rollout compiles: the check waits until the compile has begun (which, run before the compile, it would wait
+    for in vain), and the rollout is dispatched only once the check has ended.  On a CPU the check runs first, in
+    the command's thread.  Either way its warning and result reach the summary."""
+    import json
+    import threading
+
+    from jaxsync.sim import stability
+
+    compiling, checked, seen = threading.Event(), threading.Event(), {}
+    real_check, real_compile, real_dispatch = stability.step_check, _program_cache.Program.compile, experiment._dispatch
+
+    def check(network, cfg, x0):
+        seen["thread"] = threading.current_thread().name
+        seen["beside_compile"] = compiling.wait(timeout=600) if accelerator else compiling.is_set()
+        out = dict(real_check(network, cfg, x0), stable=False, dt_stable=0.001)  # a failed check: its warning goes out
+        checked.set()
+        return out
+
+    def compile_(self, *args, **kw):
+        if threading.current_thread() is threading.main_thread():
+            compiling.set()
+        return real_compile(self, *args, **kw)
+
+    def dispatch(*args, **kw):
+        seen["checked_before_dispatch"] = checked.is_set()
+        return real_dispatch(*args, **kw)
+
+    monkeypatch.setattr(stability, "step_check", check)
+    monkeypatch.setattr(_program_cache.Program, "compile", compile_)
+    monkeypatch.setattr(experiment, "_dispatch", dispatch)
+    if accelerator:
+        monkeypatch.setattr(experiment, "host_device", lambda: jax.devices("cpu")[0])
+    out = _run(tmp_path, "beside")
+    assert seen == {"thread": "jaxsync-step-check" if accelerator else "MainThread", "beside_compile": accelerator,
+                    "checked_before_dispatch": True}
+    s = json.loads((out.parent / "summary.json").read_text())
+    assert s["step_check"]["stable"] is False and s["step_check"]["dt_stable"] == 0.001
+    assert any("is not a stable" in w for w in s["warnings"]) and s["timings_s"]["step_check"] >= 0
