@@ -202,6 +202,30 @@ def test_two_sweep_commands_of_one_plan_started_together_one_computes(tmp_path):
     assert not list((out / claims.CLAIM_DIR).glob("sweep.*.lock"))  # released
 
 
+def test_a_sweep_finished_by_another_command_before_this_one_held_the_folder_is_answered_from_its_files(tmp_path, monkeypatch, capsys):
+    """The other command's results are written and its lock released between this command's "finished?" and its
+    lock (the window two commands started together can meet): asked again with the lock held, it answers from the
+    files, as a rerun does, instead of consolidating them a second time."""
+    from jaxsync.sweep import launch, report
+
+    f, out = _sweep_file(tmp_path), tmp_path / "o"
+    first = launch.run(str(f), out, processes=1, figures=False)
+    before = _files(out)
+    real, calls = report.finished, []
+
+    def late(plan, out_, figures=True):  # the first question comes just before the other command's results
+        calls.append(1)
+        return None if len(calls) == 1 else real(plan, out_, figures)
+
+    monkeypatch.setattr(report, "finished", late)
+    capsys.readouterr()
+    again = launch.run(str(f), out, processes=1, figures=False)
+    assert len(calls) == 2 and "nothing left to compute" in capsys.readouterr().out
+    assert again == json.loads((out / "run.json").read_text()) and again["chunks_computed_this_run"] == first["chunks_computed_this_run"]
+    assert _files(out) == before  # nothing written again
+    assert not list((out / claims.CLAIM_DIR).glob("sweep.*.lock"))  # released
+
+
 def _lock_of(out, owner, token="someone-else"):
     d = out / claims.CLAIM_DIR
     d.mkdir(parents=True, exist_ok=True)

@@ -218,15 +218,19 @@ def run(sweep, out, processes=1, figures=True, overrides=(), job=None, lease=cla
     plan_s = time.perf_counter() - t_plan
     done = report.finished(p, out, figures)
     if done is not None:  # a finished sweep: answer from its files
-        print(f"sweep {spec.name}: nothing left to compute in {out} ({'the one chunk was' if len(p.chunks) == 1 else f'all {len(p.chunks)} chunks were'} saved and its results "
-              "written before)", flush=True)
-        print(report.finished_line(p, out, done), flush=True)
-        return done
+        return _answer_finished(p, out, done)
     # One command (or one job) at a time in a folder: another command of this plan is refused once
     # the folder's record is made, before its first other write (claims.SweepLock).
     lock = claims.SweepLock(out, job.token if job is not None else uuid.uuid4().hex, job.index if job else 0, lease)
     try:
         _prepare(p, out, lock)
+        # Asked again with the lock held: another command of this plan may have written the results and
+        # released the folder between the question above and the lock (it would be consolidated twice).
+        # A process of a job shares its lock with the others of its job, which may have finished meanwhile:
+        # it goes on, finds every chunk saved, and says who writes the results.
+        done = report.finished(p, out, figures) if job is None else None
+        if done is not None:
+            return _answer_finished(p, out, done)
         t0 = time.perf_counter()
         if procs.n == 1:
             _run_here(p, out, job, lease, schedule, delay)
@@ -246,6 +250,14 @@ def run(sweep, out, processes=1, figures=True, overrides=(), job=None, lease=cla
         return result
     finally:
         lock.release()
+
+
+def _answer_finished(p, out, done):
+    """A finished sweep of plan ``p`` in ``out`` (its run.json ``done``): said in two lines, returned as it is."""
+    print(f"sweep {p.spec.name}: nothing left to compute in {out} ({'the one chunk was' if len(p.chunks) == 1 else f'all {len(p.chunks)} chunks were'} saved and its results "
+          "written before)", flush=True)
+    print(report.finished_line(p, out, done), flush=True)
+    return done
 
 
 def _prepare(p, out, lock):
