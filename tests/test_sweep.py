@@ -248,9 +248,10 @@ def test_unknown_cpu_pin_mode_is_refused_before_anything_is_written(mp_sweep, tm
 def test_sigkill_mid_run_then_resume_equals_uninterrupted(mp_sweep, tmp_path):
     f, ref = mp_sweep
     out = tmp_path / "killed"
-    # Each worker sleeps 0.4 s per chunk (the slow-host test hook), so the kill lands mid-sweep
-    # however fast the machine computes a chunk.
-    proc = subprocess.Popen(_cmd(f, out, 2), env=dict(_env(), JAXSYNC_SWEEP_TEST_DELAY="0.4"),
+    # Each worker sleeps 1 s per chunk (the slow-host test hook), so the kill lands mid-sweep however
+    # fast the machine computes a chunk: the 9 chunks after the third take 4.5 s or more, time for a
+    # loaded machine to wake this test's poller (at 0.4 s a chunk it had 1.8 s).
+    proc = subprocess.Popen(_cmd(f, out, 2), env=dict(_env(), JAXSYNC_SWEEP_TEST_DELAY="1.0"),
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 240
     while len(store.done_chunks(out)) < 3:  # kill once some, not all, chunks are finished
