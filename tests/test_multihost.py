@@ -26,7 +26,8 @@ from jaxsync.errors import JaxsyncError
 from jaxsync.sweep import claims, store
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-LEASE = 3.0  # seconds: short, so that a lost host's chunk is taken over within the test
+LEASE = 5.0  # seconds: short, so that a lost host's chunk is taken over within the test; a live host on a
+# loaded machine counts as lost only after 5 s without a heartbeat (it beats every lease / 8; 3 s was the margin before)
 
 CHUNKS = 12
 
