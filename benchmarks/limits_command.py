@@ -94,14 +94,19 @@ def main(argv=None):
         rows.append(row)
         print(f"{name}: limits on / off, medians of {a.repeats}: " + ", ".join(
             f"{f} {row[f + '_with_s']:.3g}/{row[f + '_without_s']:.3g} s = {row[f + '_ratio']:.3f}×" for f in FIELDS), flush=True)
+    return _record(rows, a.out, load0, repeats=a.repeats)
+
+
+def _record(rows, out, load0, **extra):
+    """Print the machine's line and write ``{"info", "rows"}`` to ``out`` (if given); returns ``rows``."""
     import jax
 
     info = {"device": str(jax.devices()[0]), "jax": jax.__version__, "cpu_count": os.cpu_count(), "platform": platform.platform(),
-            "python": sys.version.split()[0], "loadavg_before": load0, "loadavg_after": os.getloadavg(), "repeats": a.repeats,
-            "date": time.strftime("%Y-%m-%d")}
+            "python": sys.version.split()[0], "loadavg_before": load0, "loadavg_after": os.getloadavg(), **extra,
+            "date": time.strftime("%Y-%m-%d %H:%M")}
     print(json.dumps(info))
-    if a.out:
-        pathlib.Path(a.out).write_text(json.dumps({"info": info, "rows": rows}, indent=1) + "\n")
+    if out:
+        pathlib.Path(out).write_text(json.dumps({"info": info, "rows": rows}, indent=1) + "\n")
     return rows
 
 

@@ -21,16 +21,12 @@ on an accelerator) is its own seconds in its thread, not a share of the command'
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import pathlib
-import platform
 import statistics
-import sys
 import tempfile
-import time
 
-from benchmarks.limits_command import ROOT, _command
+from benchmarks.limits_command import ROOT, _command, _record
 
 WORKLOADS = {  # name: (scenario, --set items, figures)
     "main": ("four-robot", [], True),
@@ -69,15 +65,7 @@ def main(argv=None):
         rows.append(row)
         print(f"{name}: this / base, medians of {a.repeats}: " + ", ".join(
             f"{f} {row[f]['this_s']:.3g}/{row[f]['base_s']:.3g} s = {row[f]['ratio']:.3f}×" for f in stages), flush=True)
-    import jax
-
-    info = {"device": str(jax.devices()[0]), "jax": jax.__version__, "cpu_count": os.cpu_count(), "platform": platform.platform(),
-            "python": sys.version.split()[0], "loadavg_before": load0, "loadavg_after": os.getloadavg(), "repeats": a.repeats,
-            "base_tree": str(trees["base"]), "date": time.strftime("%Y-%m-%d %H:%M")}
-    print(json.dumps(info))
-    if a.out:
-        pathlib.Path(a.out).write_text(json.dumps({"info": info, "rows": rows}, indent=1) + "\n")
-    return rows
+    return _record(rows, a.out, load0, repeats=a.repeats, base_tree=str(trees["base"]))
 
 
 if __name__ == "__main__":
