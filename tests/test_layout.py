@@ -18,7 +18,8 @@ PKG = ROOT / "jaxsync"
 # so `import jaxsync` needs neither) and the MJX backend that needs one of them.
 # Pallas too: only a GPU rollout through the fused kernel builds one (its import is a measurable part of a
 # command's start: benchmarks/GPU.md).
-LAZY_OK = ("mujoco", "matplotlib", "scipy", "jaxsync.robots.mjx", "jax.experimental.pallas", "jax.experimental")
+# chex: only a rollout's trace checks its inputs with it (a command whose program is cached traces none).
+LAZY_OK = ("mujoco", "matplotlib", "scipy", "jaxsync.robots.mjx", "jax.experimental.pallas", "jax.experimental", "chex")
 # The simulation engine is being rewritten (issue 14, item 1) and keeps its function-local
 # imports until then; so do the bodies kept verbatim for that rewrite.  Drop entries as they go.
 ENGINE = ()  # no module is exempt (the engine's rewrite landed without function-local imports)

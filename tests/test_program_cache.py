@@ -129,16 +129,21 @@ def test_off_and_broken_entries(tmp_path, capfd):
 def test_second_command_loads_the_program_and_writes_the_same_trajectory(tmp_path):
     env = dict(os.environ, JAXSYNC_CACHE_DIR=str(tmp_path / "cache"),
                PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    cmd = [sys.executable, "-m", "jaxsync.cli", "run", "four-robot", "--set", "sim.seeds=4", "--set", "sim.duration=2.0",
+    # the command as `python -m jaxsync.cli` runs it, then whether it imported chex (only a rollout's trace needs it)
+    code = ("import sys; from jaxsync.cli import main; rc = main(sys.argv[1:]); "
+            "print('chex imported:', 'chex' in sys.modules); sys.exit(rc)")
+    cmd = [sys.executable, "-c", code, "run", "four-robot", "--set", "sim.seeds=4", "--set", "sim.duration=2.0",
            "--no-figures", "--quiet"]
-    outs = []
+    outs, chex = [], []
     for k in range(2):
         out = tmp_path / f"run{k}"
         r = subprocess.run(cmd + ["--out", str(out)], env=env, capture_output=True, text=True, cwd=str(tmp_path))
         assert r.returncode == 0, r.stderr[-2000:]
         outs.append(out)
+        chex.append([ln for ln in r.stdout.splitlines() if ln.startswith("chex imported:")])
     s0, s1 = (json.loads((o / "summary.json").read_text()) for o in outs)
     assert (s0["program"], s1["program"]) == ("traced", "loaded")
+    assert chex == [["chex imported: True"], ["chex imported: False"]]  # the second traced no rollout
     assert "program from the cache" in r.stdout
     t0, t1 = (np.load(o / "trajectory.npz") for o in outs)
     assert set(t0.files) == set(t1.files)

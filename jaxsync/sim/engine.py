@@ -18,7 +18,6 @@ import dataclasses
 import functools
 from typing import Any, Optional
 
-import chex
 import jax
 import jax.numpy as jnp
 
@@ -237,7 +236,13 @@ def _ok(q, qd):
 
 
 def _check_inputs(network, cfg, x0, dist, B):
-    """Trace-time shape and dtype checks of a rollout's inputs (chex): a wrong layout fails here, named."""
+    """Trace-time shape and dtype checks of a rollout's inputs (chex): a wrong layout fails here, named.
+
+    chex is imported here, at the first trace: a command whose rollout comes from the program cache
+    traces nothing and never needs it (its import, with toolz's and absl's, is a measurable part of a
+    command's start: benchmarks/README, "Whole commands")."""
+    import chex
+
     chex.assert_equal(len(x0.q), len(network.groups))
     for g, group in enumerate(network.groups):
         chex.assert_shape([x0.q[g], x0.qd[g]], (B, group.p, group.dof))
