@@ -489,7 +489,7 @@ def simulate(sc, progress=False, step_check=None, states=None, host=None, host_s
     """Roll out a built Scenario for all its seeds and analyse it; returns a Result.
 
     ``step_check``: ``sim.stability.step_check``'s result, recorded in the summary (None: not checked),
-    or a check still being computed (``check_step_beside``), joined once the rollout is compiled.
+    or a check still being computed (``_StepCheck``), joined once the rollout is compiled.
     ``states``: rollout_segmented's (the first N seeds' states read; the result's traj holds those).
     ``host``, ``host_sc``: on an accelerator, the CPU device and the scenario as built there: the
     analysis (small eager operations, M(q) of 16 seeds) runs there, on the logs already read, and the
@@ -529,7 +529,9 @@ def gains_text(network):
 
 
 class _StepCheck:
-    """``check_step`` of a scenario computed in a daemon thread of its own, started at construction (``check_step_beside``)."""
+    """``check_step(sc)`` in a daemon thread of its own (under ``on_host(device)``), started at construction, for
+    ``simulate`` to join once the rollout is compiled: on an accelerator the check's trace, compile and
+    eigenproblems run on the host beside the compile of the device's program instead of before it."""
 
     def __init__(self, sc, device):
         self.result, self.message, self.seconds, self._error = None, None, None, None
@@ -552,13 +554,6 @@ class _StepCheck:
         if self._error is not None:
             raise self._error
         return [] if self.message is None else [self.message]
-
-
-def check_step_beside(sc, device=None):
-    """``check_step(sc)`` started in a thread (under ``on_host(device)``), for ``simulate`` to join once the
-    rollout is compiled: the check's trace, compile and eigenproblems on the host beside the compile of
-    an accelerator's program, instead of before it (``run`` on an accelerator)."""
-    return _StepCheck(sc, device)
 
 
 def check_step(sc, progress=False):
@@ -682,7 +677,7 @@ def run(spec, out, name=None, figures=True, progress=True, trajectory_seeds=None
         # joined before the rollout runs (simulate); on a CPU before it: on the 2-core machine the two
         # compiles side by side took about as long as one after the other (benchmarks/README, "Whole
         # commands": 0.87-1.10x the wall clock, 0.92-1.18x the CPU time, two runs of three scenarios).
-        pending = check_step_beside(host_sc, host) if host is not None else None
+        pending = _StepCheck(host_sc, host) if host is not None else None
         if pending is None:
             t0 = time.perf_counter()
             step_chk, step_msg = check_step(host_sc, progress)
