@@ -91,7 +91,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("models", ("jaxsync.robots", "jaxsync.graphs", "jaxsync.reference")),
     ("helpers", ("jaxsync._tree", "jaxsync._math", "jaxsync._linalg", "jaxsync.errors", "jaxsync._io",
                  "jaxsync._program_cache", "jaxsync._console", "jaxsync._records", "jaxsync._catalog",
-                 "jaxsync._lazy", "jaxsync._rows")),
+                 "jaxsync._lazy", "jaxsync._rows", "jaxsync._host")),
 )
 # Overrides every trace starts from (the prototype's): two seeds, so no seed tiling.
 BASE_OVERRIDES = ("sim.seeds=2",)

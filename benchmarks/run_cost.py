@@ -77,6 +77,22 @@ def _command(a, toml, out, variant):
             "robot_steps_per_s": s["robot_steps_per_s"], "device": s["device"], "kernel": s.get("kernel")}
 
 
+def _same_files(full, other, kept=None):
+    """Whether ``other``'s trajectory.npz holds ``full``'s arrays to the bit (its q, q̇ the first ``kept``
+    seeds' where it kept only those) and its summary.json the same values but for the clocks."""
+    import numpy as np
+
+    f, k = np.load(full / "trajectory.npz"), np.load(other / "trajectory.npz")
+    def equal(x, y):
+        return bool(np.array_equal(x, y, equal_nan=np.issubdtype(x.dtype, np.inexact)))
+
+    same = {n: equal(f[n][:kept] if kept and n in ("q", "qd") else f[n], k[n]) for n in k.files}
+    sf, sk = (json.loads((d / "summary.json").read_text()) for d in (full, other))
+    clock = {"compile_s", "wall_s", "robot_steps_per_s", "timings_s", "rollout_parts_s", "files", "program", "versions"}
+    same["summary"] = all(json.dumps(sf.get(x), sort_keys=True) == json.dumps(sk.get(x), sort_keys=True) for x in set(sf) - clock)
+    return same
+
+
 def _timed(fn, args):
     import jax
 
@@ -194,16 +210,11 @@ def main(argv=None):
         print("  trajectory.npz, fused command against engine command: max |Δ| / max |engine| in eps: " +
               ", ".join(f"{k} {v:.3g}" for k, v in diff.items() if k != "diverged_at_equal") +
               f"; diverged_at equal: {diff['diverged_at_equal']}")
-    if {"fused", "kept"} <= set(rows):  # the kept seeds' file against the full one: the same bits where both hold them
-        import numpy as np
-
-        f, k = np.load(tmp / "out-fused" / "trajectory.npz"), np.load(tmp / "out-kept" / "trajectory.npz")
-        same = {n: bool(np.array_equal(f[n][:a.kept] if n in ("q", "qd") else f[n], k[n])) for n in k.files}
-        sf, sk = (json.loads((tmp / f"out-{v}" / "summary.json").read_text()) for v in ("fused", "kept"))
-        clock = {"compile_s", "wall_s", "robot_steps_per_s", "timings_s", "rollout_parts_s", "files", "program", "versions"}
-        same["summary"] = all(json.dumps(sf.get(x), sort_keys=True) == json.dumps(sk.get(x), sort_keys=True) for x in set(sf) - clock)
-        out["kept_vs_fused_equal"] = same
-        print(f"  trajectory.npz with --trajectory-seeds {a.kept} against the full file (its first {a.kept} seeds' states): "
+    pairs = [("fused", "kept", a.kept), ("fused", "base", None), ("kept", "base-kept", None)]
+    for x, y, kept in [p for p in pairs if {p[0], p[1]} <= set(rows)]:  # the same bits where both files hold them
+        same = _same_files(tmp / f"out-{x}", tmp / f"out-{y}", kept)
+        out[f"{y}_vs_{x}_equal"] = same
+        print(f"  trajectory.npz and summary.json of {y} against {x}" + (f" (its first {kept} seeds' states)" if kept else "") + ": "
               + ", ".join(f"{n} {'equal' if v else 'DIFFERENT'}" for n, v in same.items()))
     if a.out:
         pathlib.Path(a.out).parent.mkdir(parents=True, exist_ok=True)

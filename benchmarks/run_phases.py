@@ -1,7 +1,7 @@
 """``jaxsync run`` of shipped scenarios, this checkout against another, whole commands in one run.
 
 A change to what the command does around the engine (the order of its phases: the time-step
-check beside the rollout's compile, say) is measured where the user meets it: per workload the
+check beside the rollout's compile, tried in session 18, say) is measured where the user meets it: per workload the
 same ``jaxsync run`` from this checkout and from ``--base-tree`` (the tree before the change,
 e.g. ``git archive <commit> jaxsync | tar -x -C BASE``), each in a fresh process with XLA's
 persistent cache and the program cache off (every command traces and compiles as a first run
@@ -13,8 +13,8 @@ float32 RK4, 8 seeds, 6 s) without figures; ``ring`` — heterogeneous-ring with
 
 Reported per workload: medians of the command's wall time, its CPU time (every thread) and
 summary.json's stages (build, step_check, compile, rollout, analysis, …), for both trees, and the
-ratios this / base.  A stage run beside another (the step check beside the compile, as ``run`` does
-on an accelerator) is its own seconds in its thread, not a share of the command's wall: read the wall.
+ratios this / base.  A stage run beside another, in a thread, is its own seconds there, not a share
+of the command's wall: read the wall.
 
     PYTHONPATH=. python -m benchmarks.run_phases --base-tree BASE [--repeats 5] [--only main,panda] [--out FILE.json]
 """

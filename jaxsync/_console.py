@@ -123,12 +123,6 @@ class Progress:
                 self._ticker = threading.Thread(target=self._tick, args=(self._phase,), daemon=True)
                 self._ticker.start()
 
-    def break_line(self):
-        """End the terminal's line now (lines printed next start on their own); the bar goes on below them."""
-        with self._lock:
-            self._phase = None
-            self._end_line()
-
     def update(self, done, text=""):
         """``done`` of ``total`` units are finished; ``text`` is appended to the line."""
         if not self.enabled or self._closed:

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsync import _io, _program_cache, analysis, scenario, sim
+from jaxsync import _host, _io, _program_cache, analysis, scenario, sim
 from jaxsync.sim import stability
 from jaxsync import figures as figs
 from jaxsync._console import Progress, count, every_one, format_seconds, warn
@@ -83,17 +83,24 @@ def _ready(tree):
     return all(x.is_ready() for x in jax.tree_util.tree_leaves(tree) if isinstance(x, jax.Array))
 
 
-def _wait(parts, bar):
+def _wait(parts, bar, to_read):
     """Until the last segment is done: the bar follows the finished segments by polling (``is_ready``),
-    which never makes the device wait; the last one is waited for directly (no poll's delay at the end)."""
+    which never makes the device wait; the last one is waited for directly (no poll's delay at the end).
+    What the host reads of each segment (``to_read(k, part)``) starts its copy to the host as soon as
+    that segment is done (``_host.start``: on a GPU into pinned memory, while the next segments run);
+    returns those copies, to be read."""
+    copies = []
     for k, part in enumerate(parts[:-1]):
         while not _ready(part):
             time.sleep(POLL_S)
+        copies.append(_host.start(to_read(k, part)))
         if bar is not None:
             bar.update(k + 1)
     jax.block_until_ready(parts[-1])
+    copies.append(_host.start(to_read(len(parts) - 1, parts[-1])))
     if bar is not None:
         bar.update(len(parts))
+    return copies
 
 
 def _join(xs):
@@ -115,7 +122,7 @@ def _states_of(read, on_device, n, rows):
     rows = np.asarray(rows, np.int64)
     if rows.size and rows.max() < n:
         return tuple(_join([p.q[g][rows] for p in read]) for g in range(len(read[0].q)))
-    return tuple(_join(list(g)) for g in zip(*jax.device_get(_gather(on_device, jnp.asarray(rows.astype(np.int32))))))
+    return tuple(_join(list(g)) for g in zip(*_host.read(_gather(on_device, jnp.asarray(rows.astype(np.int32))))))
 
 
 @jax.jit
@@ -124,7 +131,7 @@ def _gather(qs, rows):
     return [[x[rows] for x in seg] for seg in qs]
 
 
-def rollout_segmented(network, cfg, x0, dist, progress=False, info=None, states=None, before_run=None):
+def rollout_segmented(network, cfg, x0, dist, progress=False, info=None, states=None):
     """sim.rollout split into equal segments (one compiled program) with a progress bar.
 
     Each segment continues from the previous one's final state (controller state included), so
@@ -140,10 +147,6 @@ def rollout_segmented(network, cfg, x0, dist, progress=False, info=None, states=
     are read as before, ``final`` is None, and ``info["states"]`` gets a function that gives the logged q
     of any seeds later (rows (k,) → per group (k, T, p, n) NumPy: the inertia bounds'; from what was read
     where the rows are among the first N, else gathered on the device).  None: every seed's states.
-
-    ``before_run``: a callable run once the program is compiled, before its first dispatch (``run`` on an
-    accelerator: the time-step check, computed in a thread beside the compile, is joined there, so that
-    the rollout has the host to itself); it returns the warning lines to print, which go above the bar.
     """
     n_chunks = cfg.steps // cfg.log_every
     n_seg = _segments(n_chunks)  # whatever ``progress`` says: the segment length is static in the program (its cache key)
@@ -160,12 +163,6 @@ def rollout_segmented(network, cfg, x0, dist, progress=False, info=None, states=
     compile_s = time.perf_counter() - t0
     if info is not None:
         info["program"] = prog.origin
-    if before_run is not None:
-        bar.phase("checking the time step against the closed loop's stiffness")
-        lines = before_run()
-        bar.break_line()
-        for line in lines:
-            warn(line)
     if n_seg == 1:  # too few log intervals to split evenly (a prime count): a ticking clock instead of a bar
         bar.phase(f"simulating {cfg.steps} steps in one segment")
     else:
@@ -174,16 +171,18 @@ def rollout_segmented(network, cfg, x0, dist, progress=False, info=None, states=
     parts = _dispatch(compiled, network, seg_cfg, x0, dist, n_seg, head=head)
     if head:
         parts, heads = parts
-    _wait(parts, bar if n_seg > 1 else None)
-    t1 = time.perf_counter()
-    if not head:
-        parts = jax.device_get(parts)  # the one read of the logs, every segment's at once
+
+        def to_read(k, p):  # the first N seeds' states (the program's heads), every seed's errors
+            return dataclasses.replace(p, q=heads[k][0], qd=heads[k][1], extras=heads[k][2], final=None)
     else:
-        on_device = [p.q for p in parts]
-        # The one read: the first N seeds' states (the program's heads), every seed's errors.
-        parts = jax.device_get([dataclasses.replace(p, q=h[0], qd=h[1], extras=h[2], final=None) for p, h in zip(parts, heads)])
-        if info is not None:
-            info["states"] = functools.partial(_states_of, parts, on_device, int(states))
+        def to_read(k, p):
+            return p
+    copies = _wait(parts, bar if n_seg > 1 else None, to_read)
+    t1 = time.perf_counter()
+    on_device = [p.q for p in parts] if head else None  # kept on the device: other seeds' states are gathered there
+    parts = _host.read(copies)  # the one read of the logs, every segment's at once
+    if head and info is not None:
+        info["states"] = functools.partial(_states_of, parts, on_device, int(states))
     bar.close()
     run_s = time.perf_counter() - t0
     if info is not None:  # the device's part and the read's, apart (summary.json timings_s)
@@ -488,8 +487,7 @@ def on_host(device):
 def simulate(sc, progress=False, step_check=None, states=None, host=None, host_sc=None):
     """Roll out a built Scenario for all its seeds and analyse it; returns a Result.
 
-    ``step_check``: ``sim.stability.step_check``'s result, recorded in the summary (None: not checked),
-    or a check still being computed (``_StepCheck``), joined once the rollout is compiled.
+    ``step_check``: ``sim.stability.step_check``'s result, recorded in the summary (None: not checked).
     ``states``: rollout_segmented's (the first N seeds' states read; the result's traj holds those).
     ``host``, ``host_sc``: on an accelerator, the CPU device and the scenario as built there: the
     analysis (small eager operations, M(q) of 16 seeds) runs there, on the logs already read, and the
@@ -497,11 +495,7 @@ def simulate(sc, progress=False, step_check=None, states=None, host=None, host_s
     """
     info = {}
     sim.fused.say_fallback(sim.fused.fallback(sc.network, sc.cfg, dist=sc.dist))  # a GPU run the fused kernel can't take, in one line
-    pending = step_check if isinstance(step_check, _StepCheck) else None
-    traj, compile_s, run_s = rollout_segmented(sc.network, sc.cfg, sc.x0, sc.dist, progress=progress, info=info, states=states,
-                                               before_run=None if pending is None else pending.join)
-    if pending is not None:
-        step_check = pending.result
+    traj, compile_s, run_s = rollout_segmented(sc.network, sc.cfg, sc.x0, sc.dist, progress=progress, info=info, states=states)
     t0 = time.perf_counter()
     asc = sc if host_sc is None else host_sc
     with on_host(host), _stage(progress, "analysing: divergence, fitted rates, inertia bounds, the theory's rates and envelopes"):
@@ -526,34 +520,6 @@ def gains_text(network):
     if len(parts) == 1:
         return parts[0]
     return "; ".join(f"group '{g.name}': {t}" for g, t in zip(network.groups, parts))
-
-
-class _StepCheck:
-    """``check_step(sc)`` in a daemon thread of its own (under ``on_host(device)``), started at construction, for
-    ``simulate`` to join once the rollout is compiled: on an accelerator the check's trace, compile and
-    eigenproblems run on the host beside the compile of the device's program instead of before it."""
-
-    def __init__(self, sc, device):
-        self.result, self.message, self.seconds, self._error = None, None, None, None
-
-        def work():
-            t0 = time.perf_counter()
-            try:
-                with on_host(device):  # jax.default_device is thread-local: the thread takes it itself
-                    self.result, self.message = check_step(sc)
-            except BaseException as err:  # noqa: BLE001 - re-raised where it is joined
-                self._error = err
-            self.seconds = time.perf_counter() - t0
-
-        self._thread = threading.Thread(target=work, name="jaxsync-step-check", daemon=True)
-        self._thread.start()
-
-    def join(self):
-        """Wait for the check; its warning lines (its result is ``result``), or its error raised here."""
-        self._thread.join()
-        if self._error is not None:
-            raise self._error
-        return [] if self.message is None else [self.message]
 
 
 def check_step(sc, progress=False):
@@ -673,26 +639,20 @@ def run(spec, out, name=None, figures=True, progress=True, trajectory_seeds=None
     # The folder is created and locked before the simulation: a second writer is refused now, not after it.
     with writer:
         # The host's scenario, on the host (the program cache keys by the device it runs on); it compiles: after
-        # the lock.  On an accelerator beside the device program's compile (the host's cores are idle then),
-        # joined before the rollout runs (simulate); on a CPU before it: on the 2-core machine the two
-        # compiles side by side took about as long as one after the other (benchmarks/README, "Whole
-        # commands": 0.87-1.10x the wall clock, 0.92-1.18x the CPU time, two runs of three scenarios).
-        pending = _StepCheck(host_sc, host) if host is not None else None
-        if pending is None:
-            t0 = time.perf_counter()
+        # the lock.  Before the rollout's compile on every backend: beside it, in a thread, it cost as much wall
+        # clock as it saved, on the 2-core CPU (0.87-1.10x, benchmarks/README "Whole commands") and on an H200
+        # (1.01x Euler, 1.09x RK4: the compile took the check's time longer; benchmarks/GPU.md, session 19).
+        t0 = time.perf_counter()
+        with on_host(host):
             step_chk, step_msg = check_step(host_sc, progress)
-            step_s = time.perf_counter() - t0
-            if step_msg:
-                warn(step_msg)
-                found = found + [step_msg]
+        step_s = time.perf_counter() - t0
+        if step_msg:
+            warn(step_msg)
+            found = found + [step_msg]
         print(f"jaxsync run {spec.get('name', name)}: {count(sc.seeds, 'seed')} × {count(n_robots, 'robot')} × {count(sc.cfg.steps, 'step')} "
               f"({sc.cfg.integrator}, dt = {float(sc.cfg.dt):g} s, {spec.get('sim', {}).get('dtype', 'float32')})", file=sys.stderr)
-        result = simulate(sc, progress=progress, step_check=step_chk if pending is None else pending, states=states, host=host,
+        result = simulate(sc, progress=progress, step_check=step_chk, states=states, host=host,
                           host_sc=host_sc if host is not None else None)
-        if pending is not None:  # step_check: then the check's own seconds, in its thread beside the compile
-            step_s = pending.seconds
-            if pending.message:
-                found = found + [pending.message]
         result.summary["timings_s"] = {"build": build_s, "step_check": step_s, **result.summary["timings_s"]}
         at = np.asarray(result.traj.diverged_at)
         if at.size and (at >= 0).all():  # every seed: the numbers leave what the dynamics can hold

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxsync import _program_cache, experiment, sim
+from jaxsync import _host, _program_cache, experiment, sim
 from jaxsync import scenario as S
 
 
@@ -29,15 +29,25 @@ def _one_by_one(sc):
     return n_seg, parts
 
 
-@pytest.mark.parametrize("name", ["delayed-pair", "adaptive-pair", "switching-ring"])
-def test_segments_are_dispatched_ahead_and_read_once(name, monkeypatch):
+@pytest.mark.parametrize("name,pinned", [("delayed-pair", False), ("adaptive-pair", False), ("switching-ring", False), ("switching-ring", True)])
+def test_segments_are_dispatched_ahead_and_read_once(name, pinned, monkeypatch):
     """Every segment is queued before the host waits for or reads any, the logs are read in one call,
-    and the result is the segment-by-segment rollout's, bit for bit (controller state carried across)."""
+    and the result is the segment-by-segment rollout's, bit for bit (controller state carried across).
+    ``pinned``: the device counted as a GPU, with a pinned host memory (jaxsync._host): each segment's
+    copy there starts once it is done, and the values are the same."""
     sc = _sc(name)
     n_seg, parts = _one_by_one(sc)
     assert n_seg > 1
-    calls = {"dispatch": 0, "first_wait": None, "reads": 0}
-    call, wait, get = _program_cache.Program.__call__, jax.block_until_ready, jax.device_get
+    calls = {"dispatch": 0, "first_wait": None, "reads": 0, "to_pinned": 0}
+    call, wait, get, put = _program_cache.Program.__call__, jax.block_until_ready, jax.device_get, jax.device_put
+    if pinned:
+        monkeypatch.setattr(_host, "_has_pinned", lambda device: True)
+
+        def counted_put(x, where=None, **kw):
+            calls["to_pinned"] += getattr(where, "memory_kind", None) == _host.PINNED
+            return put(x, where, **kw)
+
+        monkeypatch.setattr(jax, "device_put", counted_put)
 
     def counted_call(self, *args):
         calls["dispatch"] += 1
@@ -60,6 +70,8 @@ def test_segments_are_dispatched_ahead_and_read_once(name, monkeypatch):
     tr, _, _ = experiment.rollout_segmented(sc.network, sc.cfg, sc.x0, sc.dist, progress=True)
     monkeypatch.undo()
     assert calls["dispatch"] == n_seg and calls["first_wait"] == n_seg and calls["reads"] == 1, calls
+    n_read = len(jax.tree_util.tree_leaves(dataclasses.replace(parts[0], final=None)))  # a segment's arrays read
+    assert calls["to_pinned"] == (n_seg * n_read + len(jax.tree_util.tree_leaves(parts[-1].final)) if pinned else 0), calls
     # the joined trajectory against the parts read one by one
     np.testing.assert_array_equal(tr.t, np.concatenate([parts[0].t] + [p.t[1:] for p in parts[1:]]))
     join = lambda xs: np.concatenate([xs[0]] + [x[:, 1:] for x in xs[1:]], axis=1)
@@ -241,43 +253,34 @@ def test_the_accelerators_warm_up_runs_beside_the_build_and_is_done_before_the_p
 
 
 @pytest.mark.parametrize("accelerator", [True, False])
-def test_the_time_step_check_runs_beside_an_accelerators_compile_and_is_joined_before_it_runs(monkeypatch, tmp_path, accelerator):
-    """On an accelerator (here the CPU stands in) ``run`` checks the time step in a thread of its own while the
-    rollout compiles: the check waits until the compile has begun (which, run before the compile, it would wait
-    for in vain), and the rollout is dispatched only once the check has ended.  On a CPU the check runs first, in
-    the command's thread.  Either way its warning and result reach the summary."""
+def test_the_time_step_check_runs_on_the_host_before_the_rollout_compiles(monkeypatch, tmp_path, accelerator):
+    """On every backend (an accelerator: the CPU stands in) ``run`` checks the time step in the command's thread,
+    on the host, before the rollout's compile begins (beside it, in a thread, it saved nothing: measured on the
+    2-core CPU and an H200, benchmarks/GPU.md session 19), and its warning and result reach the summary."""
     import json
     import threading
 
     from jaxsync.sim import stability
 
-    compiling, checked, seen = threading.Event(), threading.Event(), {}
-    real_check, real_compile, real_dispatch = stability.step_check, _program_cache.Program.compile, experiment._dispatch
+    compiling, seen = threading.Event(), {}
+    real_check, real_compile = stability.step_check, _program_cache.Program.compile
 
     def check(network, cfg, x0):
         seen["thread"] = threading.current_thread().name
-        seen["beside_compile"] = compiling.wait(timeout=600) if accelerator else compiling.is_set()
-        out = dict(real_check(network, cfg, x0), stable=False, dt_stable=0.001)  # a failed check: its warning goes out
-        checked.set()
-        return out
+        seen["before_compile"] = not compiling.is_set()
+        seen["device"] = jax.config.jax_default_device
+        return dict(real_check(network, cfg, x0), stable=False, dt_stable=0.001)  # a failed check: its warning goes out
 
     def compile_(self, *args, **kw):
-        if threading.current_thread() is threading.main_thread():
-            compiling.set()
+        compiling.set()
         return real_compile(self, *args, **kw)
-
-    def dispatch(*args, **kw):
-        seen["checked_before_dispatch"] = checked.is_set()
-        return real_dispatch(*args, **kw)
 
     monkeypatch.setattr(stability, "step_check", check)
     monkeypatch.setattr(_program_cache.Program, "compile", compile_)
-    monkeypatch.setattr(experiment, "_dispatch", dispatch)
     if accelerator:
         monkeypatch.setattr(experiment, "host_device", lambda: jax.devices("cpu")[0])
-    out = _run(tmp_path, "beside")
-    assert seen == {"thread": "jaxsync-step-check" if accelerator else "MainThread", "beside_compile": accelerator,
-                    "checked_before_dispatch": True}
+    out = _run(tmp_path, "first")
+    assert seen == {"thread": "MainThread", "before_compile": True, "device": jax.devices("cpu")[0] if accelerator else None}
     s = json.loads((out.parent / "summary.json").read_text())
     assert s["step_check"]["stable"] is False and s["step_check"]["dt_stable"] == 0.001
     assert any("is not a stable" in w for w in s["warnings"]) and s["timings_s"]["step_check"] >= 0

@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsync import _program_cache
+from jaxsync import _host, _program_cache
 from jaxsync import scenario as S
 from jaxsync import sim
 from jaxsync.analysis import fit_floor, fit_rates
@@ -219,7 +219,7 @@ def run_chunks(plan, out, schedule=None, devices=None, on_chunk=None, depth=None
 
     def finish():
         k, prog, rows, res, t0, dev, origin = inflight.popleft()
-        arrays = _chunk_arrays(prog, rows, jax.device_get(res))
+        arrays = _chunk_arrays(prog, rows, _host.read(res))
         arrays.update(plan_hash=np.array(plan.hash), chunk=np.array(k, np.int64))
         if delay:
             time.sleep(delay)

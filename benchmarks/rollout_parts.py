@@ -1,0 +1,93 @@
+"""Where the time of ``jaxsync run``'s rollout goes, in one process (issue 36 item 2).
+
+    PYTHONPATH=. python -m benchmarks.rollout_parts [--seeds 262144] [--steps 1000] [--log-every 100]
+        [--integrator semi-implicit-euler] [--repeats 5] [--kept 16] [--out FILE.json]
+
+The ring (benchmarks/run_cost.py's workload), built and placed on the default device once.  Each
+repeat, interleaved, timed to the host:
+
+* ``kernel``: ``sim.rollout_fn`` jitted, one call, to ``block_until_ready`` (the program the command
+  runs, without its segmenting, heads or read; on a GPU the fused kernel at the dispatch's config);
+* ``command``: ``experiment.rollout_segmented`` as ``jaxsync run`` calls it (``states=KEPT``: the
+  first KEPT seeds' states and every seed's errors read), its compiled program reused: its
+  ``device`` part (first dispatch to the last segment done), of which ``dispatch`` (the host's
+  calls that queue the segments), and its ``read`` (the logs onto the host: ``jaxsync._host``);
+* ``command, every state``: the same with ``states=None`` (every seed's states read).
+
+Reported: medians and every repeat, in milliseconds.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=262144)
+    ap.add_argument("--steps", type=int, default=1000)
+    ap.add_argument("--log-every", type=int, default=100)
+    ap.add_argument("--integrator", default="semi-implicit-euler")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--kept", type=int, default=16)
+    ap.add_argument("--out", default=None)
+    a = ap.parse_args(argv)
+    import jax
+
+    from benchmarks.run_cost import _spec
+    from jaxsync import experiment, scenario, sim
+    from jaxsync.cli.setup import setup_jax
+
+    spec = _spec(a)
+    setup_jax(spec)
+    sc = scenario.build(spec)
+    dev = jax.devices()[0]
+    net, cfg, x0, dist = jax.device_put((sc.network, sc.cfg, sc.x0, sc.dist), dev)
+    kernel = jax.jit(sim.rollout_fn)
+    jax.block_until_ready(kernel(net, cfg, x0, dist))  # compiled and run once
+
+    timed = {"dispatch": []}
+    real = experiment._dispatch
+
+    def dispatch(*args, **kw):
+        t0 = time.perf_counter()
+        out = real(*args, **kw)
+        timed["dispatch"].append(time.perf_counter() - t0)
+        return out
+
+    experiment._dispatch = dispatch
+    rows = {k: [] for k in ("kernel", "command_device", "command_dispatch", "command_read", "command",
+                            "every_device", "every_read", "every")}
+    for states in (a.kept, None):  # compiled once each, outside the repeats
+        experiment.rollout_segmented(net, cfg, x0, dist, info={}, states=states)
+    for _ in range(a.repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(kernel(net, cfg, x0, dist))
+        rows["kernel"].append(time.perf_counter() - t0)
+        for states, key in ((a.kept, "command"), (None, "every")):
+            info = {}
+            _, _, run_s = experiment.rollout_segmented(net, cfg, x0, dist, info=info, states=states)
+            rows[key].append(run_s)
+            rows[f"{key}_device"].append(info["device_s"])
+            rows[f"{key}_read"].append(info["read_s"])
+            if key == "command":
+                rows["command_dispatch"].append(timed["dispatch"][-1])
+    experiment._dispatch = real
+    med = {k: statistics.median(v) * 1e3 for k, v in rows.items() if v}
+    n = sum(g.p for g in sc.network.groups) * sc.seeds * sc.cfg.steps
+    print(f"{dev}, jax {jax.__version__}: {sc.seeds} seeds, {a.steps} steps ({a.integrator}), log_every {a.log_every}; medians of {a.repeats}, ms")
+    for k, v in med.items():
+        print(f"  {k:18s} {v:9.2f}   ({', '.join(f'{x * 1e3:.2f}' for x in rows[k])})")
+    print(f"  command / kernel: {med['command'] / med['kernel']:.2f}; kernel {n / med['kernel'] * 1e3:.3g} robot-steps/s, "
+          f"command {n / med['command'] * 1e3:.3g}")
+    if a.out:
+        with open(a.out, "w") as f:
+            json.dump({"device": str(dev), "jax": jax.__version__, "seeds": sc.seeds, "steps": a.steps, "integrator": a.integrator,
+                       "medians_ms": med, "repeats_s": rows}, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
