@@ -12,7 +12,11 @@ repeat, interleaved, timed to the host:
   first KEPT seeds' states and every seed's errors read), its compiled program reused: its
   ``device`` part (first dispatch to the last segment done), of which ``dispatch`` (the host's
   calls that queue the segments), and its ``read`` (the logs onto the host: ``jaxsync._host``);
-* ``command, every state``: the same with ``states=None`` (every seed's states read).
+* ``command, every state``: the same with ``states=None`` (every seed's states read);
+* ``call``: where the command's dispatch goes: the kernel's jitted call with k0 a constant and with
+  k0 an argument (the segments' start step, as the command passes it), and the command's own compiled
+  program (``_program_cache``) — each its call's return (``_return``: the host's work before and at the
+  launch) and its end (``_total``: ``block_until_ready``).
 
 Reported: medians and every repeat, in milliseconds.
 """
@@ -58,8 +62,19 @@ def main(argv=None):
         return out
 
     experiment._dispatch = dispatch
+    import jax.numpy as jnp
+
+    from jaxsync import _program_cache
+
+    x0i, k0 = sim.init(net, x0), jnp.asarray(0, jnp.int32)
+    seg = dict(zip(("net", "cfg", "x0", "dist", "k0"), (net, cfg, x0i, dist, k0)))
+    prog = _program_cache.program(sim.rollout_fn, tuple(seg.values())).compile(*seg.values())
+    calls = {"jit_k0_constant": lambda: kernel(net, cfg, x0, dist), "jit_k0_argument": lambda: kernel(net, cfg, x0i, dist, k0),
+             "program": lambda: prog(*seg.values())}
+    for f in calls.values():
+        jax.block_until_ready(f())
     rows = {k: [] for k in ("kernel", "command_device", "command_dispatch", "command_read", "command",
-                            "every_device", "every_read", "every")}
+                            "every_device", "every_read", "every", *(f"{c}_{w}" for c in calls for w in ("return", "total")))}
     for states in (a.kept, None):  # compiled once each, outside the repeats
         experiment.rollout_segmented(net, cfg, x0, dist, info={}, states=states)
     for _ in range(a.repeats):
@@ -74,6 +89,13 @@ def main(argv=None):
             rows[f"{key}_read"].append(info["read_s"])
             if key == "command":
                 rows["command_dispatch"].append(timed["dispatch"][-1])
+        for c, f in calls.items():
+            t0 = time.perf_counter()
+            out = f()
+            t1 = time.perf_counter()
+            jax.block_until_ready(out)
+            rows[f"{c}_return"].append(t1 - t0)
+            rows[f"{c}_total"].append(time.perf_counter() - t0)
     experiment._dispatch = real
     med = {k: statistics.median(v) * 1e3 for k, v in rows.items() if v}
     n = sum(g.p for g in sc.network.groups) * sc.seeds * sc.cfg.steps

@@ -70,7 +70,7 @@ def _dispatch(compiled, network, seg_cfg, x0, dist, n_seg, head=False):
     (``head``: the program is ``_rollout_with_head``'s; (Trajectories, heads))."""
     parts, heads, state = [], [], x0
     for k in range(n_seg):
-        out = compiled(network, seg_cfg, state, dist, jnp.asarray(k * seg_cfg.steps, jnp.int32))
+        out = compiled(network, seg_cfg, state, dist, np.int32(k * seg_cfg.steps))  # a NumPy scalar: the call places it (jnp.asarray: 0.2-0.5 ms more)
         tr = out[0] if head else out
         if head:
             heads.append(out[1])
@@ -106,6 +106,12 @@ def _wait(parts, bar, to_read):
 def _join(xs):
     """Consecutive segments' logs (B, T_k, ...) as one run's: each segment's first log point is the last one's end."""
     return xs[0] if len(xs) == 1 else np.concatenate([xs[0]] + [x[:, 1:] for x in xs[1:]], axis=1)
+
+
+def _to_read(tr, head):
+    """What the host reads of a segment's Trajectory: all of it, or, with ``head`` (its first N seeds' states,
+    ``_rollout_with_head``'s), every seed's errors, divergence and actuation with those states in place of all."""
+    return tr if head is None else dataclasses.replace(tr, q=head[0], qd=head[1], extras=head[2], final=None)
 
 
 def _rollout_with_head(n, network, cfg, x0, dist, k0):
@@ -159,7 +165,18 @@ def rollout_segmented(network, cfg, x0, dist, progress=False, info=None, states=
     head = states is not None
     prog = (_program_cache.program(_rollout_with_head, (network, seg_cfg, x0, dist, k0), static=(int(states),)) if head
             else _program_cache.program(sim.rollout_fn, (network, seg_cfg, x0, dist, k0)))
-    compiled = prog.compile(network, seg_cfg, x0, dist, k0)
+    device = _program_cache.target_device(jax.tree_util.tree_leaves((network, seg_cfg, x0, dist)))
+    reserving = []
+
+    def lowered(out):  # the logs' bytes known: the host's pinned memory for their read grown during XLA's compile
+        tr, h = out if head else (out, None)
+        segs = [dataclasses.replace(_to_read(tr, h), final=None)] * n_seg
+        reserving.append(_host.reserve(segs + ([] if head else [tr.final]), device))
+
+    compiled = prog.compile(network, seg_cfg, x0, dist, k0, lowered=lowered)
+    for th in reserving:
+        if th is not None:
+            th.join()
     compile_s = time.perf_counter() - t0
     if info is not None:
         info["program"] = prog.origin
@@ -169,15 +186,8 @@ def rollout_segmented(network, cfg, x0, dist, progress=False, info=None, states=
         bar.update(0, "compiled in " + format_seconds(compile_s) + (" (program from the cache)" if prog.origin == "loaded" else ""))
     t0 = time.perf_counter()
     parts = _dispatch(compiled, network, seg_cfg, x0, dist, n_seg, head=head)
-    if head:
-        parts, heads = parts
-
-        def to_read(k, p):  # the first N seeds' states (the program's heads), every seed's errors
-            return dataclasses.replace(p, q=heads[k][0], qd=heads[k][1], extras=heads[k][2], final=None)
-    else:
-        def to_read(k, p):
-            return p
-    copies = _wait(parts, bar if n_seg > 1 else None, to_read)
+    parts, heads = parts if head else (parts, [None] * n_seg)
+    copies = _wait(parts, bar if n_seg > 1 else None, lambda k, p: _to_read(p, heads[k]))
     t1 = time.perf_counter()
     on_device = [p.q for p in parts] if head else None  # kept on the device: other seeds' states are gathered there
     parts = _host.read(copies)  # the one read of the logs, every segment's at once
