@@ -15,7 +15,8 @@ repeat, interleaved, timed to the host:
 * ``command, every state``: the same with ``states=None`` (every seed's states read);
 * ``call``: where the command's dispatch goes: the kernel's jitted call with k0 a constant and with
   k0 an argument (the segments' start step, as the command passes it), and the command's own compiled
-  program (``_program_cache``) — each its call's return (``_return``: the host's work before and at the
+  program (``_program_cache``), without and with the kept seeds' heads (``_rollout_with_head``, its start
+  step a device array or a NumPy scalar) — each its call's return (``_return``: the host's work before and at the
   launch) and its end (``_total``: ``block_until_ready``).
 
 Reported: medians and every repeat, in milliseconds.
@@ -63,14 +64,17 @@ def main(argv=None):
 
     experiment._dispatch = dispatch
     import jax.numpy as jnp
+    import numpy as np
 
     from jaxsync import _program_cache
 
     x0i, k0 = sim.init(net, x0), jnp.asarray(0, jnp.int32)
     seg = dict(zip(("net", "cfg", "x0", "dist", "k0"), (net, cfg, x0i, dist, k0)))
     prog = _program_cache.program(sim.rollout_fn, tuple(seg.values())).compile(*seg.values())
+    head = _program_cache.program(experiment._rollout_with_head, tuple(seg.values()), static=(a.kept,)).compile(*seg.values())
     calls = {"jit_k0_constant": lambda: kernel(net, cfg, x0, dist), "jit_k0_argument": lambda: kernel(net, cfg, x0i, dist, k0),
-             "program": lambda: prog(*seg.values())}
+             "program": lambda: prog(*seg.values()), "program_head": lambda: head(*seg.values()),
+             "program_head_np_k0": lambda: head(net, cfg, x0i, dist, np.int32(0))}
     for f in calls.values():
         jax.block_until_ready(f())
     rows = {k: [] for k in ("kernel", "command_device", "command_dispatch", "command_read", "command",
