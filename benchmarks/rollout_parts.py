@@ -19,6 +19,10 @@ repeat, interleaved, timed to the host:
   step a device array or a NumPy scalar) — each its call's return (``_return``: the host's work before and at the
   launch) and its end (``_total``: ``block_until_ready``).
 
+Before the repeats, the process's first rollout (its compile and its first pinned read): its device
+part and read, and its pinned reservation (``--reserve``: ``thread``, as ``jaxsync run`` does, beside
+the compile; ``inline``: joined at once; ``off``: none) — bytes and seconds.
+
 Reported: medians and every repeat, in milliseconds.
 """
 from __future__ import annotations
@@ -37,6 +41,7 @@ def main(argv=None):
     ap.add_argument("--integrator", default="semi-implicit-euler")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--kept", type=int, default=16)
+    ap.add_argument("--reserve", choices=("thread", "inline", "off"), default="thread")
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
     import jax
@@ -79,8 +84,30 @@ def main(argv=None):
         jax.block_until_ready(f())
     rows = {k: [] for k in ("kernel", "command_device", "command_dispatch", "command_read", "command",
                             "every_device", "every_read", "every", *(f"{c}_{w}" for c in calls for w in ("return", "total")))}
-    for states in (a.kept, None):  # compiled once each, outside the repeats
-        experiment.rollout_segmented(net, cfg, x0, dist, info={}, states=states)
+    from jaxsync import _host
+
+    real_reserve, reserved = _host.reserve, {}
+
+    def reserve(shapes, device):  # the first pinned read's reservation, timed (--reserve: as shipped, inline or off)
+        reserved["bytes"] = _host._nbytes(jax.tree_util.tree_leaves(shapes))
+        if a.reserve == "off":
+            return None
+        t0 = time.perf_counter()
+        th = real_reserve(shapes, device)
+        if a.reserve == "inline" and th is not None:
+            th.join()
+        reserved["start_to_join_s" if a.reserve == "inline" else "start_s"] = time.perf_counter() - t0
+        return th
+
+    _host.reserve = reserve
+    first = {}
+    for states in (a.kept, None):  # compiled once each, outside the repeats; the first is this process's first pinned read
+        info = {}
+        experiment.rollout_segmented(net, cfg, x0, dist, info=info, states=states)
+        first.setdefault("device_s", info["device_s"])
+        first.setdefault("read_s", info["read_s"])
+    _host.reserve = real_reserve
+    print(f"first read (reserve {a.reserve}): device {first['device_s'] * 1e3:.2f} ms, read {first['read_s'] * 1e3:.2f} ms; reservation {reserved}")
     for _ in range(a.repeats):
         t0 = time.perf_counter()
         jax.block_until_ready(kernel(net, cfg, x0, dist))
@@ -111,7 +138,7 @@ def main(argv=None):
     if a.out:
         with open(a.out, "w") as f:
             json.dump({"device": str(dev), "jax": jax.__version__, "seeds": sc.seeds, "steps": a.steps, "integrator": a.integrator,
-                       "medians_ms": med, "repeats_s": rows}, f, indent=1)
+                       "medians_ms": med, "repeats_s": rows, "first": first, "reserve": a.reserve, "reserved": reserved}, f, indent=1)
     return 0
 
 
