@@ -33,12 +33,15 @@ case $PART in
      echo "== rollout_parts"
      timeout 150 python3 -m benchmarks.rollout_parts --repeats 5 --out $OUT/parts-euler.json > $OUT/parts-euler.log 2>&1
      echo "rc $?" >> $OUT/parts-euler.log; cat $OUT/parts-euler.log ;;
+  E) echo "== pinned_probe --rollout"
+     timeout 200 python3 -m benchmarks.pinned_probe --rollout --repeats 2 --out $OUT/rollout-pinned.json > $OUT/rollout-pinned.log 2>&1
+     echo "rc $?" >> $OUT/rollout-pinned.log; cat $OUT/rollout-pinned.log ;;
   D) for R in thread inline off thread; do
        echo "== rollout_parts, reserve $R"
        timeout 100 python3 -m benchmarks.rollout_parts --repeats 2 --reserve $R --out $OUT/first-$R.json > $OUT/first-$R.log 2>&1
        echo "rc $?" >> $OUT/first-$R.log; grep -E "first read|rc " $OUT/first-$R.log
      done ;;
-  *) echo "PART must be A, B, C or D"; exit 2 ;;
+  *) echo "PART must be A, B, C, D or E"; exit 2 ;;
 esac
 echo "== done ($(( $(date +%s) - T0 )) s)"
 exit 0

@@ -17,6 +17,12 @@ shapes (``again``):
 * ``program output``: a jitted program whose outputs are those arrays' copies, in ``pinned_host``
   (``out_shardings``), its compile and its first run timed apart.
 
+With ``--rollout``: the ring's rollout at 262144 seeds instead (benchmarks/rollout_parts.py's, the
+program ``jaxsync run --trajectory-seeds 16`` runs), in a fresh process per case: one pinned buffer of
+its read's bytes (+1 MB) put and deleted ``before compile``, ``after compile`` (before the run),
+``after run`` (before the read) or not at all (``none``), then the first read of its logs through
+pinned memory (``_host.read``) timed; and the compile, the run and the reservation's own seconds.
+
 Prints a line per case (ms) and writes ``--out`` (JSON).
 """
 from __future__ import annotations
@@ -68,24 +74,71 @@ print(json.dumps(out))
 '''
 
 
+ROLLOUT_CASES = ("none", "before compile", "after compile", "after run")
+
+_ROLLOUT = r'''
+import dataclasses, json, sys, time, argparse
+import jax, jax.numpy as jnp, numpy as np
+from benchmarks.run_cost import _spec
+from jaxsync import _host, _program_cache, experiment, scenario, sim
+from jaxsync.cli.setup import setup_jax
+case = sys.argv[1]
+a = argparse.Namespace(seeds=262144, steps=1000, integrator="semi-implicit-euler", log_every=100)
+spec = _spec(a); setup_jax(spec); sc = scenario.build(spec)
+dev = jax.devices()[0]
+net, cfg, x0, dist = jax.device_put((sc.network, sc.cfg, sc.x0, sc.dist), dev)
+x0 = sim.init(net, x0); k0 = jnp.asarray(0, jnp.int32)
+args = (net, cfg, x0, dist, k0)
+out, shapes = {}, []
+def reserve():
+    t = time.perf_counter()
+    th = _host.reserve(shapes, dev)
+    if th is not None: th.join()
+    out["reserve_ms"] = (time.perf_counter() - t) * 1e3
+prog = _program_cache.program(experiment._rollout_with_head, args, static=(16,))
+t = time.perf_counter()
+def lowered(o):
+    tr, h = o
+    shapes.append(experiment._to_read(tr, h))
+    if case == "before compile":
+        reserve()
+comp = prog.compile(*args, lowered=lowered)
+out["compile_ms"] = (time.perf_counter() - t) * 1e3
+if case == "after compile":
+    reserve()
+t = time.perf_counter()
+tr, h = jax.block_until_ready(comp(*args))
+out["run_ms"] = (time.perf_counter() - t) * 1e3
+if case == "after run":
+    reserve()
+t = time.perf_counter()
+host = _host.read(experiment._to_read(tr, h))
+out["read_ms"] = (time.perf_counter() - t) * 1e3
+out["bytes"] = _host._nbytes(jax.tree_util.tree_leaves(shapes))
+print(json.dumps(out))
+'''
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--mb", type=float, default=23.0)
     ap.add_argument("--arrays", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--rollout", action="store_true")
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
     res = []
     for r in range(a.repeats):
-        for case in CASES:
-            p = subprocess.run([sys.executable, "-c", _CHILD, case, str(a.mb), str(a.arrays)], capture_output=True, text=True)
+        for case in ROLLOUT_CASES if a.rollout else CASES:
+            cmd = [sys.executable, "-c", _ROLLOUT, case] if a.rollout else [sys.executable, "-c", _CHILD, case, str(a.mb), str(a.arrays)]
+            p = subprocess.run(cmd, capture_output=True, text=True)
             row = {"case": case, "repeat": r, "rc": p.returncode}
             if p.returncode == 0:
                 row.update(json.loads(p.stdout.strip().splitlines()[-1]))
             else:
                 row["error"] = p.stderr.strip().splitlines()[-1][:300] if p.stderr.strip() else "?"
             res.append(row)
-            print(f"{case:30s} " + ("  ".join(f"{k} {v:8.2f}" for k, v in row.items() if k.endswith("_ms")) if p.returncode == 0
+            print(f"{case:30s} " + ("  ".join(f"{k} {v:8.2f}" for k, v in row.items() if k.endswith("_ms") or k == "bytes") if p.returncode == 0
                                     else f"failed: {row['error']}"), flush=True)
     if a.out:
         with open(a.out, "w") as f:
