@@ -19,7 +19,7 @@ shapes (``again``):
 
 With ``--rollout``: the ring's rollout at 262144 seeds instead (benchmarks/rollout_parts.py's, the
 program ``jaxsync run --trajectory-seeds 16`` runs), in a fresh process per case: one pinned buffer of
-its read's bytes (+1 MB) put and deleted ``before compile``, ``after compile`` (before the run),
+its read's bytes (+1 MB) put and deleted (a reservation: session 19 shipped one for a while) ``before compile``, ``after compile`` (before the run),
 ``after run`` (before the read) or not at all (``none``), then the first read of its logs through
 pinned memory (``_host.read``) timed; and the compile, the run and the reservation's own seconds.
 
@@ -81,6 +81,7 @@ import dataclasses, json, sys, time, argparse
 import jax, jax.numpy as jnp, numpy as np
 from benchmarks.run_cost import _spec
 from jaxsync import _host, _program_cache, experiment, scenario, sim
+pinned = jax.sharding.SingleDeviceSharding(jax.devices()[0], memory_kind="pinned_host")
 from jaxsync.cli.setup import setup_jax
 case = sys.argv[1]
 a = argparse.Namespace(seeds=262144, steps=1000, integrator="semi-implicit-euler", log_every=100)
@@ -92,17 +93,17 @@ args = (net, cfg, x0, dist, k0)
 out, shapes = {}, []
 def reserve():
     t = time.perf_counter()
-    th = _host.reserve(shapes, dev)
-    if th is not None: th.join()
+    if dev.platform != "cpu":  # one pinned buffer of the read's bytes + 1 MB, put and given back
+        b = jax.device_put(np.empty(_host._nbytes(jax.tree_util.tree_leaves(shapes)) + (1 << 20), np.uint8), pinned)
+        b.block_until_ready(); b.delete()
     out["reserve_ms"] = (time.perf_counter() - t) * 1e3
 prog = _program_cache.program(experiment._rollout_with_head, args, static=(16,))
+o = jax.eval_shape(lambda *v: experiment._rollout_with_head(16, *v), *args)
+shapes.append(experiment._to_read(*o))
 t = time.perf_counter()
-def lowered(o):
-    tr, h = o
-    shapes.append(experiment._to_read(tr, h))
-    if case == "before compile":
-        reserve()
-comp = prog.compile(*args, lowered=lowered)
+if case == "before compile":
+    reserve()
+comp = prog.compile(*args)
 out["compile_ms"] = (time.perf_counter() - t) * 1e3
 if case == "after compile":
     reserve()

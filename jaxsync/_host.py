@@ -10,11 +10,12 @@ at 24–48 GB/s, and NumPy then reads that memory in place (benchmarks/GPU.md, s
   copy into it queued (``jax.device_put``: asynchronous, behind whatever computes the array); every
   other leaf is returned as it is.  Call it once the array is computed or being computed.
 * ``read(tree)``: ``tree`` with NumPy leaves (``jax.device_get`` of what ``start`` gave).
-* ``reserve(shapes, device)``: the device's pinned pool grown, in a thread, by the bytes of ``shapes``
-  (a tree of arrays or ShapeDtypeStructs), and given back to the pool: XLA keeps its pinned host memory
-  in a pool of its own (a BFC allocator), and a fresh process's first pinned copy of a size pays the
-  page-locking of that memory, about 1 GB/s (measured: 22 ms of a 23 MB read, 300 ms of 185 MB, an
-  H200), which the read then no longer pays.  ``jaxsync run`` starts it beside the rollout's compile.
+
+The first pinned read of a fresh process pays the page-locking of its memory, about 1 GB/s (22–30 ms
+of a 23 MB read, an H200): the pool XLA keeps it in then holds it for the process's next reads (a
+sweep's chunks: 0.6 ms for the same 23 MB, ``benchmarks.rollout_parts``).  A buffer of the same bytes put there and given back first
+(during the compile, or just before the read) did not spare the read that cost (benchmarks/GPU.md,
+session 19: ``benchmarks.pinned_probe --rollout``), so nothing here tries.
 
 A read beyond PINNED_MAX_BYTES goes to pageable memory as before (the pool is bounded: 64 GB by default).
 
@@ -26,14 +27,12 @@ from __future__ import annotations
 
 import functools
 import math
-import threading
 
 import jax
 import numpy as np
 
 PINNED = "pinned_host"
 PINNED_MAX_BYTES = 8 << 30  # the largest read through the pinned pool (a bounded pool: XLA_PJRT_GPU_HOST_MEMORY_LIMIT_GB)
-_SLACK = 1 << 20  # a reservation's margin over the bytes it was asked for: the pool rounds each array up
 
 
 @functools.cache
@@ -65,28 +64,6 @@ def start(tree):
     if _nbytes(x for x in jax.tree_util.tree_leaves(tree) if isinstance(x, jax.Array)) > PINNED_MAX_BYTES:
         return tree
     return jax.tree_util.tree_map(_start_one, tree)
-
-
-def reserve(shapes, device):
-    """Grow ``device``'s pinned pool by the bytes of ``shapes``' leaves in a daemon thread (see the module);
-    returns the thread, to be joined before the read, or None where the device has no pinned memory or
-    the bytes are none or beyond PINNED_MAX_BYTES."""
-    n = _nbytes(jax.tree_util.tree_leaves(shapes))
-    if device is None or not _has_pinned(device) or n == 0 or n > PINNED_MAX_BYTES:
-        return None
-    where = jax.sharding.SingleDeviceSharding(device, memory_kind=PINNED)
-
-    def grow():
-        try:
-            buf = jax.device_put(np.empty(n + _SLACK, np.uint8), where)
-            buf.block_until_ready()
-            buf.delete()  # back to the pool, which keeps it
-        except Exception:  # noqa: BLE001 - a reservation only: the read allocates what it needs itself
-            pass
-
-    th = threading.Thread(target=grow, name="jaxsync-pinned-reserve", daemon=True)
-    th.start()
-    return th
 
 
 def read(tree):
