@@ -34,7 +34,7 @@ case $PART in
      timeout 150 python3 -m benchmarks.rollout_parts --repeats 5 --out $OUT/parts-euler.json > $OUT/parts-euler.log 2>&1
      echo "rc $?" >> $OUT/parts-euler.log; cat $OUT/parts-euler.log ;;
   E) echo "== pinned_probe --rollout"
-     timeout 200 python3 -m benchmarks.pinned_probe --rollout --repeats 2 --out $OUT/rollout-pinned.json > $OUT/rollout-pinned.log 2>&1
+     timeout 240 python3 -m benchmarks.pinned_probe --rollout --repeats 1 --out $OUT/rollout-pinned.json > $OUT/rollout-pinned.log 2>&1
      echo "rc $?" >> $OUT/rollout-pinned.log; cat $OUT/rollout-pinned.log ;;
   D) for R in thread inline off thread; do
        echo "== rollout_parts, reserve $R"

@@ -17,11 +17,13 @@ shapes (``again``):
 * ``program output``: a jitted program whose outputs are those arrays' copies, in ``pinned_host``
   (``out_shardings``), its compile and its first run timed apart.
 
-With ``--rollout``: the ring's rollout at 262144 seeds instead (benchmarks/rollout_parts.py's, the
-program ``jaxsync run --trajectory-seeds 16`` runs), in a fresh process per case: one pinned buffer of
-its read's bytes (+1 MB) put and deleted (a reservation: session 19 shipped one for a while) ``before compile``, ``after compile`` (before the run),
-``after run`` (before the read) or not at all (``none``), then the first read of its logs through
-pinned memory (``_host.read``) timed; and the compile, the run and the reservation's own seconds.
+With ``--rollout``: the ring's rollout (``--seeds``, 262144: benchmarks/rollout_parts.py's, the
+program ``jaxsync run --trajectory-seeds 16`` runs, or ``|0``: every state read) instead, in a fresh
+process per case ``SIZE|WHEN|KEPT``: one pinned buffer of its read's bytes and a margin (``bytes``:
+1 MB; ``leaf``: 2 MB an array read, and 1 MB; ``double``: the bytes again and 64 MB) put and given
+back before the compile (``compile``) or after the run (``run``), or none (``none``), then its first
+read through pinned memory timed (``pageable``: ``jax.device_get`` instead); and the compile's, the
+run's and the reservation's seconds, the read's bytes and arrays.
 
 Prints a line per case (ms) and writes ``--out`` (JSON).
 """
@@ -74,48 +76,53 @@ print(json.dumps(out))
 '''
 
 
-ROLLOUT_CASES = ("none", "before compile", "after compile", "after run")
+# (the reservation's size, when it is made, the kept seeds' states: 16, or every state: 0); "pageable": no pinned read
+ROLLOUT_CASES = ("pageable||16", "none||16", "bytes|compile|16", "leaf|compile|16", "double|compile|16", "leaf|run|16",
+                 "pageable||0", "none||0", "leaf|compile|0")
 
 _ROLLOUT = r'''
 import dataclasses, json, sys, time, argparse
 import jax, jax.numpy as jnp, numpy as np
 from benchmarks.run_cost import _spec
 from jaxsync import _host, _program_cache, experiment, scenario, sim
-pinned = jax.sharding.SingleDeviceSharding(jax.devices()[0], memory_kind="pinned_host")
 from jaxsync.cli.setup import setup_jax
-case = sys.argv[1]
-a = argparse.Namespace(seeds=262144, steps=1000, integrator="semi-implicit-euler", log_every=100)
+size, when, kept = sys.argv[1].split("|")
+kept = int(kept)
+a = argparse.Namespace(seeds=int(sys.argv[2]), steps=1000, integrator="semi-implicit-euler", log_every=100)
 spec = _spec(a); setup_jax(spec); sc = scenario.build(spec)
 dev = jax.devices()[0]
+pinned = jax.sharding.SingleDeviceSharding(dev, memory_kind="pinned_host")
 net, cfg, x0, dist = jax.device_put((sc.network, sc.cfg, sc.x0, sc.dist), dev)
 x0 = sim.init(net, x0); k0 = jnp.asarray(0, jnp.int32)
 args = (net, cfg, x0, dist, k0)
-out, shapes = {}, []
+fn = (lambda *v: experiment._rollout_with_head(kept, *v)) if kept else sim.rollout_fn
+o = jax.eval_shape(fn, *args)
+read_of = (lambda out: experiment._to_read(*out)) if kept else (lambda out: out)
+leaves = jax.tree_util.tree_leaves(read_of(o))
+n = _host._nbytes(leaves)
+extra = {"bytes": 1 << 20, "leaf": len(leaves) * (2 << 20) + (1 << 20), "double": n + (64 << 20)}.get(size, 0)
+out = {"bytes": n, "leaves": len(leaves)}
 def reserve():
+    if dev.platform == "cpu":
+        return
     t = time.perf_counter()
-    if dev.platform != "cpu":  # one pinned buffer of the read's bytes + 1 MB, put and given back
-        b = jax.device_put(np.empty(_host._nbytes(jax.tree_util.tree_leaves(shapes)) + (1 << 20), np.uint8), pinned)
-        b.block_until_ready(); b.delete()
+    b = jax.device_put(np.empty(n + extra, np.uint8), pinned)
+    b.block_until_ready(); b.delete()
     out["reserve_ms"] = (time.perf_counter() - t) * 1e3
-prog = _program_cache.program(experiment._rollout_with_head, args, static=(16,))
-o = jax.eval_shape(lambda *v: experiment._rollout_with_head(16, *v), *args)
-shapes.append(experiment._to_read(*o))
+prog = _program_cache.program(experiment._rollout_with_head, args, static=(kept,)) if kept else _program_cache.program(sim.rollout_fn, args)
 t = time.perf_counter()
-if case == "before compile":
+if when == "compile":
     reserve()
 comp = prog.compile(*args)
 out["compile_ms"] = (time.perf_counter() - t) * 1e3
-if case == "after compile":
-    reserve()
 t = time.perf_counter()
-tr, h = jax.block_until_ready(comp(*args))
+res = jax.block_until_ready(comp(*args))
 out["run_ms"] = (time.perf_counter() - t) * 1e3
-if case == "after run":
+if when == "run":
     reserve()
 t = time.perf_counter()
-host = _host.read(experiment._to_read(tr, h))
+host = jax.device_get(read_of(res)) if size == "pageable" else jax.device_get(jax.device_put(read_of(res), pinned))
 out["read_ms"] = (time.perf_counter() - t) * 1e3
-out["bytes"] = _host._nbytes(jax.tree_util.tree_leaves(shapes))
 print(json.dumps(out))
 '''
 
@@ -126,12 +133,13 @@ def main(argv=None):
     ap.add_argument("--arrays", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--rollout", action="store_true")
+    ap.add_argument("--seeds", type=int, default=262144)
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
     res = []
     for r in range(a.repeats):
         for case in ROLLOUT_CASES if a.rollout else CASES:
-            cmd = [sys.executable, "-c", _ROLLOUT, case] if a.rollout else [sys.executable, "-c", _CHILD, case, str(a.mb), str(a.arrays)]
+            cmd = [sys.executable, "-c", _ROLLOUT, case, str(a.seeds)] if a.rollout else [sys.executable, "-c", _CHILD, case, str(a.mb), str(a.arrays)]
             p = subprocess.run(cmd, capture_output=True, text=True)
             row = {"case": case, "repeat": r, "rc": p.returncode}
             if p.returncode == 0:
@@ -139,7 +147,7 @@ def main(argv=None):
             else:
                 row["error"] = p.stderr.strip().splitlines()[-1][:300] if p.stderr.strip() else "?"
             res.append(row)
-            print(f"{case:30s} " + ("  ".join(f"{k} {v:8.2f}" for k, v in row.items() if k.endswith("_ms") or k == "bytes") if p.returncode == 0
+            print(f"{case:30s} " + ("  ".join(f"{k} {v:8.2f}" for k, v in row.items() if k.endswith("_ms") or k in ("bytes", "leaves")) if p.returncode == 0
                                     else f"failed: {row['error']}"), flush=True)
     if a.out:
         with open(a.out, "w") as f:
