@@ -11,11 +11,14 @@ at 24–48 GB/s, and NumPy then reads that memory in place (benchmarks/GPU.md, s
   other leaf is returned as it is.  Call it once the array is computed or being computed.
 * ``read(tree)``: ``tree`` with NumPy leaves (``jax.device_get`` of what ``start`` gave).
 
-The first pinned read of a fresh process pays the page-locking of its memory, about 1 GB/s (22–30 ms
-of a 23 MB read, an H200): the pool XLA keeps it in then holds it for the process's next reads (a
-sweep's chunks: 0.6 ms for the same 23 MB, ``benchmarks.rollout_parts``).  A buffer of the same bytes put there and given back first
-(during the compile, or just before the read) did not spare the read that cost (benchmarks/GPU.md,
-session 19: ``benchmarks.pinned_probe --rollout``), so nothing here tries.
+* ``reserve(shapes, device)``: the device's pinned pool grown, in a thread, by what a read of arrays of
+  ``shapes`` (a tree of arrays or ShapeDtypeStructs) takes there, and given back to the pool.  XLA keeps
+  its pinned host memory in a pool of its own, and a fresh process's first pinned read pays the
+  page-locking of the memory it grows the pool by, about 1 GB/s: 22 ms of a 23 MB read, an H200.  The
+  pool then holds that memory for the process's next reads, so a read after the reservation took
+  2.3–2.5 ms, where one of the bytes alone and 1 MB did not (21.5 ms: each array takes up to 2 MB more
+  there), hence the margin of 2 MB an array (benchmarks/GPU.md, session 19, ``benchmarks.pinned_probe
+  --rollout``).  ``jaxsync run`` reserves beside the rollout's compile.
 
 A read beyond PINNED_MAX_BYTES goes to pageable memory as before (the pool is bounded: 64 GB by default).
 
@@ -27,12 +30,14 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 
 import jax
 import numpy as np
 
 PINNED = "pinned_host"
 PINNED_MAX_BYTES = 8 << 30  # the largest read through the pinned pool (a bounded pool: XLA_PJRT_GPU_HOST_MEMORY_LIMIT_GB)
+ARRAY_MARGIN = 2 << 20  # a reservation's margin per array it is for (the pool rounds each up: measured, see the module)
 
 
 @functools.cache
@@ -69,3 +74,28 @@ def start(tree):
 def read(tree):
     """``tree`` on the host, NumPy leaves: through the pinned host memory where the device has one."""
     return jax.device_get(start(tree))
+
+
+def reserve(shapes, device):
+    """Grow ``device``'s pinned pool by what a read of ``shapes``' leaves takes (their bytes, ARRAY_MARGIN
+    each and 1 MB) in a daemon thread, and give it back (see the module); returns the thread, to be joined
+    before the read, or None where the device has no pinned memory or the bytes are none or beyond
+    PINNED_MAX_BYTES."""
+    leaves = jax.tree_util.tree_leaves(shapes)
+    n = _nbytes(leaves)
+    if device is None or not _has_pinned(device) or n == 0 or n > PINNED_MAX_BYTES:
+        return None
+    where = jax.sharding.SingleDeviceSharding(device, memory_kind=PINNED)
+    size = n + len(leaves) * ARRAY_MARGIN + (1 << 20)
+
+    def grow():
+        try:
+            buf = jax.device_put(np.empty(size, np.uint8), where)
+            buf.block_until_ready()
+            buf.delete()  # back to the pool, which keeps it
+        except Exception:  # noqa: BLE001 - a reservation only: the read allocates what it needs itself
+            pass
+
+    th = threading.Thread(target=grow, name="jaxsync-pinned-reserve", daemon=True)
+    th.start()
+    return th

@@ -302,9 +302,14 @@ class Program:
             raise ValueError(f"program built for arguments {self._in_tree}, called with {tree}")
         return leaves
 
-    def compile(self, *args, compiler_options=None):
-        """Lower and compile now, for these arguments; returns the compiled Program."""
-        exe = self._fn.lower(*self._leaves(args)).compile(compiler_options=compiler_options)
+    def compile(self, *args, compiler_options=None, lowered=None):
+        """Lower and compile now, for these arguments; returns the compiled Program.  ``lowered``: called with
+        the program's output shapes (its output tree of ShapeDtypeStructs) once it is lowered, before XLA's
+        compile begins (``rollout_segmented`` starts the host's pinned reservation there)."""
+        low = self._fn.lower(*self._leaves(args))
+        if lowered is not None:
+            lowered(jax.tree_util.tree_unflatten(self._out_box[-1], list(low.out_info)))
+        exe = low.compile(compiler_options=compiler_options)
         return Program(exe, self._in_tree, self._out_box, self.origin, self.note)
 
     def __call__(self, *args):

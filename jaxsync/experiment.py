@@ -165,7 +165,18 @@ def rollout_segmented(network, cfg, x0, dist, progress=False, info=None, states=
     head = states is not None
     prog = (_program_cache.program(_rollout_with_head, (network, seg_cfg, x0, dist, k0), static=(int(states),)) if head
             else _program_cache.program(sim.rollout_fn, (network, seg_cfg, x0, dist, k0)))
-    compiled = prog.compile(network, seg_cfg, x0, dist, k0)
+    device = _program_cache.target_device(jax.tree_util.tree_leaves((network, seg_cfg, x0, dist)))
+    reserving = []
+
+    def lowered(out):  # the logs' shapes known: the host's pinned memory for their read grown during XLA's compile
+        tr, h = out if head else (out, None)
+        segs = [dataclasses.replace(_to_read(tr, h), final=None)] * n_seg
+        reserving.append(_host.reserve(segs + ([] if head else [tr.final]), device))
+
+    compiled = prog.compile(network, seg_cfg, x0, dist, k0, lowered=lowered)
+    for th in reserving:
+        if th is not None:
+            th.join()
     compile_s = time.perf_counter() - t0
     if info is not None:
         info["program"] = prog.origin

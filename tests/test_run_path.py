@@ -71,7 +71,8 @@ def test_segments_are_dispatched_ahead_and_read_once(name, pinned, monkeypatch):
     monkeypatch.undo()
     assert calls["dispatch"] == n_seg and calls["first_wait"] == n_seg and calls["reads"] == 1, calls
     n_read = len(jax.tree_util.tree_leaves(dataclasses.replace(parts[0], final=None)))  # a segment's arrays read
-    assert calls["to_pinned"] == (n_seg * n_read + len(jax.tree_util.tree_leaves(parts[-1].final)) if pinned else 0), calls
+    # with pinned memory: each read array once, and the reservation's one put (jaxsync._host.reserve)
+    assert calls["to_pinned"] == (n_seg * n_read + len(jax.tree_util.tree_leaves(parts[-1].final)) + 1 if pinned else 0), calls
     # the joined trajectory against the parts read one by one
     np.testing.assert_array_equal(tr.t, np.concatenate([parts[0].t] + [p.t[1:] for p in parts[1:]]))
     join = lambda xs: np.concatenate([xs[0]] + [x[:, 1:] for x in xs[1:]], axis=1)
