@@ -149,7 +149,7 @@ def rollout_segmented(network, cfg, x0, dist, progress=False, info=None, states=
 
     ``states`` (an int N): read q, q̇ and the extension logs of the first N seeds only, computed beside
     the Trajectory by the rollout's own program (``_rollout_with_head``; on a GPU the read of every state
-    bounds the rollout: 0.42–2.2 GB/s, benchmarks/GPU.md); every seed's errors, divergence and actuation
+    bounds the rollout: benchmarks/GPU.md); every seed's errors, divergence and actuation
     are read as before, ``final`` is None, and ``info["states"]`` gets a function that gives the logged q
     of any seeds later (rows (k,) → per group (k, T, p, n) NumPy: the inertia bounds'; from what was read
     where the rows are among the first N, else gathered on the device).  None: every seed's states.
