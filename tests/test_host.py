@@ -1,4 +1,7 @@
 """jaxsync._host, the one reader of device results: the values to the bit, through pinned host memory where a device has it."""
+import threading
+import time
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -68,9 +71,16 @@ def test_a_run_reserves_during_its_compile_the_bytes_it_then_reads(pinned_cpu, m
     seen = {"reserved": [], "started": 0, "joined_before_run": None}
     reserve, start, dispatch = _host.reserve, _host.start, experiment._dispatch
 
-    def spy_reserve(shapes, device):
+    def spy_reserve(shapes, device):  # a reservation that takes its time: the run must still wait for it
         seen["reserved"].append(_host._nbytes(jax.tree_util.tree_leaves(shapes)))
-        seen["thread"] = reserve(shapes, device)
+        inner = reserve(shapes, device)
+
+        def slow():
+            inner.join()
+            time.sleep(0.5)
+
+        seen["thread"] = threading.Thread(target=slow, daemon=True)
+        seen["thread"].start()
         return seen["thread"]
 
     def spy_start(tree):
