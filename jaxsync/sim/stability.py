@@ -81,6 +81,12 @@ def _jacobians(network: Network, ts: jax.Array, q: tuple, qd: tuple) -> jax.Arra
     return jax.vmap(one)(ts, q, qd)
 
 
+def _reference_states(network: Network, ts: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """The reference's (q_d, q̇_d) at the times ts: (S, n) each."""
+    ref = jax.vmap(network.reference)(ts)
+    return ref[0], ref[1]
+
+
 def samples(network: Network, cfg: SimConfig, x0: State) -> tuple[jax.Array, tuple, tuple]:
     """(times (S,), q, q̇ per group (S, p, n)): up to SEED_SAMPLES seeds of x0 at t = 0 and, where every
     group has the reference's dof, the synchronized reference state at REFERENCE_SAMPLES times."""
@@ -90,11 +96,12 @@ def samples(network: Network, cfg: SimConfig, x0: State) -> tuple[jax.Array, tup
     q = [[np.asarray(a[:k]) for a in x0.q]]
     qd = [[np.asarray(a[:k]) for a in x0.qd]]
     duration = float(cfg.dt) * cfg.steps
-    n_ref = int(np.asarray(network.reference.position(jnp.zeros((), dtype))).shape[0])
+    n_ref = int(jax.eval_shape(network.reference.position, jax.ShapeDtypeStruct((), dtype)).shape[0])
     if all(g.dof == n_ref for g in network.groups) and REFERENCE_SAMPLES:
         tr = np.linspace(0.0, duration, REFERENCE_SAMPLES)
-        ref = jax.vmap(network.reference)(jnp.asarray(tr, dtype))
-        qr, vr = np.asarray(ref[0]), np.asarray(ref[1])  # (S, n)
+        # one program (the program cache's), not the reference's operations one by one: each eager operation
+        # compiles or is looked up in XLA's cache, 0.1-0.5 s of a command's check in all (2-core CPU)
+        qr, vr = (np.asarray(x) for x in _program_cache.program(_reference_states, (network, jnp.asarray(tr, dtype)))(network, jnp.asarray(tr, dtype)))
         ts.append(tr)
         q.append([np.broadcast_to(qr[:, None, :], (len(tr), g.p, g.dof)) for g in network.groups])
         qd.append([np.broadcast_to(vr[:, None, :], (len(tr), g.p, g.dof)) for g in network.groups])
