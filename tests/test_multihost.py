@@ -484,6 +484,25 @@ def test_each_chunk_is_claimed_by_one_of_many_racing_workers(tmp_path):
     assert sorted(k for g in got.values() for k in g) == list(range(n)), "a chunk claimed twice or not at all"
 
 
+def test_a_heartbeat_removed_between_its_refresh_and_its_read_is_made_again(tmp_path, monkeypatch):
+    """Claims of one process share their heartbeat file (the process's), and one that closes removes it, at any
+    moment: between another's utime and stat too (CI, 4 racing claimers: FileNotFoundError out of next())."""
+    utime = os.utime
+    with claims.Claims(tmp_path, 4, lease=30, poll=0.01) as c, claims.Claims(tmp_path, 4, lease=30, worker=1) as other:
+        assert c.alive == other.alive  # one file per process
+
+        def utime_then_removed(path, *args, **kw):
+            utime(path, *args, **kw)
+            if str(path) == str(c.alive):
+                os.unlink(path)  # the other closing, just after this refresh
+
+        monkeypatch.setattr(claims.os, "utime", utime_then_removed)
+        now = c._touch()
+        monkeypatch.undo()
+        assert c.alive.exists() and now == c.alive.stat().st_mtime
+        assert c.next() == 0  # and claiming goes on
+
+
 def _finish(out, k):
     """A finished chunk: a real chunk file, checksummed as the sweep writes it (an empty file is corrupt)."""
     store.write_chunk(out, k, {"x": np.full(1, k, np.float32)})

@@ -139,6 +139,25 @@ def _make(folder, name, record, tag):
             pass
 
 
+def _refresh(path, record=""):
+    """Refresh heartbeat file ``path`` (made again, holding ``record``, where it was removed: by a cleaner, or by
+    another Claims of this process closing, which shares it — at any moment, between the two calls too);
+    returns its mtime: the folder's now."""
+    try:
+        os.utime(path)
+        return os.stat(path).st_mtime
+    except FileNotFoundError:
+        pass
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = _io.open_nofollow(path, os.O_WRONLY | os.O_CREAT, 0o644)
+    try:
+        if record:
+            os.write(fd, record.encode())
+        return os.fstat(fd).st_mtime  # the file made here, whatever happens to its name next
+    finally:
+        os.close(fd)
+
+
 class Claims:
     """This process's claims on the chunks of a sweep in ``out`` (``n_chunks`` chunks), with its heartbeat.
 
@@ -188,15 +207,8 @@ class Claims:
             pass
 
     def _touch(self):
-        """Refresh the heartbeat file (recreated if a cleaner removed it); returns its mtime: the folder's now."""
-        try:
-            os.utime(self.alive)
-        except FileNotFoundError:
-            self.alive_dir.mkdir(parents=True, exist_ok=True)
-            fd = _io.open_nofollow(self.alive, os.O_WRONLY | os.O_CREAT, 0o644)
-            os.write(fd, self.record.encode())
-            os.close(fd)
-        return os.stat(self.alive).st_mtime
+        """Refresh the heartbeat file (``_refresh``); returns its mtime: the folder's now."""
+        return _refresh(self.alive, self.record)
 
     def _beat(self):
         while not self._stop.wait(self.heartbeat):
@@ -384,12 +396,7 @@ class SweepLock:
         self._thread = None
 
     def _touch(self):
-        try:
-            os.utime(self.alive)
-        except FileNotFoundError:
-            self.alive.parent.mkdir(parents=True, exist_ok=True)
-            os.close(_io.open_nofollow(self.alive, os.O_WRONLY | os.O_CREAT, 0o644))
-        return os.stat(self.alive).st_mtime
+        return _refresh(self.alive)
 
     def _beat(self):
         period = min(self.lease / 8, 15.0)
