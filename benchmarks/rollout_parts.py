@@ -17,7 +17,10 @@ repeat, interleaved, timed to the host:
   k0 an argument (the segments' start step, as the command passes it), and the command's own compiled
   program (``_program_cache``), without and with the kept seeds' heads (``_rollout_with_head``, its start
   step a device array or a NumPy scalar) — each its call's return (``_return``: the host's work before and at the
-  launch) and its end (``_total``: ``block_until_ready``).
+  launch) and its end (``_total``: ``block_until_ready``);
+* ``again``: the command's own freshly compiled program, right after its rollout, dispatched a second time
+  (``again_dispatch``: the host's call; ``again_device``: to the segments done) — against
+  ``command_dispatch``, what a freshly loaded executable's first run costs the host.
 
 Before the repeats, the process's first rollout (its compile and its first pinned read): its device
 part and read, and its pinned reservation (``--reserve``: ``thread``, as ``jaxsync run`` does, beside
@@ -65,6 +68,7 @@ def main(argv=None):
         t0 = time.perf_counter()
         out = real(*args, **kw)
         timed["dispatch"].append(time.perf_counter() - t0)
+        timed["last"] = (args, kw)  # the command's freshly compiled program and its inputs: called again below
         return out
 
     experiment._dispatch = dispatch
@@ -82,7 +86,7 @@ def main(argv=None):
              "program_head_np_k0": lambda: head(net, cfg, x0i, dist, np.int32(0))}
     for f in calls.values():
         jax.block_until_ready(f())
-    rows = {k: [] for k in ("kernel", "command_device", "command_dispatch", "command_read", "command",
+    rows = {k: [] for k in ("kernel", "command_device", "command_dispatch", "command_read", "command", "again_dispatch", "again_device",
                             "every_device", "every_read", "every", *(f"{c}_{w}" for c in calls for w in ("return", "total")))}
     from jaxsync import _host
 
@@ -120,6 +124,12 @@ def main(argv=None):
             rows[f"{key}_read"].append(info["read_s"])
             if key == "command":
                 rows["command_dispatch"].append(timed["dispatch"][-1])
+                args, kw = timed["last"]  # the same executable's second run: its dispatch without a first run's loading
+                t0 = time.perf_counter()
+                out = real(*args, **kw)
+                rows["again_dispatch"].append(time.perf_counter() - t0)
+                jax.block_until_ready(out)
+                rows["again_device"].append(time.perf_counter() - t0)
         for c, f in calls.items():
             t0 = time.perf_counter()
             out = f()
