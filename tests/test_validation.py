@@ -536,6 +536,12 @@ real_program = _program_cache.program
 def program(*a, **k):
     if mode == "int-compile":
         os.kill(os.getpid(), signal.SIGINT)
+    if mode == "int-broken":  # the interrupt lands inside an import, which it leaves half done: a later use fails otherwise
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(5)
+        except KeyboardInterrupt:
+            raise RecursionError("maximum recursion depth exceeded")  # numpy's __getattr__ did, half imported
     if mode == "stuck-compile" and not os.environ.get("STUCK_ONCE"):  # the interrupt is swallowed (as in a gc callback)
         os.environ["STUCK_ONCE"] = "1"
         sent = False
@@ -609,8 +615,10 @@ def test_the_command_skips_the_interpreters_teardown(tmp_path):
     assert p.returncode == 2 and "went on" not in p.stdout and p.stderr.count("jaxsync: error") == 1, (p.returncode, p.stderr)
 
 
-@pytest.mark.parametrize("mode", ["int-compile", pytest.param("stuck-compile", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("mode", ["int-compile", "int-broken", pytest.param("stuck-compile", marks=pytest.mark.slow)])
 def test_ctrl_c_during_compile_exits_130_and_writes_nothing(tiny, tmp_path, mode):
+    """int-broken: the interrupt surfaces as another error (a Ctrl-C 0.3 s into a loaded start left numpy half imported:
+    RecursionError, exit 1 as an internal error): after a signal, every error is the interrupt."""
     out = tmp_path / "o"
     rc, _, err = _fault(tmp_path, mode, ["run", str(tiny), "--out", str(out), "--no-figures", "--quiet"])
     assert rc == 130, err  # not a segmentation fault (-11)

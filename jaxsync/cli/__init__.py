@@ -87,22 +87,28 @@ def traceback_wanted():
 def _dispatch(argv, intr):
     args = None
     try:
-        parser = build_parser()
-        argv = sys.argv[1:] if argv is None else list(argv)
-        if not argv:
-            parser.print_help()
-            return 0
         try:
-            args = parser.parse_args(argv)
-        except SystemExit as err:  # argparse: --help/--version (0), or a flag it refused in one line (2)
-            return err.code if isinstance(err.code, int) else (0 if err.code is None else 2)
-        if args.verb is None:  # options but no verb
-            parser.print_usage(sys.stderr)
-            print("jaxsync: error: no VERB given (jaxsync --help for usage)", file=sys.stderr)
-            return 2
-        _flags.check(args)
-        with _flags.quiet(args.quiet):
-            return int(args.func(args) or 0)  # imports the verb's module (JAX, the library), then runs it
+            parser = build_parser()
+            argv = sys.argv[1:] if argv is None else list(argv)
+            if not argv:
+                parser.print_help()
+                return 0
+            try:
+                args = parser.parse_args(argv)
+            except SystemExit as err:  # argparse: --help/--version (0), or a flag it refused in one line (2)
+                return err.code if isinstance(err.code, int) else (0 if err.code is None else 2)
+            if args.verb is None:  # options but no verb
+                parser.print_usage(sys.stderr)
+                print("jaxsync: error: no VERB given (jaxsync --help for usage)", file=sys.stderr)
+                return 2
+            _flags.check(args)
+            with _flags.quiet(args.quiet):
+                return int(args.func(args) or 0)  # imports the verb's module (JAX, the library), then runs it
+        except Exception:  # noqa: BLE001 - after a signal, what the interrupt broke (an import cut in half,
+            # a class body stopped mid-way) surfaces as another error (RecursionError, RuntimeError): still the interrupt
+            if intr.signum is not None:
+                raise KeyboardInterrupt from None
+            raise
     except JaxsyncError as err:
         print(f"jaxsync: error: {_one_line(err)}", file=sys.stderr)
         return 2
