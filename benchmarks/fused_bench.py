@@ -70,12 +70,12 @@ def _fused_fn(conf, interpret):
     return jax.jit(lambda net, cfg, x0: fused.rollout(net, cfg, x0, interpret=interpret, **conf))
 
 
-FLAGS = ("reload", "table", "loop", "fma")
+FLAGS = ("reload", "table", "loop", "fma", "ktrig")
 
 
 def _parse(item):
-    """'BLOCKxWARPS[:reload][:table][:loop][:fma]' → fused.rollout's keywords (block, num_warps or None,
-    params, lead, rk4, fma)."""
+    """'BLOCKxWARPS[:reload][:table][:loop][:fma][:ktrig]' → fused.rollout's keywords (block, num_warps or None,
+    params, lead, rk4, fma, and trig = "kernel" with ktrig)."""
     head, *flags = item.strip().lower().split(":")
     blk, nw = head.split("x")
     bad = set(flags) - set(FLAGS)
@@ -83,13 +83,13 @@ def _parse(item):
         raise SystemExit(f"--configs: unknown flag(s) {sorted(bad)} in {item!r} ({', '.join(FLAGS)})")
     return dict(block=int(blk), num_warps=int(nw) or None, params="reload" if "reload" in flags else "registers",
                 lead="table" if "table" in flags else "kernel", rk4="loop" if "loop" in flags else "unrolled",
-                fma="fma" in flags)
+                fma="fma" in flags, **({"trig": "kernel"} if "ktrig" in flags else {}))
 
 
 def _name(conf):
     return (f"{conf['block']}x{conf['num_warps'] or 'd'}" + (":reload" if conf["params"] == "reload" else "")
             + (":table" if conf["lead"] == "table" else "") + (":loop" if conf["rk4"] == "loop" else "")
-            + (":fma" if conf.get("fma") else ""))
+            + (":fma" if conf.get("fma") else "") + (":ktrig" if conf.get("trig") == "kernel" else ""))
 
 
 def _diff(out, ref):

@@ -22,10 +22,21 @@ to the term whose successor is below the dtype's rounding on |r| ≤ π/4 (float
 float64: r¹⁷ and r¹⁸), and the quadrant k mod 4 picks ±sin r or ±cos r.  Within 2 units of the
 last place of the dtype for |x| up to 6000 rad (float32) or 10⁶ (float64) (tests/test_core.py
 checks it against NumPy); NaN and ±inf give NaN.
+
+``kernel_trig`` is the fused GPU kernel's (sim/fused.py): while it is active, ``sincos`` traces a
+reduction of fewer operations for a GPU thread, where every operation is an issued instruction
+(the kernel is bound by instruction issue: benchmarks/GPU.md).  k = ⌊x·2/π + ½⌋ (ties rounded up, not
+to even: two operations where the exact rounding takes thirteen, and |r| ≤ π/4 + rounding either
+way), then the same Cody–Waite reduction and polynomials, and the quadrant from k as an integer
+(its bits pick and negate).  The values differ from ``sincos`` only where x·2/π is within rounding
+of a half-integer, by the polynomials' rounding at r = ±π/4 (tests/test_core.py).
 """
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import math
+from collections.abc import Iterator
 from fractions import Fraction
 from typing import TYPE_CHECKING
 
@@ -94,19 +105,61 @@ def _sincos(x: jax.Array) -> tuple[jax.Array, jax.Array]:
     return cos_x, sin_x
 
 
-@jax.custom_jvp
+def _sincos_kernel(x: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``_sincos`` with the kernel's reduction (``kernel_trig``: the module docstring)."""
+    size = jnp.dtype(x.dtype).itemsize
+    if size not in _REDUCE:
+        return jnp.cos(x), jnp.sin(x)
+    c1, c2, c3 = _REDUCE[size]
+    terms = _TERMS[size]
+    k = jnp.floor(x * (2.0 / math.pi) + 0.5)
+    r = ((x - k * c1) - k * c2) - k * c3
+    r2 = r * r
+    sin_r = r * _horner(r2, [(-1) ** i / math.factorial(2 * i + 1) for i in range(terms)])
+    cos_r = _horner(r2, [(-1) ** i / math.factorial(2 * i) for i in range(terms + 1)])
+    ki = k.astype(jnp.int32)  # |k| < 2³¹ wherever the reduction is accurate; NaN's r is NaN, whatever ki holds
+    swap = (ki & 1) == 1
+    sin_x = jnp.where(swap, cos_r, sin_r)
+    cos_x = jnp.where(swap, sin_r, cos_r)
+    sin_x = jnp.where((ki & 2) == 2, -sin_x, sin_x)
+    cos_x = jnp.where(((ki + 1) & 2) == 2, -cos_x, cos_x)
+    return cos_x, sin_x
+
+
+_KERNEL_TRIG: contextvars.ContextVar[bool] = contextvars.ContextVar("jaxsync_kernel_trig", default=False)
+
+
+@contextlib.contextmanager
+def kernel_trig() -> Iterator[None]:
+    """While active (a trace), ``sincos`` is the fused GPU kernel's (the module docstring).  A choice made when
+    a function is traced: a program traced outside it, before or after, is unchanged."""
+    token = _KERNEL_TRIG.set(True)
+    try:
+        yield
+    finally:
+        _KERNEL_TRIG.reset(token)
+
+
 def sincos(x: jax.Array) -> tuple[jax.Array, jax.Array]:
     """(cos x, sin x), each shaped like x, differentiated without re-evaluating either
     (polynomials after one range reduction: see the module docstring)."""
-    return _sincos(x)
+    return (_sincos_kernel_pair if _KERNEL_TRIG.get() else _sincos_pair)(x)
 
 
-@sincos.defjvp
-def _sincos_jvp(primals: tuple[jax.Array], tangents: tuple[jax.Array]
-                ) -> tuple[tuple[jax.Array, jax.Array], tuple[jax.Array, jax.Array]]:
-    (x,), (dx,) = primals, tangents
-    c, s = sincos(x)
-    return (c, s), (-s * dx, c * dx)
+def _pair(impl):
+    """``impl`` as one custom_jvp primitive whose tangent reuses the primal outputs."""
+    pair = jax.custom_jvp(impl)
+
+    @pair.defjvp
+    def _jvp(primals, tangents):
+        (x,), (dx,) = primals, tangents
+        c, s = pair(x)
+        return (c, s), (-s * dx, c * dx)
+
+    return pair
+
+
+_sincos_pair, _sincos_kernel_pair = _pair(_sincos), _pair(_sincos_kernel)
 
 
 @jax.custom_jvp

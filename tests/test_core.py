@@ -1,4 +1,5 @@
 """Core simulator: robot identities, spectra against the paper, exact rates, batching, recompiles."""
+import contextlib
 import json
 import math
 import os
@@ -501,10 +502,12 @@ def test_the_xla_flag_probe_runs_once_per_jaxlib_even_with_the_cache_off(monkeyp
     setup.xla_knows.cache_clear()
 
 
+@pytest.mark.parametrize("trig", ["model", "kernel"])
 @pytest.mark.parametrize("dtype,lim,ulp", [("float32", 6000.0, 2.0 ** -24), ("float64", 1e6, 2.0 ** -53)])
-def test_sincos_polynomials_are_within_two_ulp_of_numpy(dtype, lim, ulp):
+def test_sincos_polynomials_are_within_two_ulp_of_numpy(dtype, lim, ulp, trig):
     """_math.sincos (one range reduction, two Taylor polynomials) against NumPy's float64 sin/cos:
-    within 2 units of the dtype's last place of the result, and of 1 where the result is near 0."""
+    within 2 units of the dtype's last place of the result, and of 1 where the result is near 0;
+    trig = "kernel": as the fused kernel traces it (``_math.kernel_trig``'s reduction)."""
     if dtype == "float64":
         jax.config.update("jax_enable_x64", True)
     from jaxsync import _math
@@ -512,7 +515,8 @@ def test_sincos_polynomials_are_within_two_ulp_of_numpy(dtype, lim, ulp):
     rng = np.random.default_rng(7)
     x = np.concatenate([rng.uniform(-lim, lim, 100_000), rng.uniform(-10.0, 10.0, 100_000), np.linspace(-7.0, 7.0, 20_001),
                         [0.0, -0.0, math.pi / 4, math.pi / 2, math.pi, 3 * math.pi / 2, 1e-30, -1e-30]]).astype(dtype)
-    c, s = jax.jit(_math.sincos)(jnp.asarray(x))
+    with _math.kernel_trig() if trig == "kernel" else contextlib.nullcontext():
+        c, s = jax.jit(_math.sincos)(jnp.asarray(x))
     xe = x.astype(np.float64)
     for got, want in ((c, np.cos(xe)), (s, np.sin(xe))):
         got = np.asarray(got, np.float64)
@@ -520,8 +524,33 @@ def test_sincos_polynomials_are_within_two_ulp_of_numpy(dtype, lim, ulp):
         assert err.max() <= 2 * (2 * ulp), err.max()  # absolute: 2 ulp of 1
         big = np.abs(want) > 1e-3
         assert np.max(err[big] / np.abs(want[big])) <= 2 * (2 * ulp)  # relative: 2 ulp of the result
-    special = np.asarray(jax.jit(_math.sincos)(jnp.asarray([np.nan, np.inf, -np.inf], dtype)))
+    with _math.kernel_trig() if trig == "kernel" else contextlib.nullcontext():
+        special = np.asarray(jax.jit(_math.sincos)(jnp.asarray([np.nan, np.inf, -np.inf], dtype)))
     assert np.isnan(special).all()
     # the tangent reuses the pair: d(cos, sin)/dx = (−sin, cos)
     g = jax.grad(lambda v: _math.sincos(v)[0] + 2 * _math.sincos(v)[1])(jnp.asarray(0.3, dtype))
     assert abs(float(g) - (-math.sin(0.3) + 2 * math.cos(0.3))) < 1e-5
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_the_kernels_sincos_is_the_models_but_where_x_is_a_quadrant_tie(dtype):
+    """``_math.kernel_trig``: k = ⌊x·2/π + ½⌋ in place of round-half-even, the quadrant from k's bits. Where the
+    two reductions pick the same k the values are the model's to the bit; where they do not, x·2/π is a
+    half-integer to rounding (and both are within 2 ulp: the test above).  Only traces inside it change."""
+    if dtype == "float64":
+        jax.config.update("jax_enable_x64", True)
+    from jaxsync import _math
+
+    rng = np.random.default_rng(3)
+    ties = (np.arange(-4000, 4000) + 0.5) * (np.pi / 2)  # x near the half-integers of x·2/π: where the two may differ
+    x = np.concatenate([rng.uniform(-5000.0, 5000.0, 200_000), ties, np.nextafter(ties, np.inf), np.nextafter(ties, -np.inf)]).astype(dtype)
+    model = np.asarray(jax.jit(_math.sincos)(jnp.asarray(x)))
+    with _math.kernel_trig():
+        kernel = np.asarray(jax.jit(lambda v: _math.sincos(v))(jnp.asarray(x)))
+    after = np.asarray(jax.jit(lambda v: _math.sincos(v))(jnp.asarray(x)))  # a new trace after the context: the model's
+    np.testing.assert_array_equal(after, model)
+    differ = np.any(model != kernel, axis=0)
+    y = x.astype(np.float64) * (2 / np.pi)
+    near_tie = np.abs(y - np.floor(y) - 0.5) < 1e-5 * np.maximum(1.0, np.abs(y))
+    assert differ.any() and not (differ & ~near_tie).any(), x[differ & ~near_tie][:5]
+    assert (~near_tie).sum() > 150_000  # most of the sample is away from the ties, and equal there

@@ -177,25 +177,37 @@ def test_products_are_fused_into_multiply_adds_where_their_one_use_is_an_additio
                 jnp.sin(a * b),   # the product's use is not an addition
                 a * b + c * d)    # both products feed one addition: one fused, the other computed
 
+    @jax.custom_jvp
+    def inside(x, y):  # as _math.sincos: a custom_jvp whose products are fused too
+        return x * y + 1.0
+
+    inside.defjvp(lambda p, t: (inside(*p), t[0] * p[1] + p[0] * t[1]))
+
+    def f(a, b, c, d, f=f):
+        return (*f(a, b, c, d), inside(a, d))
+
     args = [jnp.asarray(x, jnp.float32) for x in (1.5, 2.0, 0.25, 4.0)]
     closed = jax.make_jaxpr(f)(*args)
     got = [float(x) for x in fused._eval_jaxpr(closed, args, False, marker)]
     a, b, c, d = 1.5, 2.0, 0.25, 4.0
     ab = a * b
-    want = [ab + c + 1000, -a * b + c + 1000, ab - c + 1000, ab * ab + ab + 1000, np.sin(ab), ab + c * d + 1000]
+    want = [ab + c + 1000, -a * b + c + 1000, ab - c + 1000, ab * ab + ab + 1000, np.sin(ab), ab + c * d + 1000, a * d + 1 + 1000]
     np.testing.assert_allclose(got, want, rtol=1e-6)
     assert [float(x) for x in fused._eval_jaxpr(closed, args, False)] == pytest.approx([float(x) for x in f(*args)])
 
 
-@pytest.mark.parametrize("name,integrator,dtype,rk4", [
-    ("two-link-ring", "semi-implicit-euler", "float32", "unrolled"),
-    ("four-robot", "rk4", "float64", "loop"),
-    pytest.param("four-robot", "rk4", "float32", "unrolled", marks=pytest.mark.slow),  # 16 s in interpret mode; the two above cover both integrators and dtypes
+@pytest.mark.parametrize("name,integrator,dtype,rk4,trig", [
+    ("two-link-ring", "semi-implicit-euler", "float32", "unrolled", "model"),
+    ("four-robot", "rk4", "float64", "loop", "model"),
+    ("two-link-ring", "semi-implicit-euler", "float32", "unrolled", "kernel"),
+    ("four-robot", "rk4", "float32", "loop", "kernel"),
+    pytest.param("four-robot", "rk4", "float32", "unrolled", "model", marks=pytest.mark.slow),  # 16 s in interpret mode; the two above cover both integrators and dtypes
+    pytest.param("four-robot", "rk4", "float64", "loop", "kernel", marks=pytest.mark.slow),
 ])
-def test_the_kernel_with_fused_multiply_adds_equals_the_engine(monkeypatch, name, integrator, dtype, rk4):
+def test_the_kernel_with_fused_multiply_adds_equals_the_engine(monkeypatch, name, integrator, dtype, rk4, trig):
     """``fma=True``: the kernel's step with its products fused into multiply-adds (interpret mode: float32's
     single rounding by way of float64) equals the engine to rounding, and the rewrite did fuse (the fma
-    function was called while the kernel traced)."""
+    function was called while the kernel traced); ``trig="kernel"``: with the kernel's sincos reduction too."""
     calls = []
     make = fused._fma_fn
 
@@ -206,7 +218,7 @@ def test_the_kernel_with_fused_multiply_adds_equals_the_engine(monkeypatch, name
     monkeypatch.setattr(fused, "_fma_fn", counting)
     sc, cfg = W.build(name, 20, T, dtype, integrator, log_every=LOG_EVERY, log_states=False)
     ref = sim.rollout(sc.network, cfg, sc.x0)
-    out = fused.rollout(sc.network, cfg, sc.x0, interpret=True, block=16, lead="table", rk4=rk4, fma=True)
+    out = fused.rollout(sc.network, cfg, sc.x0, interpret=True, block=16, lead="table", rk4=rk4, fma=True, trig=trig)
     assert calls, "no product was fused"
     np.testing.assert_array_equal(np.asarray(out.diverged_at), np.asarray(ref.diverged_at))
     _close(out.sync_error, ref.sync_error, "sync_error")

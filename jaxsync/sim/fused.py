@@ -47,6 +47,7 @@ and float64, any number of such groups.  Everything else runs through the engine
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import sys
@@ -58,7 +59,7 @@ import numpy as np
 from jax._src import core as _core
 from jax._src.interpreters import partial_eval as _pe
 
-from jaxsync import _linalg
+from jaxsync import _linalg, _math
 from jaxsync.control import composite
 from jaxsync.reference import Reference, compile_expression
 from jaxsync.robots import CartDoublePendulum, PointMass, TwoLinkArm
@@ -178,13 +179,15 @@ def _robot_accel(treedef, n_leaves, n, *args):
     return [qr_dd[i] + x[i] for i in range(n)]
 
 
-def _robot_program(robots, dtype):
-    """The _RobotProgram of one robot of the stacked ``robots`` (structure, shapes and dtype only)."""
+def _robot_program(robots, dtype, trig="model"):
+    """The _RobotProgram of one robot of the stacked ``robots`` (structure, shapes and dtype only); ``trig``:
+    "model" (its sincos as the engine's) or "kernel" (``_math.kernel_trig``: fewer operations a thread)."""
     leaves, treedef = jax.tree_util.tree_flatten(robots)
     n = robots.dof
     avals = [jax.ShapeDtypeStruct(np.shape(x)[1:], x.dtype) for x in leaves] + [jax.ShapeDtypeStruct((), dtype)] * (5 * n)
     try:
-        closed = jax.make_jaxpr(functools.partial(_robot_accel, treedef, len(leaves), n))(*avals)
+        with _math.kernel_trig() if trig == "kernel" else contextlib.nullcontext():
+            closed = jax.make_jaxpr(functools.partial(_robot_accel, treedef, len(leaves), n))(*avals)
     except Exception as err:  # noqa: BLE001 - any model that does not trace on scalars is out of scope
         raise _NotScalar(f"robot model {type(robots).__name__} does not evaluate on one robot's scalars ({type(err).__name__})") from None
     known, unknown, _, res_avals = _pe.partial_eval_jaxpr_nounits(closed, [False] * len(leaves) + [True] * (5 * n), instantiate=True)
@@ -301,8 +304,10 @@ def _eval_jaxpr(closed, args, strip_stored, fma=None):
                     env[eqn.outvars[0]] = fma(-a if sub else a, b, read(x), shape)
                     producer[eqn.outvars[0]] = eqn
                     continue
-            if eqn.primitive.name in ("pjit", "jit"):
-                out = _eval_jaxpr(eqn.params["jaxpr"], list(map(read, eqn.invars)), strip_stored, fma)
+            if eqn.primitive.name in ("pjit", "jit", "custom_jvp_call"):  # inline, products fused there too (the
+                # models' sincos is a custom_jvp: its polynomials' multiply-adds; the kernel is never differentiated)
+                sub = eqn.params["jaxpr" if eqn.primitive.name != "custom_jvp_call" else "call_jaxpr"]
+                out = _eval_jaxpr(sub, list(map(read, eqn.invars)), strip_stored, fma)
                 for v, o in zip(eqn.outvars, out):
                     env[v] = o
                     producer[v] = eqn
@@ -642,8 +647,8 @@ def _block_of(B, block):
 
 def rollout(network: Network, cfg: SimConfig, x0: State, k0: int | jax.Array = 0, *, interpret: bool = False,
             block: int | None = None, num_warps: int | None = None, num_stages: int | None = None, params: str = "registers",
-            lead: str = "kernel", strip_stored: bool = True, rk4: str = "unrolled", fma: bool = False, checkpoint: bool = False, truncate: int = 0,
-            remat_steps: bool = True) -> Trajectory:
+            lead: str = "kernel", strip_stored: bool = True, rk4: str = "unrolled", fma: bool = False, trig: str = "model",
+            checkpoint: bool = False, truncate: int = 0, remat_steps: bool = True) -> Trajectory:
     """``engine.rollout(network, cfg, x0, k0=k0)`` through the fused kernel (same Trajectory, to rounding).
 
     Only where ``applies(network, cfg)`` is None (raises ValueError otherwise).  Differentiable:
@@ -661,16 +666,21 @@ def rollout(network: Network, cfg: SimConfig, x0: State, k0: int | jax.Array = 0
     or "loop" (one loop over one copy of the stage: the same operations, a quarter of the kernel's
     code to compile); ``fma``: every floating-point product whose one use is an addition fused with
     it into one multiply-add (``_eval_jaxpr``; PTX ``fma.rn`` on the GPU), in the step's own arithmetic
-    (``params="registers"`` only; ignored with "reload").  Traceable (call it inside jit).
+    (``params="registers"`` only; ignored with "reload"), the models' sincos included; ``trig``: "model" (the
+    robots' sincos as the engine evaluates it) or "kernel" (``_math.kernel_trig``'s reduction: fewer
+    operations a thread, the values the same but where x·2/π is a half-integer to rounding).  Traceable
+    (call it inside jit).
     """
     why = applies(network, cfg)
     if why is not None:
         raise ValueError(f"fused.rollout does not apply: {why}")
-    if params not in ("registers", "reload") or lead not in ("kernel", "table") or rk4 not in ("unrolled", "loop"):
-        raise ValueError(f"params = {params!r} (registers | reload), lead = {lead!r} (kernel | table), rk4 = {rk4!r} (unrolled | loop)")
+    if params not in ("registers", "reload") or lead not in ("kernel", "table") or rk4 not in ("unrolled", "loop") \
+            or trig not in ("model", "kernel"):
+        raise ValueError(f"params = {params!r} (registers | reload), lead = {lead!r} (kernel | table), rk4 = {rk4!r} (unrolled | loop), "
+                         f"trig = {trig!r} (model | kernel)")
     engine = functools.partial(E.rollout, checkpoint=checkpoint, truncate=truncate, remat_steps=remat_steps)
     kernel = functools.partial(_rollout, interpret=interpret, block=block, num_warps=num_warps, num_stages=num_stages,
-                               params=params, lead=lead, strip_stored=strip_stored, rk4=rk4, fma=fma)
+                               params=params, lead=lead, strip_stored=strip_stored, rk4=rk4, fma=fma, trig=trig)
 
     @jax.custom_jvp
     def run(network, cfg, x0, k0):
@@ -684,7 +694,7 @@ def rollout(network: Network, cfg: SimConfig, x0: State, k0: int | jax.Array = 0
     return run(network, cfg, x0, jnp.asarray(k0, jnp.int32))
 
 
-def _rollout(network, cfg, x0, k0, *, interpret, block, num_warps, num_stages, params, lead, strip_stored, rk4, fma):
+def _rollout(network, cfg, x0, k0, *, interpret, block, num_warps, num_stages, params, lead, strip_stored, rk4, fma, trig):
     # Pallas is imported where a kernel is built: ~0.25 s of every command's start otherwise (CPU runs never use it).
     from jax.experimental import pallas as pl
     from jax.experimental.pallas import triton as plt
@@ -711,7 +721,7 @@ def _rollout(network, cfg, x0, k0, *, interpret, block, num_warps, num_stages, p
         k2m = gains.k2 * gains.mask  # as group_accel: (K2·mask)·u
         k2m = tuple(prm.puts([k2m[j] for j in range(n)]))
         lam = tuple(prm.puts([gains.lam[j] for j in range(n)]))
-        program = _robot_program(group.robots, dtype)
+        program = _robot_program(group.robots, dtype, trig)
         leaves = jax.tree_util.tree_leaves(group.robots)
         res = []
         for i in range(p):
@@ -802,7 +812,7 @@ def _rollout(network, cfg, x0, k0, *, interpret, block, num_warps, num_stages, p
 
 
 rollout_jit = jax.jit(rollout, static_argnames=("interpret", "block", "num_warps", "num_stages", "params", "lead", "strip_stored",
-                                                 "rk4", "fma", "checkpoint", "truncate", "remat_steps"))
+                                                 "rk4", "fma", "trig", "checkpoint", "truncate", "remat_steps"))
 
 
 # True: ``sim.rollout`` runs the fused kernel wherever it applies on a GPU; False: always the
