@@ -46,7 +46,13 @@ case $PART in
      echo "== start"
      for i in 1 2 3; do for P in true false; do
        /usr/bin/time -f "%e s  preallocate $P" env XLA_PYTHON_CLIENT_PREALLOCATE=$P python3 -c "import jax; jax.devices()" 2>&1 | tail -1
-     done; done | tee $OUT/start.txt ;;
+     done; done | tee $OUT/start.txt
+     echo "== the command's imports (-X importtime), the ring at 262144 seeds"
+     env | grep -E "^PYTHON|^JAX|^XLA" > $OUT/env.txt; cat $OUT/env.txt
+     D=$(ls -d /tmp/eager_probe_* | head -1)
+     ( cd $D && JAXSYNC_CACHE_DIR=/tmp/je timeout 60 python3 -X importtime -m jaxsync.cli run ring.toml --out o-it --quiet --no-figures \
+         --trajectory-seeds 16 ) 2> $OUT/importtime.txt
+     sort -t'|' -k2 -n -r $OUT/importtime.txt | head -25 ;;
   *) echo "PART must be A or B"; exit 2 ;;
 esac
 echo "== done ($(( $(date +%s) - T0 )) s)"
