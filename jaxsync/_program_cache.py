@@ -155,7 +155,7 @@ def _key(fn, static_b, specs, dev):
     stages = repr((getattr(engine, "RK4_STAGES_AS_SCAN", None), getattr(engine, "SEED_TILE_BYTES", None), getattr(fused, "ENABLED", None),
                    getattr(fused, "DISPATCH_BLOCK", None), getattr(fused, "DISPATCH_LEAD", None),
                    getattr(fused, "DISPATCH_RK4", None), getattr(fused, "DISPATCH_INTEGRATORS", None),
-                   getattr(fused, "DISPATCH_FMA", None)))
+                   getattr(fused, "DISPATCH_FMA", None), getattr(fused, "DISPATCH_TRIG", None)))
     h = hashlib.sha256()
     for part in (f"{_FORMAT}", f"{fn.__module__}.{fn.__qualname__}", _source_hash(), repr(_versions()),
                  f"{dev.platform}/{dev.device_kind}", repr(flags), stages,

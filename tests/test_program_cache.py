@@ -81,10 +81,16 @@ def test_changed_structure_dtype_or_code_is_a_miss(tmp_path, monkeypatch):
     jax.clear_caches()  # jit's own traces are not keyed on the setting (tests/conftest.py)
     assert pc.program(sim.rollout_fn, a).origin == "traced", "the RK4 stage layout is part of the program"
     monkeypatch.undo()
+    from jaxsync.sim import fused  # what a GPU's dispatch traces: the kernel's settings are in the key on every backend
+
+    for name, other in (("DISPATCH_TRIG", "model"), ("DISPATCH_FMA", False)):
+        monkeypatch.setattr(fused, name, other)
+        assert pc.program(sim.rollout_fn, a).origin == "traced", f"fused.{name} is part of the program"
+        monkeypatch.undo()
     jax.clear_caches()
     _, d = _args(steps=40, dtype="float32")  # the float32 scenario: argument dtypes
     assert pc.program(sim.rollout_fn, d).origin == "traced"
-    assert len(_entries(tmp_path)) == 6
+    assert len(_entries(tmp_path)) == 8
 
 
 def _foreign(x):

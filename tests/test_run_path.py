@@ -163,8 +163,10 @@ def test_on_a_gpu_rollouts_take_the_fused_kernel_where_it_applies_and_say_why_no
     assert fused.fallback(disturbed.network, disturbed.cfg, dist=disturbed.dist) == "disturbances"
     assert fused.rollout_any(plain.network, plain.cfg, plain.x0) == "fused"
     assert calls[-1] == ("fused", dict(checkpoint=False, truncate=0, remat_steps=True, block=fused.DISPATCH_BLOCK,
-                                       lead=fused.DISPATCH_LEAD, rk4=fused.DISPATCH_RK4, fma=fused.DISPATCH_FMA))
+                                       lead=fused.DISPATCH_LEAD, rk4=fused.DISPATCH_RK4, fma=fused.DISPATCH_FMA,
+                                       trig=fused.DISPATCH_TRIG))
     assert fused.DISPATCH_FMA is True  # products fused into multiply-adds where the kernel runs (measured: benchmarks/GPU.md)
+    assert fused.DISPATCH_TRIG == "kernel"  # the kernel's own sincos reduction (measured: benchmarks/GPU.md, session 20)
     for _ in range(2):
         assert fused.rollout_any(disturbed.network, disturbed.cfg, disturbed.x0, disturbed.dist) == "engine"
     lines = capsys.readouterr().err.strip().splitlines()

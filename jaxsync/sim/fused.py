@@ -829,6 +829,13 @@ DISPATCH_BLOCK, DISPATCH_LEAD, DISPATCH_RK4 = BLOCK, "table", "loop"
 # 1.98e10 → 2.14e10 (float32) and 6.24e9 → 6.77e9 (float64), the logs within 4.2–6.6 eps of the engine's
 # (4.5 eps before on the same rows), diverged_at equal on 262144 seeds.  Part of the program cache's key.
 DISPATCH_FMA = True
+# The robots' sincos as the kernel's own reduction (rollout's ``trig="kernel"``, _math.kernel_trig), with the
+# fma rewrite reaching into the sincos polynomials: measured on an H100 (benchmarks/GPU.md, session 20,
+# call 20B; each against session 19's kernel in the same call) the ring 2.16e11 → 2.55e11 robot-steps/s
+# (Euler, 1.18×) and 5.21e10 → 5.86e10 (RK4 as one loop, 1.12×; unrolled 5.06e10 → 6.87e10), four-robot
+# RK4 float32 2.15e10 → 2.79e10 (1.30×); the logs within the same 3.9–6.6 eps of the engine's, diverged_at
+# equal on 262144 seeds.  Part of the program cache's key.
+DISPATCH_TRIG = "kernel"
 # Integrators ``sim.rollout`` dispatches to the kernel.  RK4 as one loop over its stages (DISPATCH_RK4):
 # its first compile took 4.65 s on the ring (H200) and 5.9–7.1 s for four-robot in float32/float64 (H100),
 # against 18.8 s and over 95 s for the unrolled stages, and it runs as fast (the ring at 262144 seeds:
@@ -886,6 +893,6 @@ def rollout_any(network: Network, cfg: SimConfig, x0: State, dist: Any = None, k
         why = dispatch_reason(network, cfg, batched, dist, weights)
         if why is None:
             return rollout(network, cfg, x0, k0, checkpoint=checkpoint, truncate=truncate, remat_steps=remat_steps,
-                           block=DISPATCH_BLOCK, lead=DISPATCH_LEAD, rk4=DISPATCH_RK4, fma=DISPATCH_FMA)
+                           block=DISPATCH_BLOCK, lead=DISPATCH_LEAD, rk4=DISPATCH_RK4, fma=DISPATCH_FMA, trig=DISPATCH_TRIG)
         say_fallback(why)
     return E.rollout(network, cfg, x0, dist, k0, batched, weights, checkpoint, truncate, remat_steps)
