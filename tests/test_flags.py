@@ -347,24 +347,3 @@ def test_run_starts_the_backends_beside_its_imports_only_where_nothing_must_prec
     assert _early.start(argparse.Namespace(verb="run", spec=scenario.load("four-arm-mjx"))) is None
     assert _early.start(argparse.Namespace(verb="sweep", spec=plain.spec)) is None
     assert _early.start(argparse.Namespace(verb="tune", spec=plain.spec)) is None
-
-
-def test_runs_early_thread_imports_what_jaxs_first_cpu_program_of_the_cache_imports():
-    """cli/_early: beside the backends, the thread imports the modules jaxlib's LAPACK set-up imports at the first
-    call of a program the program cache loaded for the CPU (scipy.linalg: 0.49 s of a GPU host's step check),
-    in a fresh process, where nothing had imported them."""
-    code = ("import argparse, sys; from jaxsync.cli import _early\n"
-            "before = [m for m in _early.LAPACK_MODULES if m in sys.modules]\n"
-            "th = _early.start(argparse.Namespace(verb='run', spec={'name': 'x'})); th.join(120)\n"
-            "print(before, [m in sys.modules for m in _early.LAPACK_MODULES])")
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == ["[]", "[True,", "True]"], out.stdout
-    # and they are what that set-up imports (jax's private function, called here only: the library never does)
-    code = ("import sys, jax; from jax._src.lax import linalg; from jaxsync.cli import _early\n"
-            "before = [m in sys.modules for m in _early.LAPACK_MODULES]; linalg.initialize_lapack()\n"
-            "print(before, [m in sys.modules for m in _early.LAPACK_MODULES])")
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == ["[False,", "False]", "[True,", "True]"], out.stdout

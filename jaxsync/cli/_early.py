@@ -1,5 +1,4 @@
-"""Start JAX's backends (and import what its CPU programs will need) in a thread while a verb's modules import
-(``jaxsync run`` only).
+"""Start JAX's backends in a thread while a verb's modules import (``jaxsync run`` only).
 
 A GPU process spends about half a second starting its CUDA client (benchmarks/GPU.md, session 17:
 ``jax.devices()`` 0.5–0.7 s after ``import jax``) and about as long importing jaxsync's modules; one
@@ -13,13 +12,6 @@ from __future__ import annotations
 
 import importlib
 import threading
-
-
-# What JAX's first call of a program for the CPU that was loaded from the program cache (jax.export)
-# imports to find LAPACK (jaxlib's CPU kernels take SciPy's): 0.49 s of a GPU host's command, where
-# the step check's programs run on the CPU (benchmarks/GPU.md, session 20, call 20B: -X importtime),
-# 0.13-0.17 s on the 2-core CPU.  Imported here, beside the verb's imports and the build.
-LAPACK_MODULES = ("scipy.linalg.cython_blas", "scipy.linalg.cython_lapack")
 
 
 def uses_mjcf(node):
@@ -42,8 +34,6 @@ def start(args):
     def backends():
         try:
             importlib.import_module("jax").devices()
-            for name in LAPACK_MODULES:
-                importlib.import_module(name)
         except Exception:  # noqa: BLE001 - the main thread's first use reports it
             pass
 
