@@ -317,13 +317,13 @@ class Program:
         return jax.tree_util.tree_unflatten(self._out_box[-1], out)
 
 
-def program(fn, args, static=(), cache=True):
+def program(fn, args, static=()):
     """The program ``fn(*static, *args)``, loaded from the cache or traced (and stored).
 
     ``static``: hashable arguments fixed at trace time (jit's static_argnums); ``args``: a tuple
-    of pytrees of arrays.  With the cache off (or ``cache=False``: the caller's choice), or for a
-    call that can't be keyed or exported, this is a plain trace with ``jax.jit``.  Returns a
-    :class:`Program`; its ``origin`` says which happened and ``note`` why nothing was stored.
+    of pytrees of arrays.  With the cache off, or for a call that can't be keyed or exported,
+    this is a plain trace with ``jax.jit``.  Returns a :class:`Program`; its ``origin`` says
+    which happened and ``note`` why nothing was stored.
     """
     leaves, in_tree = jax.tree_util.tree_flatten(args)
     specs = [_spec(x) for x in leaves]
@@ -340,8 +340,8 @@ def program(fn, args, static=(), cache=True):
         stats["not_stored"] += note is not None
         return Program(jax.jit(flat), in_tree, out_box, "traced", note)  # traced at its first call
 
-    if _DIR is None or not cache:
-        return traced("program cache off" if _DIR is None else "not cached (the caller's choice)")
+    if _DIR is None:
+        return traced("program cache off")
     if (fn.__module__ or "").split(".")[0] != "jaxsync":
         return traced(f"{fn.__module__}.{fn.__qualname__} is not jaxsync code (its source is not in the key)")
     static_b, why = _static_bytes(static, in_tree)

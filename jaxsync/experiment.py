@@ -10,7 +10,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
-import importlib
 import sys
 import threading
 import time
@@ -78,32 +77,6 @@ def _dispatch(compiled, network, seg_cfg, x0, dist, n_seg, head=False):
         state = tr.final
         parts.append(tr if k == n_seg - 1 else dataclasses.replace(tr, final=None))
     return (parts, heads) if head else parts
-
-
-# What JAX's first call of a CPU program loaded from the program cache (jax.export) imports for jaxlib's LAPACK
-# set-up, whatever the program: SciPy's LAPACK and BLAS (0.49 s of an H100 host's command; benchmarks/GPU.md,
-# session 20).  On an accelerator host the analysis's inertia bounds are such a program, on the host.
-LAPACK_MODULES = ("scipy.linalg.cython_blas", "scipy.linalg.cython_lapack")
-
-
-def _lapack_beside_compile(device):
-    """On an accelerator: LAPACK_MODULES imported in a daemon thread started as the rollout's XLA compile begins
-    (which holds the GIL little), so the analysis after the rollout finds them imported.  Beside the build instead,
-    the import had cost the build as much as it saved (call 20C).  None on the CPU (its own rollout program, a CPU
-    program of the cache, runs the set-up first) or where they are imported already."""
-    if _program_cache.export_platform(device) == "cpu" or all(m in sys.modules for m in LAPACK_MODULES):
-        return None
-
-    def imports():
-        try:
-            for name in LAPACK_MODULES:
-                importlib.import_module(name)
-        except Exception:  # noqa: BLE001 - the analysis's own first use meets any fault again
-            pass
-
-    th = threading.Thread(target=imports, name="jaxsync-lapack", daemon=True)
-    th.start()
-    return th
 
 
 def _ready(tree):
@@ -199,7 +172,6 @@ def rollout_segmented(network, cfg, x0, dist, progress=False, info=None, states=
         tr, h = out if head else (out, None)
         segs = [dataclasses.replace(_to_read(tr, h), final=None)] * n_seg
         reserving.append(_host.reserve(segs + ([] if head else [tr.final]), device))
-        _lapack_beside_compile(device)  # not joined: an import in progress is waited for by whoever imports it next
 
     compiled = prog.compile(network, seg_cfg, x0, dist, k0, lowered=lowered)
     for th in reserving:

@@ -118,34 +118,3 @@ def test_a_reservation_is_the_reads_bytes_and_a_margin_an_array(pinned_cpu, monk
     assert _host.reserve({}, jax.devices()[0]) is None
     monkeypatch.setattr(_host, "_has_pinned", lambda device: False)
     assert _host.reserve(shapes, jax.devices()[0]) is None and len(sizes) == 1
-
-
-def test_on_an_accelerator_the_rollouts_compile_imports_what_the_analysis_cpu_programs_will(monkeypatch):
-    """experiment._lapack_beside_compile: rollout_segmented calls it once the program is lowered (before XLA's
-    compile), with the run's device; for an accelerator's device it imports, in a thread, the SciPy modules that
-    jaxlib's LAPACK set-up imports at the first CPU program from the cache (a fresh process, where nothing had
-    imported them); for the CPU it does nothing (the CPU's rollout program does the set-up itself)."""
-    import subprocess
-    import sys
-
-    from jaxsync import experiment
-
-    seen = []
-    monkeypatch.setattr(experiment, "_lapack_beside_compile", lambda device: seen.append(device))
-    sc = S.build(S.load("heterogeneous-ring", ["sim.seeds=2", "sim.duration=0.1"]))
-    experiment.rollout_segmented(sc.network, sc.cfg, sc.x0, sc.dist)
-    assert seen == [jax.devices()[0]]
-    monkeypatch.undo()
-    code = ("import sys, types, jax; from jaxsync import experiment as e\n"
-            "gpu = types.SimpleNamespace(platform='gpu', client=types.SimpleNamespace(platform='cuda'))\n"
-            "before = [m in sys.modules for m in e.LAPACK_MODULES]\n"
-            "assert e._lapack_beside_compile(jax.devices('cpu')[0]) is None\n"
-            "th = e._lapack_beside_compile(gpu); th.join(120)\n"
-            "print(before, [m in sys.modules for m in e.LAPACK_MODULES])\n"
-            "from jax._src.lax import linalg; linalg.initialize_lapack()  # and they are all that set-up imports of SciPy\n"
-            "print(sorted(m for m in sys.modules if m.startswith('scipy.linalg.cython')))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
-    assert out.returncode == 0, out.stderr
-    lines = out.stdout.splitlines()
-    assert lines[0] == "[False, False] [True, True]", out.stdout
-    assert lines[1] == str(sorted(experiment.LAPACK_MODULES)), out.stdout

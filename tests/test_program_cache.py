@@ -361,24 +361,3 @@ def test_programs_are_keyed_and_exported_for_the_device_they_run_on(tmp_path):
                        text=True, cwd=str(tmp_path))
     assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr[-2000:]
     assert len(_entries(tmp_path / "programs")) == 1  # one entry, found again under the fake GPU default
-
-
-def test_the_step_check_traces_its_cpu_programs_on_an_accelerator_host(tmp_path, monkeypatch):
-    """sim.stability._program: on a host whose default backend is an accelerator, the check's CPU programs are traced,
-    not loaded from the cache (there the first exported CPU call imports SciPy: 0.49 s, benchmarks/GPU.md, session 20);
-    on the CPU they are the cache's.  The result is the same either way."""
-    from jaxsync.sim import stability
-
-    pc.configure(tmp_path)
-    sc, _ = _args(steps=40, seeds=3)
-    asked = []
-    real = pc.program
-    monkeypatch.setattr(pc, "program", lambda *a, **k: asked.append(k.get("cache", True)) or real(*a, **k))
-    cpu = stability.step_check(sc.network, sc.cfg, sc.x0)
-    assert asked and all(asked) and _entries(tmp_path), "the CPU host's check stores and loads its programs"
-    n = len(_entries(tmp_path))
-    asked.clear()
-    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")  # a GPU host: the check's arrays are still on the CPU
-    gpu = stability.step_check(sc.network, sc.cfg, sc.x0)
-    assert asked and not any(asked) and len(_entries(tmp_path)) == n, "traced, nothing stored or loaded"
-    assert gpu.keys() == cpu.keys() and all(np.array_equal(np.asarray(gpu[k]), np.asarray(cpu[k])) for k in cpu)

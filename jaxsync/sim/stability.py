@@ -81,16 +81,6 @@ def _jacobians(network: Network, ts: jax.Array, q: tuple, qd: tuple) -> jax.Arra
     return jax.vmap(one)(ts, q, qd)
 
 
-def _program(fn, args, static=()):
-    """The check's program: the program cache's, but traced (not loaded) where it runs on the CPU of a host whose
-    default backend is an accelerator (the command checks on the host).  There a CPU program's first call from
-    the cache imports SciPy (jaxlib's LAPACK set-up, which JAX runs for every exported CPU program) and nothing
-    else of the command needs it: 0.49 s of an H100 host's check (benchmarks/GPU.md, session 20, call 20B;
-    on the 2-core CPU, 0.13–0.17 s, which the CPU's own rollout program pays anyway)."""
-    on_host = _program_cache.export_platform(_program_cache.target_device(jax.tree_util.tree_leaves(args))) == "cpu"
-    return _program_cache.program(fn, args, static=static, cache=not (on_host and jax.default_backend() != "cpu"))
-
-
 def _reference_states(network: Network, ts: jax.Array) -> tuple[jax.Array, jax.Array]:
     """The reference's (q_d, q̇_d) at the times ts: (S, n) each."""
     ref = jax.vmap(network.reference)(ts)
@@ -111,7 +101,7 @@ def samples(network: Network, cfg: SimConfig, x0: State) -> tuple[jax.Array, tup
         tr = np.linspace(0.0, duration, REFERENCE_SAMPLES)
         # one program (the program cache's), not the reference's operations one by one: each eager operation
         # compiles or is looked up in XLA's cache, 0.1-0.5 s of a command's check in all (2-core CPU)
-        qr, vr = (np.asarray(x) for x in _program(_reference_states, (network, jnp.asarray(tr, dtype)))(network, jnp.asarray(tr, dtype)))
+        qr, vr = (np.asarray(x) for x in _program_cache.program(_reference_states, (network, jnp.asarray(tr, dtype)))(network, jnp.asarray(tr, dtype)))
         ts.append(tr)
         q.append([np.broadcast_to(qr[:, None, :], (len(tr), g.p, g.dof)) for g in network.groups])
         qd.append([np.broadcast_to(vr[:, None, :], (len(tr), g.p, g.dof)) for g in network.groups])
@@ -266,11 +256,11 @@ def step_check(network: Network, cfg: SimConfig, x0: State) -> dict[str, Any]:
     network = unsaturated(network)  # torque limits: the loop at its full gain (module docstring)
     ts, q, qd = samples(network, cfg, x0)
     if _slow_to_compile(network):
-        M = _program(_masses, (network, q))(network, q)
+        M = _program_cache.program(_masses, (network, q))(network, q)
         out = check_jacobians(model_jacobians(network, np.asarray(ts), M), float(cfg.dt), cfg.steps, cfg.integrator)
         out["model"] = "inertia"  # the plain law's linear model from M(q) at the samples (C's terms left out)
         return out
-    A = _program(_jacobians, (network, ts, q, qd))(network, ts, q, qd)
+    A = _program_cache.program(_jacobians, (network, ts, q, qd))(network, ts, q, qd)
     out = check_jacobians(np.asarray(A), float(cfg.dt), cfg.steps, cfg.integrator)
     out["model"] = "jacobian"  # the engine's closed loop, differentiated
     return out
@@ -336,7 +326,7 @@ def points_check(treedef, mask, const, var, network: Network, cfg: SimConfig, se
         b = min(P, a + block)
         args = (tuple(const), tuple(v[a:b] for v in var), tuple(x[a:b] for x in seed_q), tuple(x[a:b] for x in seed_qd), ts_ref)
         if b - a not in progs:
-            progs[b - a] = _program(_points_jacobians, args, static=(treedef, tuple(mask), n_ref))
+            progs[b - a] = _program_cache.program(_points_jacobians, args, static=(treedef, tuple(mask), n_ref))
         A = progs[b - a](*args)
         A = np.asarray(A, np.float64)
         S = A.shape[1]
