@@ -43,19 +43,16 @@ json.dump({"code": code, "wall_in_main": wall, "sites": dict(sites)}, open(sys.a
 
 
 def main(argv=None):
+    from benchmarks.run_cost import _spec, ring_args
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=262144)
-    ap.add_argument("--steps", type=int, default=1000)
-    ap.add_argument("--log-every", type=int, default=100)
-    ap.add_argument("--integrator", default="semi-implicit-euler")
+    ring_args(ap)
     ap.add_argument("--kept", type=int, default=16)
     ap.add_argument("--runs", type=int, default=2)
     ap.add_argument("--cache", default=None)
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
     import tomli_w
-
-    from benchmarks.run_cost import _spec
 
     work = pathlib.Path(tempfile.mkdtemp(prefix="eager_probe_"))
     toml = work / "ring.toml"

@@ -37,11 +37,10 @@ import time
 
 
 def main(argv=None):
+    from benchmarks.run_cost import _spec, ring_args
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=262144)
-    ap.add_argument("--steps", type=int, default=1000)
-    ap.add_argument("--log-every", type=int, default=100)
-    ap.add_argument("--integrator", default="semi-implicit-euler")
+    ring_args(ap)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--kept", type=int, default=16)
     ap.add_argument("--reserve", choices=("thread", "inline", "off"), default="thread")
@@ -49,7 +48,6 @@ def main(argv=None):
     a = ap.parse_args(argv)
     import jax
 
-    from benchmarks.run_cost import _spec
     from jaxsync import experiment, scenario, sim
     from jaxsync.cli.setup import setup_jax
 

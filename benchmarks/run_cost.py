@@ -44,6 +44,14 @@ import tempfile
 import time
 
 
+def ring_args(ap, seeds=262144, steps=1000):
+    """The ring's workload flags (--seeds, --steps, --log-every, --integrator) on ``ap``, for ``_spec``."""
+    ap.add_argument("--seeds", type=int, default=seeds)
+    ap.add_argument("--steps", type=int, default=steps)
+    ap.add_argument("--log-every", type=int, default=100)
+    ap.add_argument("--integrator", default="semi-implicit-euler")
+
+
 def _spec(a):
     from benchmarks import workloads as W
 
@@ -103,10 +111,7 @@ def _timed(fn, args):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--seeds", type=int, default=65536)
-    ap.add_argument("--steps", type=int, default=500)
-    ap.add_argument("--log-every", type=int, default=100)
-    ap.add_argument("--integrator", default="semi-implicit-euler")
+    ring_args(ap, seeds=65536, steps=500)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--figures", action="store_true")
     ap.add_argument("--cache", default=None)
