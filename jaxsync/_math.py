@@ -85,17 +85,24 @@ def _round_half_even(y: jax.Array) -> jax.Array:
     return jnp.where((d > 0.5) | ((d == 0.5) & odd), f + 1.0, f)
 
 
+def _polynomials(x: jax.Array, k: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(sin r, cos r) of r = x − k·π/2 (Cody–Waite, |r| ≤ π/4 + rounding), both reductions' (the module docstring)."""
+    size = jnp.dtype(x.dtype).itemsize
+    c1, c2, c3 = _REDUCE[size]
+    terms = _TERMS[size]
+    r = ((x - k * c1) - k * c2) - k * c3
+    r2 = r * r
+    sin_r = r * _horner(r2, [(-1) ** i / math.factorial(2 * i + 1) for i in range(terms)])
+    cos_r = _horner(r2, [(-1) ** i / math.factorial(2 * i) for i in range(terms + 1)])
+    return sin_r, cos_r
+
+
 def _sincos(x: jax.Array) -> tuple[jax.Array, jax.Array]:
     size = jnp.dtype(x.dtype).itemsize
     if size not in _REDUCE:  # other dtypes (float16, bfloat16): the library's functions
         return jnp.cos(x), jnp.sin(x)
-    c1, c2, c3 = _REDUCE[size]
-    terms = _TERMS[size]
     k = _round_half_even(x * (2.0 / math.pi))
-    r = ((x - k * c1) - k * c2) - k * c3  # |r| ≤ π/4 (+ rounding)
-    r2 = r * r
-    sin_r = r * _horner(r2, [(-1) ** i / math.factorial(2 * i + 1) for i in range(terms)])
-    cos_r = _horner(r2, [(-1) ** i / math.factorial(2 * i) for i in range(terms + 1)])
+    sin_r, cos_r = _polynomials(x, k)
     quad = k - 4.0 * jnp.floor(k * 0.25)  # k mod 4, as a float: 0, 1, 2 or 3
     swap = (quad == 1.0) | (quad == 3.0)
     sin_x = jnp.where(swap, cos_r, sin_r)
@@ -110,13 +117,8 @@ def _sincos_kernel(x: jax.Array) -> tuple[jax.Array, jax.Array]:
     size = jnp.dtype(x.dtype).itemsize
     if size not in _REDUCE:
         return jnp.cos(x), jnp.sin(x)
-    c1, c2, c3 = _REDUCE[size]
-    terms = _TERMS[size]
     k = jnp.floor(x * (2.0 / math.pi) + 0.5)
-    r = ((x - k * c1) - k * c2) - k * c3
-    r2 = r * r
-    sin_r = r * _horner(r2, [(-1) ** i / math.factorial(2 * i + 1) for i in range(terms)])
-    cos_r = _horner(r2, [(-1) ** i / math.factorial(2 * i) for i in range(terms + 1)])
+    sin_r, cos_r = _polynomials(x, k)
     ki = k.astype(jnp.int32)  # |k| < 2³¹ wherever the reduction is accurate; NaN's r is NaN, whatever ki holds
     swap = (ki & 1) == 1
     sin_x = jnp.where(swap, cos_r, sin_r)

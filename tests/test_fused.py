@@ -225,3 +225,28 @@ def test_the_kernel_with_fused_multiply_adds_equals_the_engine(monkeypatch, name
     _close(out.tracking_error, ref.tracking_error, "tracking_error")
     _close(out.final.q[0], ref.final.q[0], "final.q[0]")
     _close(out.final.qd[0], ref.final.qd[0], "final.qd[0]")
+
+
+def _int_ands(jaxpr):
+    """The bitwise ``and`` operations on integers anywhere in a jaxpr, its sub-jaxprs (the Pallas kernel's, custom_jvp
+    calls, loops) included."""
+    n = 0
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name == "and" and jnp.issubdtype(eqn.outvars[0].aval.dtype, jnp.integer):
+            n += 1
+        for v in eqn.params.values():
+            for sub in (v if isinstance(v, (tuple, list)) else (v,)):
+                inner = getattr(sub, "jaxpr", sub)
+                if hasattr(inner, "eqns"):
+                    n += _int_ands(inner)
+    return n
+
+
+def test_trig_kernel_is_what_the_kernel_traces():
+    """``trig="kernel"`` reaches the kernel's trace: its robots' sincos takes the quadrant from k's integer bits
+    (_math.kernel_trig), which ``trig="model"`` (the engine's round-half-even, float compares) never does."""
+    sc, cfg = W.build("two-link-ring", 20, T, "float32", "semi-implicit-euler", log_every=LOG_EVERY, log_states=False)
+    trace = lambda trig: jax.make_jaxpr(lambda x0: fused.rollout(sc.network, cfg, x0, interpret=True, block=16, lead="table",
+                                                                  fma=True, trig=trig))(sc.x0).jaxpr
+    assert _int_ands(trace("model")) == 0
+    assert _int_ands(trace("kernel")) >= 3  # (k & 1), (k & 2), ((k + 1) & 2): one sincos of the two-link arm at least
