@@ -38,6 +38,12 @@ WORKLOADS = (  # (name, integrator, dtype, target robot-steps/s or None)
     ("four-robot", "rk4", "float32", None),
     ("four-robot", "rk4", "float64", None),
 )
+# MJCF robots through the tree backend (issue 36, item 4): run only where --workloads names them
+NAMED_ONLY = (
+    ("four-robot-tree", "rk4", "float32", None),  # the cart-double-pendulums' MJCF twin
+    ("four-robot-tree", "rk4", "float64", None),
+    ("four-arm", "rk4", "float32", None),  # four Pandas (7 joints each)
+)
 
 
 def _engine_fn():
@@ -70,25 +76,27 @@ def _fused_fn(conf, interpret):
     return jax.jit(lambda net, cfg, x0: fused.rollout(net, cfg, x0, interpret=interpret, **conf))
 
 
-FLAGS = ("reload", "table", "loop", "fma", "ktrig")
+FLAGS = ("reload", "table", "loop", "pairs", "fma", "ktrig")
 
 
 def _parse(item):
-    """'BLOCKxWARPS[:reload][:table][:loop][:fma][:ktrig]' → fused.rollout's keywords (block, num_warps or None,
+    """'BLOCKxWARPS[:reload][:table][:loop|:pairs][:fma][:ktrig]' → fused.rollout's keywords (block, num_warps or None,
     params, lead, rk4, fma, and trig = "kernel" with ktrig)."""
     head, *flags = item.strip().lower().split(":")
     blk, nw = head.split("x")
     bad = set(flags) - set(FLAGS)
+    if {"loop", "pairs"} <= set(flags):
+        raise SystemExit(f"--configs: :loop and :pairs are two ways to run RK4's stages; give one ({item!r})")
     if bad:
         raise SystemExit(f"--configs: unknown flag(s) {sorted(bad)} in {item!r} ({', '.join(FLAGS)})")
     return dict(block=int(blk), num_warps=int(nw) or None, params="reload" if "reload" in flags else "registers",
-                lead="table" if "table" in flags else "kernel", rk4="loop" if "loop" in flags else "unrolled",
+                lead="table" if "table" in flags else "kernel", rk4=next((f for f in ("loop", "pairs") if f in flags), "unrolled"),
                 fma="fma" in flags, **({"trig": "kernel"} if "ktrig" in flags else {}))
 
 
 def _name(conf):
     return (f"{conf['block']}x{conf['num_warps'] or 'd'}" + (":reload" if conf["params"] == "reload" else "")
-            + (":table" if conf["lead"] == "table" else "") + (":loop" if conf["rk4"] == "loop" else "")
+            + (":table" if conf["lead"] == "table" else "") + (f":{conf['rk4']}" if conf["rk4"] != "unrolled" else "")
             + (":fma" if conf.get("fma") else "") + (":ktrig" if conf.get("trig") == "kernel" else ""))
 
 
@@ -129,8 +137,9 @@ def run(B, T, configs, repeats, interpret, log=print, only=None):
 
     rows = []
     key = lambda conf: None if conf is None else _name(conf)  # a config as a dict key
-    for name, integrator, dtype, target in WORKLOADS:
-        if only and f"{name}:{integrator}:{dtype}" not in only and name not in only:
+    for name, integrator, dtype, target in WORKLOADS + NAMED_ONLY:
+        if (only or (name, integrator, dtype, target) in NAMED_ONLY) and f"{name}:{integrator}:{dtype}" not in (only or ()) \
+                and name not in (only or ()):
             continue
         sc, cfg = W.build(name, B, T, dtype, integrator)
         why = fused.applies(sc.network, cfg)
@@ -191,7 +200,7 @@ def main(argv=None):
     ap.add_argument("--B", type=int, default=None, help="seeds (default 262144 on a GPU, 64 on the CPU)")
     ap.add_argument("--T", type=int, default=None, help="steps (default 1000 on a GPU, 20 on the CPU)")
     ap.add_argument("--configs", default=None,
-                    help="fused kernel configs, comma-separated 'BLOCKxWARPS[:reload][:table][:loop][:fma]' (:loop: RK4 as one loop over its stages; :fma: products fused into multiply-adds; WARPS 0: Triton's "
+                    help="fused kernel configs, comma-separated 'BLOCKxWARPS[:reload][:table][:loop|:pairs][:fma][:ktrig]' (:loop: RK4 as one loop over its stages; :pairs: a loop of two over two stages; :ktrig: the kernel's sincos reduction; :fma: products fused into multiply-adds; WARPS 0: Triton's "
                          "default; reload: params='reload'; table: lead='table'; default "
                          f"{DEFAULT_GPU_CONFIGS} on a GPU, 16x0,32x0:reload:table on the CPU)")
     ap.add_argument("--repeats", type=int, default=5)

@@ -4,10 +4,11 @@
   the synchronization law with the four-robot gains K1 = 5I, K2 = 2I, Λ = 5I, reference
   q_d = (sin πt, 2(1 − cos 0.6πt)), dt = 1 ms (our choice), seeds spread ±0.5 rad, ±0.1 rad/s.
 * ``four-robot``: the paper's four cart-double-pendulums (jaxsync/scenarios/four-robot.toml),
-  optionally as the MJCF twin (``four-robot-mjx``, through MJX unless ``backend="tree"``), at dt = 2 ms
-  instead of the scenario's 5 ms:
+  optionally as the MJCF twin (``four-robot-mjx``, through MJX unless ``backend="tree"``; ``four-robot-tree``:
+  the twin through the MJCF tree backend), at dt = 2 ms instead of the scenario's 5 ms:
   semi-implicit Euler at 5 ms diverges on 43 of 64 seeds; at 2 ms both integrators are stable.
-
+* ``four-arm``: the shipped four-arm-mjx (four Panda arms, jaxsync/assets/panda.xml, on a ring) through
+  the MJCF tree backend (``backend="mjx"``: MJX), at its own dt = 5 ms.
 Every workload runs T steps with logging out of the way (one log point at the end,
 no states logged) so the figures measure the simulation, not the logs.
 """
@@ -19,7 +20,7 @@ from jaxsync import scenario as S
 from jaxsync import sim
 
 TWO_LINK_REF = ["sin(pi*t)", "2*(1-cos(0.6*pi*t))"]
-DT = {"two-link-ring": 0.001, "four-robot": 0.002, "four-robot-mjx": 0.002}
+DT = {"two-link-ring": 0.001, "four-robot": 0.002, "four-robot-mjx": 0.002, "four-robot-tree": 0.002, "four-arm": 0.005}
 
 
 def spec(name, B, T, dtype="float32", integrator="semi-implicit-euler", p=4, graph="ring", log_every=None, backend=None):
@@ -33,10 +34,13 @@ def spec(name, B, T, dtype="float32", integrator="semi-implicit-euler", p=4, gra
         d["graph"] = {"kind": graph}
         d["reference"] = {"q": list(TWO_LINK_REF)}
         d["initial"] = {"q_spread": 0.5, "qd_spread": 0.1}
-    elif name in ("four-robot", "four-robot-mjx"):
-        d = S.load(name)
-        if name == "four-robot-mjx":
-            d["robot"]["backend"] = backend or "mjx"
+    elif name in ("four-robot", "four-robot-mjx", "four-robot-tree"):
+        d = S.load("four-robot-mjx" if name == "four-robot-tree" else name)
+        if name != "four-robot":
+            d["robot"]["backend"] = backend or ("tree" if name == "four-robot-tree" else "mjx")
+    elif name == "four-arm":
+        d = S.load("four-arm-mjx")
+        d["robot"]["backend"] = backend or "tree"
     else:
         raise ValueError(f"unknown workload {name!r}")
     dt = DT[name]

@@ -23,6 +23,7 @@ from benchmarks import workloads as W
 from jaxsync import scenario as S
 from jaxsync import sim
 from jaxsync._tree import replace
+from jaxsync.robots import _batched as R
 from jaxsync.sim import fused
 
 TOL_EPS = 32
@@ -121,8 +122,8 @@ def _mask(network):
 def test_applies_names_what_it_does_not_cover():
     build = lambda name, *sets: S.build(S.load(name, ["sim.seeds=2", *sets]))
     assert fused.applies(build("delayed-pair").network, build("delayed-pair").cfg) == "extensions"
-    mjcf = build("four-robot-mjx", 'robot.backend="tree"')
-    assert fused.applies(mjcf.network, mjcf.cfg).startswith("MJCF robot")
+    mjx = build("four-robot-mjx", 'robot.backend="mjx"')
+    assert fused.applies(mjx.network, mjx.cfg) == "MJCF robot through MJX (MJXRobot)"
     sw = build("switching-ring")
     assert fused.applies(sw.network, sw.cfg) == "switching topology"
     dist = build("disturbed-ring")
@@ -139,6 +140,8 @@ def test_applies_names_what_it_does_not_cover():
     assert fused.applies(sc.network, sc.cfg, batched=m) is None  # an all-False mask is no batching
     for ok in ("four-robot", "heterogeneous-ring", "inline-chain", "no-reference"):
         assert fused.applies(build(ok).network, build(ok).cfg) is None, ok
+    for tree in (build("four-robot-mjx", 'robot.backend="tree"'), build("four-arm-mjx")):  # MJCF trees; the Panda's chain is a scan in the engine
+        assert fused.applies(tree.network, tree.cfg) is None, type(tree.network.groups[0].robots).__name__
     with pytest.raises(ValueError, match="does not apply: extensions"):
         d = build("delayed-pair")
         fused.rollout(d.network, d.cfg, d.x0, interpret=True)
@@ -153,13 +156,44 @@ def test_gradients_are_the_engines():
     np.testing.assert_allclose(np.asarray(g_fused), np.asarray(g_engine), rtol=1e-12, atol=1e-12)
 
 
-@pytest.mark.parametrize("name,dtype,lead", [("two-link-ring", "float32", "table"), ("four-robot", "float64", "kernel")])
-def test_rk4_as_one_loop_over_its_stages_equals_the_engine(name, dtype, lead):
-    """rk4="loop" (one copy of the stage for Triton to compile) selects each stage's input, leader and
-    running sum: the unrolled step's operations, so the engine's values to rounding (the compiler may
-    contract a multiply-add differently: 1 ulp on 2 % of the float32 logs, measured here)."""
+@pytest.mark.parametrize("name,dtype,lead,rk4", [("two-link-ring", "float32", "table", "loop"), ("four-robot", "float64", "kernel", "loop"),
+                                                ("two-link-ring", "float32", "table", "pairs"), ("four-robot", "float64", "kernel", "pairs")])
+def test_rk4_as_a_loop_over_its_stages_equals_the_engine(name, dtype, lead, rk4):
+    """rk4="loop" (one copy of the stage for Triton to compile) and "pairs" (a loop of two over two copies)
+    select each stage's step, weight and leader: the unrolled step's operations, so the engine's values
+    to rounding (the compiler may contract a multiply-add differently: 1 ulp on 2 % of the float32 logs,
+    measured here)."""
     sc, cfg = W.build(name, 20, T, dtype, "rk4", log_every=LOG_EVERY, log_states=True)
-    _check(sc.network, cfg, sc.x0, 16, lead=lead, rk4="loop")
+    _check(sc.network, cfg, sc.x0, 16, lead=lead, rk4=rk4)
+
+
+def test_the_dispatch_bounds_the_kernels_size(monkeypatch):
+    """sim.rollout dispatches to the kernel only up to DISPATCH_MAX_OPS robot operations a derivative
+    (Triton's compile grows with them): four Pandas fall back with the count named, the four
+    cart-double-pendulums do not; the bound is what decides."""
+    build = lambda name: S.build(S.load(name, ["sim.seeds=2"]))
+    arm, ten = build("four-arm-mjx"), build("four-robot")
+    assert fused.applies(arm.network, arm.cfg) is None
+    ops = fused.robot_ops(arm.network, arm.cfg)
+    assert ops > fused.DISPATCH_MAX_OPS
+    assert fused.dispatch_reason(arm.network, arm.cfg) == f"a step of {ops} robot operations (the dispatch takes up to {fused.DISPATCH_MAX_OPS})"
+    assert fused.dispatch_reason(ten.network, ten.cfg) is None
+    monkeypatch.setattr(fused, "DISPATCH_MAX_OPS", fused.robot_ops(ten.network, ten.cfg) - 1)
+    assert fused.dispatch_reason(ten.network, ten.cfg).startswith("a step of ")
+
+
+@pytest.mark.parametrize("name,dtype,integrator", [
+    ("four-robot-tree", "float64", "rk4"),
+    ("four-robot-tree", "float32", "semi-implicit-euler"),
+    pytest.param("four-arm", "float64", "rk4", marks=pytest.mark.slow),  # 90 s in interpret mode
+])
+def test_mjcf_tree_robots_in_the_kernel_equal_the_engine(name, dtype, integrator):
+    """MJCF robots through the tree backend (robots/tree.py) run in the kernel: the model traced on one
+    robot's scalars with every link unrolled (robots._batched.kernel_form; the Panda's chain is a scan
+    over links in the engine, so there the two sum in other orders), the engine's values to rounding."""
+    sc, cfg = W.build(name, 20, 20, dtype, integrator, log_every=10, log_states=True)
+    assert R.kernel_form(sc.network.groups[0].robots).scan is False
+    _check(sc.network, cfg, sc.x0, 16, lead="table", rk4="loop")
 
 
 def test_products_are_fused_into_multiply_adds_where_their_one_use_is_an_addition():
@@ -201,6 +235,7 @@ def test_products_are_fused_into_multiply_adds_where_their_one_use_is_an_additio
     ("four-robot", "rk4", "float64", "loop", "model"),
     ("two-link-ring", "semi-implicit-euler", "float32", "unrolled", "kernel"),
     ("four-robot", "rk4", "float32", "loop", "kernel"),
+    ("two-link-ring", "rk4", "float32", "pairs", "kernel"),
     pytest.param("four-robot", "rk4", "float32", "unrolled", "model", marks=pytest.mark.slow),  # 16 s in interpret mode; the two above cover both integrators and dtypes
     pytest.param("four-robot", "rk4", "float64", "loop", "kernel", marks=pytest.mark.slow),
 ])

@@ -38,6 +38,13 @@ def scan_stages(robots: AbstractRobot) -> bool:
     return explicit(robots) or bool(getattr(type(robots), "scan_stages", False))
 
 
+def kernel_form(robots: AbstractRobot) -> AbstractRobot:
+    """The robots as the fused kernel (sim.fused) traces them, on one robot's scalars: the model's own
+    ``kernel_form()`` where it has one (an MJCF tree unrolls its scan over links), else the robots."""
+    form = getattr(robots, "kernel_form", None)
+    return robots if form is None else form()
+
+
 def to_slabs(robots: AbstractRobot, batched: Any = None) -> AbstractRobot:
     """Stacked leaves (p, *r) → (*r, p, 1) for joint-major robots; batched leaves (B, p, *r) → (*r, p, B).
 

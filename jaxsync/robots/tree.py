@@ -770,6 +770,11 @@ class TreeRobot(FromFile, JointMajorRobot):
             V = _sum(V, _neg(_dot(G[k], g)), _mul(_mul(0.5, self._entry("stiffness", k)), _mul(dq, dq)))
         return self._full(V, self._shape(q))
 
+    def kernel_form(self) -> TreeRobot:
+        """The robot as the fused kernel traces it (robots._batched.kernel_form): every link unrolled, the
+        serial chain's scan too (one robot's scalars, each held in a register, cannot be stacked per link)."""
+        return replace(self, scan=False)
+
     def scaled(self, factor: float) -> TreeRobot:
         """Masses, rotational inertias and armature multiplied by ``factor`` (as MJXRobot.scaled)."""
         f = jnp.asarray(factor, self.dtype)

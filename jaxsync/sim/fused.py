@@ -40,8 +40,9 @@ tests/test_fused.py measures them against ``engine.rollout`` on the CPU with ``i
 (Pallas runs the kernel as an XLA program there).  Derivatives are the engine's (custom_jvp):
 the kernel has no reverse mode.
 
-Scope (``applies``): groups of closed-form joint-major robots (two-link, cart-double-pendulum,
-point-mass) without extensions, on fixed graphs, with gains, parameters and weights shared by
+Scope (``applies``): groups of joint-major robots — the closed forms (two-link, cart-double-pendulum,
+point-mass) and MJCF robots through the tree backend (robots/tree.py; traced with every link unrolled,
+``robots._batched.kernel_form``, where the engine scans a serial chain's links) — without extensions, on fixed graphs, with gains, parameters and weights shared by
 the batch (no sweep's per-rollout leaves), no disturbance, no cost; both integrators, float32
 and float64, any number of such groups.  Everything else runs through the engine.
 """
@@ -62,13 +63,11 @@ from jax._src.interpreters import partial_eval as _pe
 from jaxsync import _linalg, _math
 from jaxsync.control import composite
 from jaxsync.reference import Reference, compile_expression
-from jaxsync.robots import CartDoublePendulum, PointMass, TwoLinkArm
 from jaxsync.robots import _batched as R
 from jaxsync.sim import _layout as L
 from jaxsync.sim import engine as E
 from jaxsync.sim._types import DIVERGENCE_BOUND, INTEGRATORS, CostWeights, Network, SimConfig, State, Trajectory
 
-CLOSED_FORMS = (TwoLinkArm, CartDoublePendulum, PointMass)  # the models this backend takes
 BLOCK = 256  # seeds per program instance on the GPU (benchmarks/fused_bench.py tries others)
 
 
@@ -77,10 +76,10 @@ BLOCK = 256  # seeds per program instance on the GPU (benchmarks/fused_bench.py 
 
 def _robot_reason(robots):
     name = type(robots).__name__
-    if R.explicit(robots) or R.scan_stages(robots) or not R.joint_major(robots):
-        return f"MJCF robot ({name})"
-    if not isinstance(robots, CLOSED_FORMS):
-        return f"robot model {name} (not one of the closed forms {', '.join(c.__name__ for c in CLOSED_FORMS)})"
+    if R.explicit(robots):
+        return f"MJCF robot through MJX ({name})"
+    if not R.joint_major(robots):
+        return f"robot model {name} (not written entry-wise: AbstractRobot.joint_major)"
     if robots.dof > _linalg._UNROLL_MAX:
         return f"{robots.dof} joints (more than {_linalg._UNROLL_MAX})"
     return None
@@ -181,21 +180,30 @@ def _robot_accel(treedef, n_leaves, n, *args):
 
 def _robot_program(robots, dtype, trig="model"):
     """The _RobotProgram of one robot of the stacked ``robots`` (structure, shapes and dtype only); ``trig``:
-    "model" (its sincos as the engine's) or "kernel" (``_math.kernel_trig``: fewer operations a thread)."""
-    leaves, treedef = jax.tree_util.tree_flatten(robots)
-    n = robots.dof
-    avals = [jax.ShapeDtypeStruct(np.shape(x)[1:], x.dtype) for x in leaves] + [jax.ShapeDtypeStruct((), dtype)] * (5 * n)
+    "model" (its sincos as the engine's) or "kernel" (``_math.kernel_trig``: fewer operations a thread).
+    Kept per structure: a command asks for it where it checks the dispatch and again where it traces
+    the kernel (an MJCF tree's trace takes a second: the Panda's 5570 operations)."""
+    leaves, treedef = jax.tree_util.tree_flatten(R.kernel_form(robots))  # the same leaves as ``robots``'
+    avals = tuple(jax.ShapeDtypeStruct(np.shape(x)[1:], x.dtype) for x in leaves)
+    return _program_of(type(robots).__name__, treedef, avals, robots.dof, jnp.dtype(dtype), trig, bool(jax.config.jax_enable_x64))
+
+
+@functools.lru_cache(maxsize=32)
+def _program_of(name, treedef, avals, n, dtype, trig, x64):
+    """_robot_program's work, per structure (``x64``: jax_enable_x64, which the trace's constants follow)."""
+    avals = [*avals, *[jax.ShapeDtypeStruct((), dtype)] * (5 * n)]
     try:
         with _math.kernel_trig() if trig == "kernel" else contextlib.nullcontext():
-            closed = jax.make_jaxpr(functools.partial(_robot_accel, treedef, len(leaves), n))(*avals)
+            closed = jax.make_jaxpr(functools.partial(_robot_accel, treedef, len(avals) - 5 * n, n))(*avals)
     except Exception as err:  # noqa: BLE001 - any model that does not trace on scalars is out of scope
-        raise _NotScalar(f"robot model {type(robots).__name__} does not evaluate on one robot's scalars ({type(err).__name__})") from None
+        raise _NotScalar(f"robot model {name} does not evaluate on one robot's scalars ({type(err).__name__})") from None
+    leaves = avals[:len(avals) - 5 * n]
     known, unknown, _, res_avals = _pe.partial_eval_jaxpr_nounits(closed, [False] * len(leaves) + [True] * (5 * n), instantiate=True)
     for a in res_avals:
         if a.shape != () or jnp.dtype(a.dtype) != jnp.dtype(dtype):
-            raise _NotScalar(f"robot model {type(robots).__name__} needs a {a.str_short()} parameter value in the kernel")
+            raise _NotScalar(f"robot model {name} needs a {a.str_short()} parameter value in the kernel")
     if unknown.consts or known.consts and any(np.shape(c) for c in known.consts):
-        raise _NotScalar(f"robot model {type(robots).__name__} has array constants")
+        raise _NotScalar(f"robot model {name} has array constants")
     return _RobotProgram(known=known, unknown=unknown, n=n, n_res=len(res_avals), same=_structural_keys(known.jaxpr))
 
 
@@ -439,6 +447,9 @@ class _Lookup:
         return self.get(i)
 
 
+RK4_LOOPS = {"loop": 1, "pairs": 2}  # rollout's ``rk4`` as a loop: stages per iteration
+
+
 def _fori(n, body, init):
     """lax.fori_loop(0, n, body, init) with an int32 index whatever jax_enable_x64 says (fori_loop's
     scan counts in Python ints, int64 under x64); the scan still lowers to Triton's scf.for."""
@@ -547,37 +558,41 @@ def _kernel(spec, ip_ref, fp_ref, tab_ref, d0_ref, x_ref, xf_ref, ss_ref, ts_ref
         P_ = _Lookup(params(off)) if fma is None else P  # fused: the registers' scalars, as arguments
         if spec["integrator"] == "semi-implicit-euler":
             return _fused_call(fma, euler, lead, tuple(y), P_, dt)
-        if spec["rk4"] == "loop":
-            return rk4_loop(lead, y, P_)
+        if spec["rk4"] in RK4_LOOPS:
+            return rk4_loop(lead, y, P_, RK4_LOOPS[spec["rk4"]])
         return _fused_call(fma, rk4_unrolled, lead, tuple(y), P_, dt, h2, dt6)
 
-    def rk4_loop(lead, y, P_):
-        """The same RK4 step with its four stages as one loop over one copy of the derivative (a quarter
-        of the code for Triton to compile): each stage's input, leader values and running sum are
-        selected, not computed differently — y, then y + (dt/2)·k, y + (dt/2)·k, y + dt·k; the sum k1,
-        then + 2·k2, + 2·k3, + k4 — the unrolled step's operations (a compiler may still contract a
-        multiply-add differently: rounding, tests/test_fused.py)."""
-        def pick(i, xs):  # xs[i] of a Python list, for a traced stage index i
+    def rk4_loop(lead, y, P_, m):
+        """The same RK4 step as a loop of 4/m iterations over m copies of the stage (m = 1: a quarter of
+        the unrolled kernel's code for Triton to compile; m = 2: a half).  Stage s's input is y + c_s·k
+        and the running sum acc + w_s·k, the unrolled step's operations, with (c, w) = (0, 1) at s = 0,
+        where k and acc start at zero: y + 0·0 = y and 0 + 1·k = k exactly (but the sign of a zero).
+        So a stage selects only scalars — its step c_s, weight w_s and leader values — and no row of
+        the state (a compiler may still contract a multiply-add differently: rounding, tests/test_fused.py)."""
+        def pick(s, xs):  # xs[s] of a Python list, for a traced s (scalar selects)
             out = xs[-1]
             for j in range(len(xs) - 2, -1, -1):
-                out = jax.tree_util.tree_map(lambda a, b, j=j: jnp.where(i == j, a, b), xs[j], out)
+                out = jax.tree_util.tree_map(lambda a, b, j=j: jnp.where(s == j, a, b), xs[j], out)
             return out
 
-        def stage_of(i, acc, k, lead, y, P, dt, h2):
-            c = jnp.where(i == 3, dt, h2)
-            inp = [jnp.where(i == 0, a, a + c * b) for a, b in zip(y, k)]
-            k = deriv(pick(i, [lead[0], lead[1], lead[1], lead[2]]), inp, P.__getitem__)
-            w = jnp.where(i == 3, jnp.ones_like(dt), 2 * jnp.ones_like(dt))
-            acc = [jnp.where(i == 0, b, a + w * b) for a, b in zip(acc, k)]
+        def stages_of(i, acc, k, lead, y, P, dt, h2):
+            one = jnp.ones_like(dt)
+            c_s, w_s, lead_s = [jnp.zeros_like(dt), h2, h2, dt], [one, 2 * one, 2 * one, one], [lead[0], lead[1], lead[1], lead[2]]
+            for h in range(m):  # stage s = m·i + h: the loop index picks among the stages this copy runs
+                at = lambda xs, h=h: pick(i, xs[h::m])
+                c = at(c_s)
+                k = deriv(at(lead_s), [a + c * b for a, b in zip(y, k)], P.__getitem__)
+                w = at(w_s)
+                acc = [a + w * b for a, b in zip(acc, k)]
             return acc, k
 
-        def stage(i, carry):
+        def body(i, carry):
             acc, k = carry
-            acc, k = _fused_call(fma, stage_of, i, list(acc), list(k), lead, list(y), P_, dt, h2)
+            acc, k = _fused_call(fma, stages_of, i, list(acc), list(k), lead, list(y), P_, dt, h2)
             return list(acc), list(k)
 
         zeros = [jnp.zeros_like(v) for v in y]
-        acc, _ = _fori(4, stage, (zeros, zeros))
+        acc, _ = _fori(4 // m, body, (zeros, zeros))
         return tuple(x + a * dt6 for x, a in zip(y, acc))
 
     def errors(t, y):
@@ -664,7 +679,7 @@ def rollout(network: Network, cfg: SimConfig, x0: State, k0: int | jax.Array = 0
     same expressions at the same stage times, and read per step: no per-thread transcendentals);
     ``strip_stored``: see the module docstring; ``rk4``: "unrolled" (RK4's four stages written out)
     or "loop" (one loop over one copy of the stage: the same operations, a quarter of the kernel's
-    code to compile); ``fma``: every floating-point product whose one use is an addition fused with
+    code to compile) or "pairs" (a loop of two over two copies: half the code); ``fma``: every floating-point product whose one use is an addition fused with
     it into one multiply-add (``_eval_jaxpr``; PTX ``fma.rn`` on the GPU), in the step's own arithmetic
     (``params="registers"`` only; ignored with "reload"), the models' sincos included; ``trig``: "model" (the
     robots' sincos as the engine evaluates it) or "kernel" (``_math.kernel_trig``'s reduction: fewer
@@ -674,9 +689,9 @@ def rollout(network: Network, cfg: SimConfig, x0: State, k0: int | jax.Array = 0
     why = applies(network, cfg)
     if why is not None:
         raise ValueError(f"fused.rollout does not apply: {why}")
-    if params not in ("registers", "reload") or lead not in ("kernel", "table") or rk4 not in ("unrolled", "loop") \
+    if params not in ("registers", "reload") or lead not in ("kernel", "table") or rk4 not in ("unrolled", *RK4_LOOPS) \
             or trig not in ("model", "kernel"):
-        raise ValueError(f"params = {params!r} (registers | reload), lead = {lead!r} (kernel | table), rk4 = {rk4!r} (unrolled | loop), "
+        raise ValueError(f"params = {params!r} (registers | reload), lead = {lead!r} (kernel | table), rk4 = {rk4!r} (unrolled | loop | pairs), "
                          f"trig = {trig!r} (model | kernel)")
     engine = functools.partial(E.rollout, checkpoint=checkpoint, truncate=truncate, remat_steps=remat_steps)
     kernel = functools.partial(_rollout, interpret=interpret, block=block, num_warps=num_warps, num_stages=num_stages,
@@ -843,6 +858,12 @@ DISPATCH_TRIG = "kernel"
 # 6.6 eps (benchmarks/GPU.md).  The command's JAXSYNC_FUSED_RK4=0 leaves RK4 to the engine.  Part of the
 # program cache's key.
 DISPATCH_INTEGRATORS: tuple[str, ...] = ("semi-implicit-euler", "rk4")
+# The largest step ``sim.rollout`` dispatches to the kernel, in the robots' operations (``robot_ops``):
+# Triton's compile grows with the kernel's code.  1280 is the four cart-double-pendulums' in float64 (1024 in
+# float32), the largest step measured on a GPU before the MJCF trees came in (its RK4 compile 5.9–7.1 s,
+# above); the trees' are larger (the pendulums' MJCF twin 1904 / 2160, four Pandas 20600 in float32):
+# benchmarks/GPU.md, "session 21".
+DISPATCH_MAX_OPS = 1280
 
 _said: set[str] = set()  # the fallback reasons this process has stated (one line each)
 
@@ -868,7 +889,17 @@ def dispatch_reason(network: Network, cfg: SimConfig, batched: Any = None, dist:
     if why is None and cfg.integrator not in DISPATCH_INTEGRATORS:
         return f"{cfg.integrator}: left to the engine (JAXSYNC_FUSED_RK4=0)" if cfg.integrator == "rk4" else \
             f"{cfg.integrator}: the kernel does not take this integrator"
+    if why is None and robot_ops(network, cfg) > DISPATCH_MAX_OPS:
+        return f"a step of {robot_ops(network, cfg)} robot operations (the dispatch takes up to {DISPATCH_MAX_OPS})"
     return why
+
+
+def robot_ops(network: Network, cfg: SimConfig) -> int:
+    """The operations of the robots' part of one derivative in the kernel (Σ over groups of p × the robot
+    program's equations, with the dispatch's sincos): the measure of the kernel's size that DISPATCH_MAX_OPS
+    bounds.  Only where ``applies`` is None."""
+    dtype = jnp.dtype(cfg.dt.dtype)
+    return sum(g.p * len(_robot_program(g.robots, dtype, DISPATCH_TRIG).unknown.jaxpr.eqns) for g in network.groups)
 
 
 def say_fallback(why: str | None) -> None:
