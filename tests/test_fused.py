@@ -196,6 +196,34 @@ def test_mjcf_tree_robots_in_the_kernel_equal_the_engine(name, dtype, integrator
     _check(sc.network, cfg, sc.x0, 16, lead="table", rk4="loop")
 
 
+def _negated_constants(B, T, dtype, integrator):
+    """The ring under a reference whose expressions negate constants (−π/4, −3): the Panda scenario's kind."""
+    d = W.spec("two-link-ring", B, T, dtype, integrator)
+    d["reference"] = {"q": ["-pi/4 + 0.2*sin(0.7*t)", "-3*pi/4 + 0.3*sin(0.5*t) - -2"]}
+    sc = S.build(d)
+    return sc, sc.cfg
+
+
+@pytest.mark.parametrize("name,dtype,integrator", [
+    ("two-link-ring", "float32", "semi-implicit-euler"),
+    ("four-robot", "float64", "rk4"),
+    ("four-robot-tree", "float32", "rk4"),
+    ("negated-constants", "float32", "rk4"),
+    pytest.param("four-arm", "float32", "rk4", marks=pytest.mark.slow),  # 35 s
+])
+def test_the_dispatched_kernel_lowers_through_triton(name, dtype, integrator):
+    """The kernel as sim.rollout dispatches it lowers through Pallas's Triton lowering (run here on the CPU:
+    JAX lowers for CUDA without a GPU), which interpret mode never reaches: on jax 0.11 the Panda's kernel
+    failed there (the reference's −π, a negation of a constant, which Triton's lowering takes only as an
+    operand of traced work), in a GPU call, after every interpret-mode test had passed."""
+    sc, cfg = _negated_constants(256, 4, dtype, integrator) if name == "negated-constants" else W.build(name, 256, 4, dtype, integrator)
+    assert fused.applies(sc.network, cfg) is None
+    f = jax.jit(lambda n, c, x: fused.rollout(n, c, x, block=fused.DISPATCH_BLOCK, lead=fused.DISPATCH_LEAD, rk4=fused.DISPATCH_RK4,
+                                              fma=fused.DISPATCH_FMA, trig=fused.DISPATCH_TRIG))
+    text = f.trace(sc.network, cfg, sc.x0).lower(lowering_platforms=("cuda",)).as_text()
+    assert "jaxsync_fused_rollout" in text and "__gpu$xla.gpu.triton" in text
+
+
 def test_products_are_fused_into_multiply_adds_where_their_one_use_is_an_addition():
     """``_eval_jaxpr``'s fma rewrite on a function written for it: a product used once by an addition or a
     subtraction becomes one call of the fma function (here a marker, a·b + c + 1000, so each fusion shows

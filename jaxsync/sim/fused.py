@@ -320,8 +320,15 @@ def _eval_jaxpr(closed, args, strip_stored, fma=None):
                     env[v] = o
                     producer[v] = eqn
                 continue
-        with eqn.ctx.manager:
-            out = eqn.primitive.bind(*map(read, eqn.invars), **eqn.primitive.get_bind_params(eqn.params))
+        args = list(map(read, eqn.invars))
+        # An operation of constants alone (the reference's -π, a model's constant factor) is computed here, at
+        # trace time: Triton's lowering takes constants only as operands of operations on traced values
+        # (its neg of a constant fails on jax 0.11), and the kernel need not repeat it every step.
+        const = not any(isinstance(a, _core.Tracer) for a in args)
+        with eqn.ctx.manager, jax.ensure_compile_time_eval() if const else contextlib.nullcontext():
+            out = eqn.primitive.bind(*args, **eqn.primitive.get_bind_params(eqn.params))
+        if const:  # a NumPy value, which the kernel's trace takes as a literal (a jax.Array would be a captured constant)
+            out = [np.asarray(o) for o in out] if eqn.primitive.multiple_results else np.asarray(out)
         for v, o in zip(eqn.outvars, out if eqn.primitive.multiple_results else [out]):
             env[v] = o
             producer[v] = eqn
@@ -422,8 +429,12 @@ class _GroupLayout:
 
 
 def _reference_fns(reference):
-    """Per joint fn(t) → q_d,j(t): Reference.position's expressions, one at a time (no stack in the kernel)."""
-    return [functools.partial(compile_expression(e, "reference"), None) for e in reference.exprs]
+    """Per joint fn(t) → q_d,j(t): Reference.position's expressions, one at a time (no stack in the kernel),
+    evaluated through ``_eval_jaxpr`` (its operations on constants alone computed at trace time)."""
+    def fn(f, t):
+        return _eval_jaxpr(jax.make_jaxpr(f)(t), [t], False)[0]
+
+    return [functools.partial(fn, functools.partial(compile_expression(e, "reference"), None)) for e in reference.exprs]
 
 
 def _reference3(fns, t):
