@@ -870,11 +870,11 @@ DISPATCH_TRIG = "kernel"
 # program cache's key.
 DISPATCH_INTEGRATORS: tuple[str, ...] = ("semi-implicit-euler", "rk4")
 # The largest step ``sim.rollout`` dispatches to the kernel, in the robots' operations (``robot_ops``):
-# Triton's compile grows with the kernel's code.  1280 is the four cart-double-pendulums' in float64 (1024 in
-# float32), the largest step measured on a GPU before the MJCF trees came in (its RK4 compile 5.9–7.1 s,
-# above); the trees' are larger (the pendulums' MJCF twin 1904 / 2160, four Pandas 20600 in float32):
-# benchmarks/GPU.md, "session 21".
-DISPATCH_MAX_OPS = 1280
+# Triton's compile grows with the kernel's code.  2160 is the four cart-double-pendulums' MJCF twin through
+# the tree backend in float64 (1904 in float32), measured on an H100 (benchmarks/GPU.md, session 21, call
+# 21C): RK4 first calls 5.2 s and 4.8 s, 11.2× and 11.8× the engine at 262144 seeds (the closed-form
+# pendulums: 1280 / 1024 operations, 5.9–7.1 s, above).  Four Pandas (20600) fall back.
+DISPATCH_MAX_OPS = 2160
 
 _said: set[str] = set()  # the fallback reasons this process has stated (one line each)
 
