@@ -167,6 +167,19 @@ def test_rk4_as_a_loop_over_its_stages_equals_the_engine(name, dtype, lead, rk4)
     _check(sc.network, cfg, sc.x0, 16, lead=lead, rk4=rk4)
 
 
+def test_the_robot_program_is_kept_per_structure():
+    """_robot_program traces a model once per structure (a command asks where it checks the dispatch and
+    again where it traces the kernel): the same program for equal structures, another for another sincos,
+    and an MJCF tree's program without the engine's scan over its links."""
+    build = lambda name: S.build(S.load(name, ["sim.seeds=2"]))
+    a, b = build("heterogeneous-ring").network.groups[0].robots, build("no-reference").network.groups[0].robots
+    prog = fused._robot_program(a, jnp.float32)
+    assert fused._robot_program(b, jnp.float32) is prog  # other values, the same structure
+    assert fused._robot_program(a, jnp.float32, "kernel") is not prog
+    arm = build("four-arm-mjx").network.groups[0].robots
+    assert arm.scan and not any(e.primitive.name == "scan" for e in fused._robot_program(arm, jnp.float32).unknown.jaxpr.eqns)
+
+
 def test_the_dispatch_bounds_the_kernels_size(monkeypatch):
     """sim.rollout dispatches to the kernel only up to DISPATCH_MAX_OPS robot operations a derivative
     (Triton's compile grows with them): four Pandas fall back with the count named, the four
