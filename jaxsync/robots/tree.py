@@ -698,8 +698,9 @@ class TreeRobot(FromFile, JointMajorRobot):
                 Wk = x["W"][0]
                 G = _vadd(_vscale(Wk, o), _matvec(R, [x["G"][i] for i in range(3)]))
                 fg = (_vscale(-2.0, _cross(G, gacc)), _vscale(-2.0, _vscale(Wk, gacc)))
-                outs["f"] = pack(_vadd(f[0], fg[0]) + _vadd(f[1], fg[1]))
-                outs["fh"] = pack(_vadd(f2[0], fg[0]) + _vadd(f2[1], fg[1]))
+                # both force sets in one stacked output (12 slabs: the bilinear one's, then the plain one's),
+                # so the scans carry, emit and sum one array for them instead of two
+                outs["f"] = pack(_vadd(f[0], fg[0]) + _vadd(f[1], fg[1]) + _vadd(f2[0], fg[0]) + _vadd(f2[1], fg[1]))
             return new, outs
 
         _, ys = jax.lax.scan(link, carry0, xs)
@@ -717,11 +718,11 @@ class TreeRobot(FromFile, JointMajorRobot):
                 f = _unpack(acc["f"], 6)
                 outs["cv"] = 0.5 * _mdot(S, (f[:3], f[3:]))
             if want_h:
-                f = _unpack(acc["fh"], 6)
+                f = _unpack(acc["f"], 12)[6:]
                 outs["ch"] = 0.5 * _mdot(S, (f[:3], f[3:]))
             return acc, outs
 
-        acc0 = {k: jnp.zeros_like(ys[k][0]) for k in ("Ic", "f", "fh") if k in ys}
+        acc0 = {k: jnp.zeros_like(ys[k][0]) for k in ("Ic", "f") if k in ys}
         _, zs = jax.lax.scan(back, acc0, ys, reverse=True)
         M = cv = None
         if want_m:
