@@ -20,6 +20,7 @@ from jaxsync import sim
 from jaxsync._tree import replace
 from jaxsync.errors import JaxsyncError
 from jaxsync.robots import actuators as A
+from jaxsync.sim import engine
 
 mujoco = pytest.importorskip("mujoco")
 
@@ -327,6 +328,29 @@ def test_saturation_counts_match_a_recount_from_the_logged_states():
     np.testing.assert_allclose(np.asarray(tr.actuation[0]["tau_peak"]), peak, rtol=1e-9)
     np.testing.assert_array_equal(np.asarray(tr.actuation[0]["saturated_steps"]), count)
     assert count.sum() > 0
+
+
+
+def test_saturation_counts_in_the_dtype_equal_int32_counts(monkeypatch):
+    """The accumulators count in τ's dtype where it holds every count exactly (one array, one fusion), else as
+    int32 beside the peaks: both give the same Trajectory.actuation, int32 counts, bit for bit."""
+    assert engine._counts_in_dtype(jnp.float32, 2 ** 24 - 1) and not engine._counts_in_dtype(jnp.float32, 2 ** 24)
+    assert engine._counts_in_dtype(jnp.float64, 2 ** 40)
+    sc = S.build(_two_link([15.0, 4.0], seeds=3, steps=60))
+
+    def actuation():
+        return jax.device_get(jax.jit(lambda net, x0: engine.rollout(net, sc.cfg, x0))(sc.network, sc.x0).actuation[0])
+
+    one = actuation()
+    monkeypatch.setattr(engine, "_counts_in_dtype", lambda dtype, steps: False)
+    apart = actuation()
+    assert set(one) == set(apart) == {"tau_peak", "saturated_steps", "saturated_any_steps"}
+    assert np.asarray(one["saturated_any_steps"]).sum() > 0 and np.asarray(one["saturated_steps"]).sum() > 0
+    for k in one:
+        assert one[k].dtype == apart[k].dtype and one[k].shape == apart[k].shape, k
+        np.testing.assert_array_equal(one[k], apart[k], err_msg=k)
+    assert one["saturated_steps"].dtype == np.int32 and one["saturated_any_steps"].dtype == np.int32
+    assert one["saturated_any_steps"].shape == (3,) and one["saturated_steps"].shape == (3, 3, 2)
 
 
 @pytest.mark.parametrize("saturation", ["clip", "tanh"])

@@ -154,10 +154,26 @@ def has_actuators(network: Network) -> bool:
     return any(g.actuators is not None for g in network.groups)
 
 
-def _actuation0(net, Bp, dtype):
-    """Per group the zero saturation accumulators (peak |τ| (n, p, Bp), saturated steps (n, p, Bp), any (Bp,)), or None."""
-    return tuple(None if g.actuators is None else (jnp.zeros((g.dof, g.p, Bp), dtype), jnp.zeros((g.dof, g.p, Bp), jnp.int32),
-                                                   jnp.zeros((Bp,), jnp.int32)) for g in net.groups)
+def _counts_in_dtype(dtype, steps: int) -> bool:
+    """True where float ``dtype`` counts ``steps`` steps exactly (every whole number up to 2^(mantissa bits + 1))."""
+    return steps < 2 ** (jnp.finfo(dtype).nmant + 1)
+
+
+def _actuation0(net, Bp, dtype, steps):
+    """Per group (None without limits) its saturation accumulators, a tuple of (rows, Bp) arrays: rows
+    [0, n·p) the peak |τ| per joint and robot (τ's dtype), then the saturated steps of each, then the steps
+    with any of them saturated.  One array in τ's dtype where it counts ``steps`` exactly (so one fusion
+    updates them all: benchmarks/README, "Torque limits on vs off"), else the peaks and int32 counts apart."""
+    out = []
+    for g in net.groups:
+        k = g.dof * g.p
+        if g.actuators is None:
+            out.append(None)
+        elif _counts_in_dtype(dtype, steps):
+            out.append((jnp.zeros((2 * k + 1, Bp), dtype),))
+        else:
+            out.append((jnp.zeros((k, Bp), dtype), jnp.zeros((k + 1, Bp), jnp.int32)))
+    return tuple(out)
 
 
 def _actuation_add(net, acc, taus):
@@ -167,13 +183,32 @@ def _actuation_add(net, acc, taus):
         if g.actuators is None:
             out.append(None)
             continue
-        peak, n_sat, n_any = a
         sat = g.actuators.saturated(tau)
-        n, p = sat.shape[:2]
+        n, p, Bp = sat.shape
+        k = n * p
         # "any joint of any robot": an elementwise chain of ORs over the slabs (no reduction kernel)
-        hit = jnp.any(sat, axis=(0, 1)) if n * p > _ORDERED_SUM_MAX else functools.reduce(
+        hit = jnp.any(sat, axis=(0, 1)) if k > _ORDERED_SUM_MAX else functools.reduce(
             jnp.logical_or, [sat[i, j] for i in range(n) for j in range(p)])
-        out.append((jnp.maximum(peak, jnp.abs(tau)), n_sat + sat.astype(jnp.int32), n_any + hit.astype(jnp.int32)))
+        counts = a[-1]
+        peak = jnp.maximum(a[0][:k], jnp.abs(tau).reshape(k, Bp))
+        c = counts.dtype
+        counted = [counts[-k - 1:-1] + sat.reshape(k, Bp).astype(c), counts[-1:] + hit[None].astype(c)]
+        out.append((jnp.concatenate([peak] + counted),) if len(a) == 1 else (peak, jnp.concatenate(counted)))
+    return tuple(out)
+
+
+def _actuation_out(net, acc, B):
+    """The accumulators as Trajectory.actuation: per group {"tau_peak", "saturated_steps" (B, p, n),
+    "saturated_any_steps" (B,)}, the counts as int32; None without limits."""
+    out = []
+    for g, a in zip(net.groups, acc):
+        if a is None:
+            out.append(None)
+            continue
+        n, p, k = g.dof, g.p, g.dof * g.p
+        counts = a[-1][-k - 1:].astype(jnp.int32)
+        out.append({"tau_peak": L.state_out(a[0][:k].reshape(n, p, -1), B),
+                    "saturated_steps": L.state_out(counts[:k].reshape(n, p, -1), B), "saturated_any_steps": counts[k][:B]})
     return tuple(out)
 
 
@@ -373,14 +408,13 @@ def _rollout(network, cfg, x0, dist, k0, batched, weights, checkpoint, truncate,
 
     e0s, e0t, x0_extra = _errors(net, t_of(jnp.asarray(0, jnp.int32)), q0, ctrl0, cfg.log_states)
     d0 = jnp.where(_ok(q0, qd0), -1, 0).astype(jnp.int32)
-    state0 = (q0, qd0, ctrl0) + ((_actuation0(net, Bp, dtype),) if limited else ())
+    state0 = (q0, qd0, ctrl0) + ((_actuation0(net, Bp, dtype, cfg.steps),) if limited else ())
     (statef, diverged_at, total), (logged, e_sync, e_track, extra) = jax.lax.scan(
         outer, (state0, d0, zero_cost), jnp.arange(n_out, dtype=jnp.int32))
     qf, qdf, ctrlf = statef[:3]
     actuation: tuple = ()
     if limited:
-        actuation = tuple(None if a is None else {"tau_peak": L.state_out(a[0], B), "saturated_steps": L.state_out(a[1], B),
-                                                  "saturated_any_steps": a[2][:B]} for a in statef[3])
+        actuation = _actuation_out(net, statef[3], B)
     t = t_of(jnp.arange(cfg.n_logs, dtype=jnp.int32) * cfg.log_every)
     cat = lambda a, b: jnp.concatenate([a[:B, None], jnp.moveaxis(b, 1, 0)[:B]], axis=1)  # a (Bp, ...), b (T-1, Bp, ...)
     if cfg.log_states:
