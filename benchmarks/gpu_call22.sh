@@ -1,6 +1,6 @@
 #!/bin/bash
 # Issue 36, session 22's one device call (benchmarks/GPU.md, "session 22"; records in results/gpu-call22/),
-# run from the repository root with carry [".whl", "COMMIT"]: after 301fc30's constant folding in the kernel's
+# run from the repository root with carry [".whl", "COMMIT"]: after 20058b6's constant folding in the kernel's
 # trace (session 21, not yet compiled on a GPU), does the dispatched kernel still lower, and equal the engine?
 #   the ring (Euler, float32) and the four cart-double-pendulums (RK4, float32) at the dispatched config,
 #   65536 seeds; then four Pandas (RK4 float32, 16384 seeds x 200 steps), whose lowering the folding fixed; then the
