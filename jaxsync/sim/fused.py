@@ -873,7 +873,8 @@ DISPATCH_INTEGRATORS: tuple[str, ...] = ("semi-implicit-euler", "rk4")
 # Triton's compile grows with the kernel's code.  2160 is the four cart-double-pendulums' MJCF twin through
 # the tree backend in float64 (1904 in float32), measured on an H100 (benchmarks/GPU.md, session 21, call
 # 21C): RK4 first calls 5.2 s and 4.8 s, 11.2× and 11.8× the engine at 262144 seeds (the closed-form
-# pendulums: 1280 / 1024 operations, 5.9–7.1 s, above).  Four Pandas (20600) fall back.
+# pendulums: 1280 / 1024 operations, 5.9–7.1 s, above).  Four Pandas (20600) fall back: their kernel compiles,
+# but in 274 s on an H200 (benchmarks/GPU.md, session 23, call 23C).
 DISPATCH_MAX_OPS = 2160
 
 _said: set[str] = set()  # the fallback reasons this process has stated (one line each)
