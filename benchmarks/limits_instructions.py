@@ -45,28 +45,36 @@ WORKLOADS = {  # name: (scenario, --set overrides, the command's CPU XLA flags f
 SEGMENTS = 20  # experiment.rollout_segmented's default segment count for a run of this length
 
 
-def _child(name: str, variant: str, runs: int) -> None:
-    """The measured process: build, then (unless ``variant`` is base) trace + compile, then ``runs`` runs."""
+def segment_program(name: str, variant: str, sets: tuple[str, ...] = ()):
+    """(jitted program, its arguments): the rollout program of one segment of workload ``name`` as the
+    command compiles it (``free``: its groups without ``Group.actuators``); ``sets``: more --set overrides."""
     import jax
     import jax.numpy as jnp
 
-    jax.config.update("jax_enable_x64", True)  # as the command sets it
     from jaxsync import scenario as S
     from jaxsync import sim
     from jaxsync._tree import replace
 
-    scenario, sets, _ = WORKLOADS[name]
-    sc = S.build(S.load(scenario, sets))
-    if variant == "base":
-        return
+    scenario, base_sets, _ = WORKLOADS[name]
+    sc = S.build(S.load(scenario, [*base_sets, *sets]))
     cfg = replace(sc.cfg, steps=sc.cfg.steps // SEGMENTS)
     net = sc.network
     if variant == "free":
         net = replace(net, groups=tuple(replace(g, actuators=None) for g in net.groups))
-    k0 = jnp.asarray(0, jnp.int32)
-    prog = jax.jit(lambda net, x0, k0: sim.rollout_fn(net, cfg, x0, k0=k0)).lower(net, sc.x0, k0).compile()
+    return jax.jit(lambda net, x0, k0: sim.rollout_fn(net, cfg, x0, k0=k0)), (net, sc.x0, jnp.asarray(0, jnp.int32))
+
+
+def _child(name: str, variant: str, runs: int) -> None:
+    """The measured process: build, then (unless ``variant`` is base) trace + compile, then ``runs`` runs."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)  # as the command sets it
+    fn, args = segment_program(name, variant)
+    if variant == "base":
+        return
+    prog = fn.lower(*args).compile()
     for _ in range(runs):
-        jax.block_until_ready(prog(net, sc.x0, k0))
+        jax.block_until_ready(prog(*args))
 
 
 def _count(name: str, variant: str, runs: int, log_dir: pathlib.Path) -> dict:
